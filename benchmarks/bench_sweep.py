@@ -18,9 +18,11 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
   of every sampled variant agrees with effcompare's within 0.5 %. The loop's cost is linear
   in the variant count (variants are independent solves), so the loop time for N variants is
   N x the mean per-variant time on the sample.
-* linearity in cycle length (N = 256, quick 16, on the first half of static_loading), and two
-  speed knobs at N = 64 (full run only): a larger fixed step (1 and 2 ms against 0.5 ms), with
-  the shaft-energy change it costs, and XLA CPU single-threading flags.
+* linearity in cycle length (N = 256, quick 16, on the first half of static_loading), and the
+  speed knobs at N = 64 (full run only), each against the default (adaptive ROS2, the batch cut
+  in one part per core on host threads): the previous default (fixed 0.5 ms step, one call), the
+  adaptive step on one thread, a looser and a tighter tolerance (with the shaft-energy change they
+  cost), and XLA CPU single-threading flags.
 * every timing carries os.getloadavg() next to it, and CPU seconds (user + system, all threads)
   beside the wall seconds; and the code it measured (git HEAD, uncommitted model changes, a
   hash of the model's files at the start, the end and in every child process).
@@ -187,15 +189,16 @@ def _reset_hwm() -> bool:
 # --------------------------------------------------------------------------------------------
 
 
-def _sweep_once(arch, ps, mech, n, fraction, dt, repeat, return_shaft):
+def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threads=None):
     import jax
     import numpy as np
 
     from effcompare.params import broadcast_batch
-    from effcompare.simulate import CycleArrays, SolverOptions, _compiled
+    from effcompare.simulate import CycleArrays, SolverOptions, _compiled, call_batched, host_threads, split_batch
 
     cyc = make_cycle(fraction)
-    opts = SolverOptions(dt=dt, record=False)
+    opts = SolverOptions(**{**solver, "record": False})
+    threads = host_threads() if threads is None else threads
     n_out, per, h = opts.grid(cyc.duration)
     pump, charge = variant_grid(n)
     batch, nb = broadcast_batch(
@@ -207,7 +210,8 @@ def _sweep_once(arch, ps, mech, n, fraction, dt, repeat, return_shaft):
     ld0 = load()
     c0 = _cpu_s()
     t0 = time.perf_counter()
-    lowered = fn.lower(batch, ca)
+    parts, _ = split_batch(batch, threads)  # what effcompare's batched run does (simulate.call_batched)
+    lowered = fn.lower(parts[0], ca)
     t1 = time.perf_counter()
     compiled = lowered.compile()
     t2 = time.perf_counter()
@@ -227,8 +231,7 @@ def _sweep_once(arch, ps, mech, n, fraction, dt, repeat, return_shaft):
     for _ in range(repeat):
         c = _cpu_s()
         t = time.perf_counter()
-        out = compiled(batch, ca)
-        jax.block_until_ready(out)
+        out = call_batched(fn, batch, ca, threads, compiled=compiled)
         runs.append(time.perf_counter() - t)
         cpus.append(_cpu_s() - c)
     hwm_run = _rss_mb("VmHWM")
@@ -239,8 +242,15 @@ def _sweep_once(arch, ps, mech, n, fraction, dt, repeat, return_shaft):
         "cycle": cyc.name,
         "cycle_fraction": fraction,
         "duration_s": cyc.duration,
-        "dt_s": h,
-        "steps": n_out * per,
+        "solver": opts.describe(),
+        "threads": len(parts),
+        "variants_per_thread": int(np.shape(jax.tree_util.tree_leaves(parts[0])[0])[0]),
+        "steps": float(np.mean(out["solver"]["steps"][:nb])),
+        "attempts": float(np.max(out["solver"]["steps"][:nb] + out["solver"]["rejected"][:nb])),
+        "steps_accepted_mean": float(np.mean(out["solver"]["steps"][:nb])),
+        "steps_accepted_max": int(np.max(out["solver"]["steps"][:nb])),
+        "steps_rejected_mean": float(np.mean(out["solver"]["rejected"][:nb])),
+        "mean_step_s": float(cyc.duration / np.mean(out["solver"]["steps"][:nb])),
         "trace_lower_s": t1 - t0,
         "xla_compile_s": t2 - t1,
         "compile_s": t2 - t0,
@@ -254,7 +264,7 @@ def _sweep_once(arch, ps, mech, n, fraction, dt, repeat, return_shaft):
         "rss_before_run_MB": rss_before,
         "peak_rss_run_MB": hwm_run if hwm_reset else None,
         "run_rss_increment_MB": (hwm_run - rss_before) if hwm_reset else None,
-        "xla_memory": mem,
+        "xla_memory": mem,  # of one thread's part; every part holds the same
         "all_finite": bool(np.all(np.asarray(out["finite"]))),
         "shaft_J_min_max": [float(shaft.min()), float(shaft.max())],
         "load_before": ld0,
@@ -277,8 +287,8 @@ def child_main(spec: dict) -> None:
     mech = MODELS[make_cycle().mechanics]
     t_import = time.perf_counter() - t0
     rss_import = _rss_mb("VmRSS")
-    main = _sweep_once(arch, ps, mech, spec["n"], spec.get("fraction", 1.0), spec.get("dt", 5e-4),
-                       spec.get("repeat", 1), spec.get("return_shaft", False))
+    main = _sweep_once(arch, ps, mech, spec["n"], spec.get("fraction", 1.0), spec.get("solver", {}),
+                       spec.get("repeat", 1), spec.get("return_shaft", False), spec.get("threads"))
     main["import_s"] = t_import
     main["code"] = code
     main["rss_after_import_MB"] = rss_import
@@ -288,8 +298,8 @@ def child_main(spec: dict) -> None:
     main["jax_devices"] = [str(d) for d in jax.devices()]
     extras = []
     for ex in spec.get("extras", []):  # timing only (memory figures of extras are not clean)
-        extras.append(_sweep_once(arch, ps, mech, ex["n"], ex.get("fraction", 1.0), ex.get("dt", 5e-4),
-                                  ex.get("repeat", 1), ex.get("return_shaft", False)))
+        extras.append(_sweep_once(arch, ps, mech, ex["n"], ex.get("fraction", 1.0), ex.get("solver", {}),
+                                  ex.get("repeat", 1), ex.get("return_shaft", False), ex.get("threads")))
     print("RESULT " + json.dumps({"main": main, "extras": extras}), flush=True)
 
 
@@ -663,18 +673,22 @@ def main(argv=None):
     full_ = by_n[lin_n]
     report["cycle_length_linearity"] = {
         "n": lin_n,
-        "full": {"duration_s": full_["duration_s"], "steps": full_["steps"], "run_s": full_["run_s"],
+        "full": {"duration_s": full_["duration_s"], "steps": full_["steps"], "attempts": full_["attempts"], "run_s": full_["run_s"],
                  "run_cpu_s": full_["run_cpu_s"], "compile_s": full_["compile_s"], "load": full_["load_after"]},
-        "half": {"duration_s": half["duration_s"], "steps": half["steps"], "run_s": half["run_s"],
+        "half": {"duration_s": half["duration_s"], "steps": half["steps"], "attempts": half["attempts"], "run_s": half["run_s"],
                  "run_cpu_s": half["run_cpu_s"], "compile_s": half["compile_s"], "load": half["load_after"]},
         "run_ratio_full_over_half": full_["run_s"] / half["run_s"],
         "run_cpu_ratio_full_over_half": full_["run_cpu_s"] / half["run_cpu_s"],
         "steps_ratio": full_["steps"] / half["steps"],
-        "note": "linear in cycle length means run_ratio ~ steps_ratio (the scan is a fixed-step loop); "
-                "compile time does not grow with the cycle (the step is one scan body)",
+        "attempts_ratio": full_["attempts"] / half["attempts"],
+        "duration_ratio": full_["duration_s"] / half["duration_s"],
+        "note": "the adaptive step follows the cycle's content, so the cost is linear in the steps taken "
+                "(accepted + rejected: attempts_ratio), and in cycle length where the content repeats; "
+                "linear means run_ratio ~ attempts_ratio. Compile time does not grow with the cycle (the "
+                "step is one loop body)",
     }
     log(f"  full {full_['run_s']:.2f} s vs half {half['run_s']:.2f} s (steps ratio "
-        f"{full_['steps'] / half['steps']:.2f})  load {half['load_after']}")
+        f"{full_['steps'] / half['steps']:.2f}, attempts ratio {full_['attempts'] / half['attempts']:.2f})  load {half['load_after']}")
     save()
 
     # ---- scipy loop ----
@@ -748,7 +762,8 @@ def main(argv=None):
         else:  # the knobs' own baseline: default settings at knob_n, in a fresh process
             log(f"knob baseline (default settings) at N = {knob_n}  load {load()}")
             base = run_child({"n": knob_n, "return_shaft": True}, timeout=max(60, left()))["main"]
-        knobs.update({"n": knob_n, "baseline": {"dt_s": base["dt_s"], "run_s": base["run_s"],
+        knobs.update({"n": knob_n, "baseline": {"solver": base["solver"], "threads": base["threads"], "run_s": base["run_s"],
+                                                 "steps_accepted_mean": base["steps_accepted_mean"],
                                                  "compile_s": base["compile_s"], "load": base["load_after"]}})
         shaft0 = base["shaft_J"]
         need = 1.5 * (base["compile_s"] + base["run_s"] + base["import_s"]) + 20
@@ -760,24 +775,35 @@ def main(argv=None):
             log(f"skipping knob {name}: {knobs[name]}")
             return True
 
-        for dt in (1e-3, 2e-3):
-            if no_time(f"dt_{dt:g}"):
+        # what each change bought: the previous defaults one at a time, and the accuracy knob
+        variants = {
+            "fixed_step_0.5ms_1_thread": ({"solver": {"method": "fixed"}, "threads": 1},
+                                          "the previous default: ROS2 at a fixed 0.5 ms step, one call on one thread"),
+            "adaptive_1_thread": ({"threads": 1}, "adaptive step, one call on one thread (no host threads)"),
+            "rtol_3e-3": ({"solver": {"rtol": 3e-3, "atol": 3e-3}}, "looser error control: speed against accuracy"),
+            "rtol_1e-4": ({"solver": {"rtol": 1e-4, "atol": 1e-4}}, "tighter error control"),
+        }
+        for name, (extra, what) in variants.items():
+            if no_time(name):
                 continue
-            log(f"knob dt = {dt:g} s at N = {knob_n}  load {load()}")
+            log(f"knob {name} at N = {knob_n}  load {load()}")
             try:
-                r = run_child({"n": knob_n, "dt": dt, "return_shaft": True}, timeout=max(60, left()))["main"]
+                r = run_child({"n": knob_n, "return_shaft": True, **extra}, timeout=max(60, left()))["main"]
             except (RuntimeError, subprocess.TimeoutExpired) as exc:
-                knobs[f"dt_{dt:g}"] = {"error": str(exc)[-500:]}
+                knobs[name] = {"error": str(exc)[-500:]}
                 continue
             rel = [a / b - 1.0 for a, b in zip(r["shaft_J"], shaft0)]
-            knobs[f"dt_{dt:g}"] = {
-                "dt_s": r["dt_s"], "run_s": r["run_s"], "compile_s": r["compile_s"],
+            knobs[name] = {
+                "what": what, "spec": extra, "solver": r["solver"], "threads": r["threads"],
+                "steps_accepted_mean": r["steps_accepted_mean"], "steps_rejected_mean": r["steps_rejected_mean"],
+                "run_s": r["run_s"], "compile_s": r["compile_s"],
+                "default_over_this_run_time": r["run_s"] / base["run_s"],
                 "speedup_vs_default": base["run_s"] / r["run_s"],
-                "shaft_rel_change_vs_default_dt_max_abs": max(abs(x) for x in rel),
-                "shaft_rel_change_vs_default_dt_mean": sum(rel) / len(rel),
+                "shaft_rel_change_vs_default_max_abs": max(abs(x) for x in rel),
+                "shaft_rel_change_vs_default_mean": sum(rel) / len(rel),
                 "all_finite": r["all_finite"], "load": r["load_after"]}
             log(f"  run {r['run_s']:.2f} s (default {base['run_s']:.2f} s), shaft change max "
-                f"{100 * knobs[f'dt_{dt:g}']['shaft_rel_change_vs_default_dt_max_abs']:.4f} %  load {r['load_after']}")
+                f"{100 * knobs[name]['shaft_rel_change_vs_default_max_abs']:.4f} %  load {r['load_after']}")
             save()
         try:
             if no_time("xla_single_thread"):
@@ -910,7 +936,8 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
             "memory_linear_in_variants": {"xla_bytes_per_variant": b_x,
                                           "max_rel_residual": report["memory_linearity"]["xla_buffers_fit"]["max_rel_residual"]},
             "cost_linear_in_cycle_length": {"run_ratio_full_over_half": lin["run_ratio_full_over_half"],
-                                            "steps_ratio": lin["steps_ratio"]},
+                                            "steps_ratio": lin["steps_ratio"],
+                                            "attempts_ratio": lin["attempts_ratio"]},
         },
     }
     report["load_at_end"] = load()
@@ -945,7 +972,7 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
         print("  variant {variant} ({pump_cm3_rev:.1f}, {charge_cm3_rev:.1f}) cm3/rev: effcompare {effcompare_shaft_J:.2f} J".format(**e)
               + "".join(f", {k} {e[f'{k}_shaft_J']:.2f} J ({100 * e[f'{k}_rel_diff']:+.3f} %)"
                         for k in ok if f"{k}_shaft_J" in e))
-    print(f"cycle length: full/half run {lin['run_ratio_full_over_half']:.2f} (steps {lin['steps_ratio']:.2f}); "
+    print(f"cycle length: full/half run {lin['run_ratio_full_over_half']:.2f} (steps {lin['steps_ratio']:.2f}, attempts {lin['attempts_ratio']:.2f}); "
           f"XLA buffers {b_x / 1024:.1f} KiB/variant")
     print(f"wrote {json_path} and {out_dir / 'time_per_variant.png'} in {report['total_wall_s']:.0f} s; "
           f"load {report['load_at_end']}")

@@ -6,6 +6,7 @@ Exit status: 0 done; 1 the run itself failed; 2 bad input (one sentence, no trac
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -48,10 +49,10 @@ def _builtin_default_cycles():
 
 def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None):
     from . import study
-    from .simulate import SolverOptions
+    from .simulate import solver_options
 
     started = study.now_utc()
-    options = SolverOptions(dt=args.dt)
+    options = solver_options(args)
     from .architectures.registry import build, resolve_architecture
     from .cycles import resolve_cycle
 
@@ -206,7 +207,12 @@ def build_parser() -> argparse.ArgumentParser:
     def common(p):
         p.add_argument("--set", action="append", metavar="PATH=VALUE", help='override a parameter, e.g. pump.displacement="22 cm^3/rev"')
         p.add_argument("-o", "--output", metavar="DIR", help="output folder (default: a new folder under results/)")
-        p.add_argument("--dt", type=float, default=5e-4, help="integrator step [s] (default 5e-4)")
+        p.add_argument("--solver", choices=("adaptive", "fixed"), default="adaptive",
+                       help="ROS2 with error control (default) or at a fixed step --dt")
+        p.add_argument("--rtol", type=float, default=None,
+                       help="adaptive: relative (and scaled absolute) tolerance (default 1e-3)")
+        p.add_argument("--dt", type=float, default=None,
+                       help="fixed: the integrator step [s]; adaptive: the first step (default 5e-4)")
 
     p = sub.add_parser("simulate", help="one architecture on one cycle")
     p.add_argument("-a", "--architecture", required=True)
@@ -241,9 +247,37 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def enable_compilation_cache() -> str | None:
+    """JAX's persistent compilation cache for the command line, unless the user chose otherwise.
+
+    Compiling is most of a short run's time (about 10 s per architecture and mechanics on 2
+    cores); with the cache a repeated ``compare`` reads the executables back (benchmarks/).
+    ``JAX_COMPILATION_CACHE_DIR`` set: JAX uses it as it is. ``EFFCOMPARE_CACHE=0``: no cache.
+    Otherwise ``$XDG_CACHE_HOME/effcompare/jax`` (default ``~/.cache/effcompare/jax``).
+    Returns the folder in use, or None.
+    """
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return os.environ["JAX_COMPILATION_CACHE_DIR"]
+    if os.environ.get("EFFCOMPARE_CACHE", "1").strip() in ("0", "false", "no", "off"):
+        return None
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    folder = os.path.join(base, "effcompare", "jax")
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError:  # a read-only home: run without the cache
+        return None
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return folder
+
+
 def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    if args.command != "list":
+        enable_compilation_cache()
     try:
         return int(args.func(args) or 0)
     except InputError as exc:

@@ -5,7 +5,7 @@ traced arrays: every numeric parameter is a leaf of ``params``, so ``jax.vmap`` 
 design variants through the same compiled code (``simulate_batch``).
 
 Integrator: ROS2, the two-stage, second-order, L-stable linearly implicit Rosenbrock (W-)method
-of Verwer, Spee, Blom and Hundsdorfer (SIAM J. Sci. Comput. 20, 1999), at a fixed step:
+of Verwer, Spee, Blom and Hundsdorfer (SIAM J. Sci. Comput. 20, 1999):
 
     W  = I - gamma h J,            gamma = 1 + 1/sqrt(2)
     k1 = W^-1 f(y_n)
@@ -20,19 +20,35 @@ per-variant branching), and keeps order 2 with any Jacobian approximation. Time 
 as a state (dt/dt = 1) so the Jacobian holds df/dt and the non-autonomous method stays order 2.
 The Jacobian is exact (``jax.jacfwd``); states are scaled to O(1) for the LU.
 
+Step size (default ``method="adaptive"``): the embedded first-order solution y_n + h k1 gives
+the local error estimate h/2 (k1 + k2) at no extra cost; the step is accepted when its RMS norm,
+weighted by atol + rtol |z| on the scaled state z, is at most 1, and the next step follows from
+it. Steps land on every output sample and every cycle row (the command's slope jumps there, as
+the reference solve restarts there). Under vmap each variant keeps its own step in a while loop
+per output interval; a variant whose state becomes non-finite, or that needs more than
+``max_steps_per_sample`` steps in one interval, stops and is marked (``finite`` false, and
+``solver.stalled``), and the others go on. On static_loading this takes about 3,400 steps
+against the fixed 0.5 ms step's 22,400 at the same accuracy (benchmarks/). ``method="fixed"``
+keeps the fixed step: its result is a smooth function of the parameters (``size --refine``
+differentiates it) and reverse-mode differentiation passes it.
+
 Energy: every power the architecture returns (and the fuel rates) is integrated inside the step
 with the trapezoidal rule on step end points (second order, like the method), never from
 decimated output. Stored energy is a function of the state, so the balance residual measures
-the integration error of the run. Memory: the scan carries only the state, the integrals and
+the integration error of the run. Memory: the loop carries only the state, the integrals and
 running extrema; time series are decimated to ``output_interval`` (or not recorded at all for
 sweeps), so a batch's memory grows with the variant count, not variants x steps.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import jax
@@ -44,21 +60,80 @@ from .engine import engine_model
 from .mechanics import Inputs, Mechanics
 
 GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+_T_EPS = 1e-9  # [s] adaptive: a cycle row or sample this close ahead counts as reached
 
 
 @dataclasses.dataclass(frozen=True)
 class SolverOptions:
-    """Fixed-step solver settings (static under jit)."""
+    """Solver settings (static under jit).
 
-    dt: float = 5e-4  # [s] step
+    ``method="adaptive"`` (default): ROS2 with its embedded first-order solution as the error
+    estimate and step-size control on the scaled state (``rtol``, ``atol``), every step landing on
+    each output sample and on each cycle row (where the inputs' slopes jump), as the reference
+    solve restarts there. ``method="fixed"``: ROS2 at the fixed step ``dt`` (a smooth function of
+    the parameters: the gradient-based refinement uses it).
+    """
+
+    dt: float = 5e-4  # [s] fixed: the step; adaptive: the first step
     output_interval: float = 0.01  # [s] time-series sample spacing (>= 100 samples per s)
     record: bool = True  # False: no time series, scalars only (sweeps)
+    method: str = "adaptive"  # "adaptive" | "fixed"
+    rtol: float = 1e-3  # adaptive: relative tolerance on every scaled state
+    atol: float = 1e-3  # adaptive: absolute tolerance on the scaled state (x / state_scale)
+    dt_min: float = 1e-7  # [s] adaptive: a step this small is accepted whatever its error
+    max_steps_per_sample: int = 4000  # adaptive: more than this in one output interval fails the run
+
+    def __post_init__(self):
+        if self.method not in ("adaptive", "fixed"):
+            raise ValueError(f"solver method must be 'adaptive' or 'fixed', not {self.method!r}")
 
     def grid(self, duration: float) -> tuple[int, int, float]:
-        """(samples, steps per sample, step) covering ``duration`` exactly."""
+        """(samples, steps per sample, step) covering ``duration`` exactly (adaptive: per = 1)."""
         n_out = max(1, int(math.ceil(duration / self.output_interval - 1e-9)))
+        if self.method == "adaptive":
+            return n_out, 1, duration / n_out
         per = max(1, int(math.ceil(duration / n_out / self.dt - 1e-9)))
         return n_out, per, duration / (n_out * per)
+
+    def describe(self) -> dict:
+        if self.method == "adaptive":
+            return {
+                "method": "ROS2 (2-stage L-stable linearly implicit Rosenbrock method), adaptive step: "
+                "error estimate against the embedded first-order solution, steps land on every output "
+                "sample and cycle row",
+                "rtol": self.rtol,
+                "atol_scaled_state": self.atol,
+                "first_step_s": self.dt,
+                "min_step_s": self.dt_min,
+                "output_interval_s": self.output_interval,
+            }
+        return {
+            "method": "ROS2 (2-stage L-stable linearly implicit Rosenbrock W-method), fixed step",
+            "step_s": self.dt,
+            "output_interval_s": self.output_interval,
+        }
+
+
+def solver_options(args, record: bool = True) -> SolverOptions:
+    """SolverOptions from the command line's --solver, --dt, --rtol (with the defaults where absent)."""
+    from .errors import InputError
+
+    d = SolverOptions()
+    method = getattr(args, "solver", None) or d.method
+    dt = getattr(args, "dt", None)
+    rtol = getattr(args, "rtol", None)
+    for key, v in (("--dt", dt), ("--rtol", rtol)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise InputError(f"{key} {v!r} is not allowed: it must be a positive number", key=key)
+    if rtol is not None and rtol >= 0.1:
+        raise InputError(f"--rtol {rtol!r} is not allowed: it must be below 0.1 (1e-3 is the default)", key="--rtol")
+    return SolverOptions(
+        dt=d.dt if dt is None else float(dt),
+        record=record,
+        method=method,
+        rtol=d.rtol if rtol is None else float(rtol),
+        atol=d.atol if rtol is None else float(rtol),
+    )
 
 
 @jax.tree_util.register_pytree_node_class
@@ -130,6 +205,7 @@ def inputs_at(cyc: CycleArrays, t, p, mechanics: Mechanics) -> Inputs:
     )
 
 
+
 def _system(arch, mech: Mechanics, p, cyc: CycleArrays):
     """f(y, t) -> (dy/dt, aux) for the coupled architecture + mechanics (SI state)."""
     na = len(arch.state_names)
@@ -193,7 +269,6 @@ def _extrema(sig):
 def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int, p, cyc: CycleArrays):
     """Simulate one variant (pure; jit with arch, mech, options, n_out, per static)."""
     f = _system(arch, mech, p, cyc)
-    na = len(arch.state_names)
     inp0 = inputs_at(cyc, jnp.asarray(0.0), p, mech)
     xm0 = mech.initial_state(p, inp0.articulation_cmd)
     xa0 = arch.initial_state(p, inp0, inp0.articulation_cmd)
@@ -201,7 +276,6 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
     scale = jnp.asarray(tuple(arch.state_scale) + tuple(mech.state_scale) + (1.0,))
     n = y0.shape[0] + 1
     duration = cyc.duration
-    h = duration / (n_out * per)
     eye = jnp.eye(n)
 
     def g(z):
@@ -209,33 +283,114 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         out = jnp.concatenate([dy / scale[:-1], jnp.ones(1)])
         return out, (out, aux)
 
-    def step(carry, _):
-        z, acc, ext = carry
+    def ros2(z, h):
+        """One ROS2 step from z: (z_new, k1, k2, aux at z)."""
         jac, (f0, aux0) = jax.jacfwd(g, has_aux=True)(z)
         lu = jsl.lu_factor(eye - (GAMMA * h) * jac)
         k1 = jsl.lu_solve(lu, f0)
         f1, _ = g(z + h * k1)
         k2 = jsl.lu_solve(lu, f1 - 2.0 * k1)
-        z_new = z + (1.5 * h) * k1 + (0.5 * h) * k2
-        acc = {k: acc[k] + h * aux0["rates"][k] for k in acc}
-        e0 = _extrema(aux0["signals"])
-        ext = {k: jnp.fmax(ext[k], e0[k]) for k in ext}
-        return (z_new, acc, ext), None
-
-    def sample(carry, _):
-        z = carry[0]
-        _, (_, aux) = g(z)
-        carry, _ = jax.lax.scan(step, carry, None, length=per)
-        return carry, (aux["signals"] if options.record else None)
+        return z + (1.5 * h) * k1 + (0.5 * h) * k2, k1, k2, aux0
 
     z0 = jnp.concatenate([y0 / scale[:-1], jnp.zeros(1)])
     _, (_, aux_start) = g(z0)
     acc0 = {k: jnp.zeros_like(v) for k, v in aux_start["rates"].items()}
     ext0 = {k: jnp.full_like(v, -jnp.inf) for k, v in _extrema(aux_start["signals"]).items()}
-    (z_end, acc, ext), series = jax.lax.scan(sample, (z0, acc0, ext0), None, length=n_out)
-    _, (_, aux_end) = g(z_end)
-    # trapezoid: sum h*P_n over n = 0..N-1, then + h/2 (P_N - P_0)
-    integrals = {k: acc[k] + 0.5 * h * (aux_end["rates"][k] - aux_start["rates"][k]) for k in acc}
+
+    if options.method == "fixed":
+        h = duration / (n_out * per)
+
+        def step(carry, _):
+            z, acc, ext = carry
+            z_new, _, _, aux0 = ros2(z, h)
+            acc = {k: acc[k] + h * aux0["rates"][k] for k in acc}
+            e0 = _extrema(aux0["signals"])
+            ext = {k: jnp.fmax(ext[k], e0[k]) for k in ext}
+            return (z_new, acc, ext), None
+
+        def sample(carry, _):
+            _, (_, aux) = g(carry[0])
+            carry, _ = jax.lax.scan(step, carry, None, length=per)
+            return carry, (aux["signals"] if options.record else None)
+
+        (z_end, acc, ext), series = jax.lax.scan(sample, (z0, acc0, ext0), None, length=n_out)
+        _, (_, aux_end) = g(z_end)
+        # trapezoid: sum h*P_n over n = 0..N-1, then + h/2 (P_N - P_0)
+        integrals = {k: acc[k] + 0.5 * h * (aux_end["rates"][k] - aux_start["rates"][k]) for k in acc}
+        stats = {"steps": jnp.asarray(n_out * per), "rejected": jnp.asarray(0), "min_step": h, "max_step": h,
+                 "stalled_at": jnp.asarray(jnp.nan), "stalled": jnp.asarray(False)}
+        alive = jnp.asarray(True)
+    else:
+        factor = float(getattr(arch, "tolerance_factor", 1.0))
+        rtol, atol = options.rtol * factor, options.atol * factor
+        interval = duration / n_out
+        tgrid = cyc.time
+
+        def attempt(c, t_target):
+            z, acc, ext, h, pend, alive, st, iters = c
+            t = z[-1]
+            # the next cycle row after t: the inputs' slopes jump there
+            row = jnp.clip(jnp.searchsorted(tgrid, t + _T_EPS, side="right"), 0, tgrid.shape[0] - 1)
+            t_stop = jnp.minimum(t_target, jnp.where(tgrid[row] > t, tgrid[row], t_target))
+            hh = jnp.minimum(h, t_stop - t)
+            clipped = hh < h
+            z_new, k1, k2, aux0 = ros2(z, hh)
+            # trapezoid weight left over from the previous accepted step, at this step's start
+            rates0 = aux0["rates"]
+            acc = {k: acc[k] + pend * rates0[k] for k in acc}
+            e0 = _extrema(aux0["signals"])
+            ext = {k: jnp.fmax(ext[k], e0[k]) for k in ext}
+            err = (0.5 * hh) * (k1 + k2)
+            sc = atol + rtol * jnp.maximum(jnp.abs(z), jnp.abs(z_new))
+            en = jnp.sqrt(jnp.mean(jnp.square(err[:-1] / sc[:-1])))
+            finite = jnp.all(jnp.isfinite(z_new)) & jnp.isfinite(en)
+            en = jnp.where(finite, en, jnp.inf)
+            accept = (en <= 1.0) | ((hh <= options.dt_min) & finite)
+            # elementary controller for the embedded order 1 (exponent 1/2), at most 2x up; after a
+            # rejection the step shrinks as 1/err: at a slope jump (valve switching, servo input
+            # step) the error falls like h, not h^2, and a square-root cut would be rejected again
+            en_ = jnp.where(en > 0, en, 1e-10)
+            fac = jnp.where(en_ <= 1.0, jnp.clip(0.9 * en_**-0.5, 0.2, 2.0), jnp.clip(0.9 / en_, 0.1, 0.9))
+            h_next = hh * fac
+            h_next = jnp.where(accept & clipped, jnp.maximum(h_next, h), h_next)
+            h_next = jnp.maximum(h_next, options.dt_min)
+            t_new = jnp.where(hh >= t_stop - t, t_stop, t + hh)
+            z_acc = z_new.at[-1].set(t_new)
+            z = jnp.where(accept, z_acc, z)
+            acc = {k: acc[k] + jnp.where(accept, 0.5 * hh, 0.0) * rates0[k] for k in acc}
+            pend = jnp.where(accept, 0.5 * hh, 0.0)
+            st = {
+                "steps": st["steps"] + accept.astype(st["steps"].dtype),
+                "rejected": st["rejected"] + (~accept).astype(st["rejected"].dtype),
+                "min_step": jnp.where(accept, jnp.minimum(st["min_step"], hh), st["min_step"]),
+                "max_step": jnp.where(accept, jnp.maximum(st["max_step"], hh), st["max_step"]),
+                "stalled_at": st["stalled_at"],
+            }
+            iters = iters + 1
+            within = iters < options.max_steps_per_sample
+            st["stalled_at"] = jnp.where(alive & ~within & jnp.all(jnp.isfinite(z)), z[-1], st["stalled_at"])
+            alive = alive & jnp.all(jnp.isfinite(z)) & within
+            return (z, acc, ext, h_next, pend, alive, st, iters)
+
+        def sample(carry, k):
+            _, (_, aux) = g(carry[0])
+            t_target = jnp.where(k == n_out - 1, duration, (k + 1) * interval)
+            c = carry + (jnp.asarray(0),)
+            c = jax.lax.while_loop(
+                lambda c: c[5] & (c[0][-1] < t_target - _T_EPS), lambda c: attempt(c, t_target), c
+            )
+            return c[:-1], (aux["signals"] if options.record else None)
+
+        st0 = {"steps": jnp.asarray(0), "rejected": jnp.asarray(0), "min_step": jnp.asarray(jnp.inf),
+               "max_step": jnp.asarray(0.0), "stalled_at": jnp.asarray(jnp.nan)}
+        h0 = jnp.asarray(float(options.dt))
+        carry0 = (z0, acc0, ext0, h0, jnp.asarray(0.0), jnp.asarray(True), st0)
+        (z_end, acc, ext, _, pend, alive, stats), series = jax.lax.scan(sample, carry0, jnp.arange(n_out))
+        _, (_, aux_end) = g(z_end)
+        integrals = {k: acc[k] + pend * aux_end["rates"][k] for k in acc}
+        h = duration / jnp.maximum(stats["steps"], 1)
+        stats["stalled"] = jnp.isfinite(stats["stalled_at"])
+
     e_end = _extrema(aux_end["signals"])
     ext = {k: jnp.fmax(ext[k], e_end[k]) for k in ext}
     out = {
@@ -244,9 +399,10 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         "stored_start": aux_start["signals"]["stored_energy_J"],
         "stored_end": aux_end["signals"]["stored_energy_J"],
         "final_state": z_end[:-1] * scale[:-1],
-        "finite": jnp.all(jnp.isfinite(z_end)) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in integrals.values()])),
+        "finite": alive & jnp.all(jnp.isfinite(z_end)) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in integrals.values()])),
         "duration": duration,
-        "step": h,
+        "step": h,  # fixed: the step; adaptive: the mean accepted step
+        "solver": stats,
     }
     if options.record:
         last = jax.tree_util.tree_map(lambda a: a[None], aux_end["signals"])
@@ -254,7 +410,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
     return out
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=16)  # each compiled program maps ~1,000 memory regions (vm.max_map_count)
 def _compiled(arch, mech, options, n_out, per, batched, over_cycles=False):
     fn = functools.partial(simulate, arch, mech, options, n_out, per)
     if batched:
@@ -264,14 +420,97 @@ def _compiled(arch, mech, options, n_out, per, batched, over_cycles=False):
     return jax.jit(fn)
 
 
-def run(arch, mech, params, cycle, options: SolverOptions = SolverOptions(), *, batched=False):
+_EXECUTABLES: collections.OrderedDict = collections.OrderedDict()
+_EXECUTABLES_LOCK = threading.Lock()
+_EXECUTABLES_KEEP = 8
+
+
+def host_threads() -> int:
+    """Host threads that run compiled chunks side by side: ``EFFCOMPARE_THREADS``, else the CPUs
+    this process may use."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "intra_op_parallelism_threads=1" in flags or "xla_cpu_multi_thread_eigen=false" in flags:
+        # measured: two host threads under XLA's single-thread flags deadlock at a 128-variant part
+        return 1
+    env = os.environ.get("EFFCOMPARE_THREADS", "").strip()
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise ValueError(f"EFFCOMPARE_THREADS={env!r} is not a whole number of threads") from None
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def executable(jitted, *args):
+    """The compiled executable of ``jitted`` for these argument shapes (compiled once, then reused).
+
+    Ahead-of-time, so that the compile is done once before threads call it (and can be timed
+    apart: ``benchmarks/``).
+    """
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    key = (jitted, tree, tuple((np.shape(x), str(getattr(x, "dtype", None) or np.result_type(x))) for x in leaves))
+    with _EXECUTABLES_LOCK:
+        ex = _EXECUTABLES.get(key)
+        if ex is None:
+            ex = _EXECUTABLES[key] = jitted.lower(*args).compile()
+            while len(_EXECUTABLES) > _EXECUTABLES_KEEP:  # the oldest go: their code is unmapped
+                _EXECUTABLES.popitem(last=False)
+        _EXECUTABLES.move_to_end(key)
+    return ex
+
+
+def split_batch(params, threads: int):
+    """(parts, n): the leading (variant) axis cut into ``threads`` equal parts, the last padded
+    by repeating the last variant so that every part has the same shape (one compile)."""
+    leaves = jax.tree_util.tree_leaves(params)
+    n = int(np.shape(leaves[0])[0])
+    t = max(1, min(threads, n))
+    m = -(-n // t)
+
+    def part(i):
+        def cut(a):
+            a = np.asarray(a)
+            idx = np.minimum(np.arange(i * m, (i + 1) * m), n - 1)
+            return a[idx]
+
+        return jax.tree_util.tree_map(cut, params)
+
+    return [part(i) for i in range(t)], n
+
+
+def call_batched(jitted, params, cyc, threads: int | None = None, compiled=None):
+    """Run a vmapped, jitted simulation over the variants of ``params`` on ``threads`` host threads.
+
+    XLA's CPU runtime runs a compiled call on the calling thread and releases the GIL, so equal
+    parts of the batch in a thread pool use every core; measured on 2 cores, about 1.8x over one
+    call on the whole batch (benchmarks/README.md). Returns numpy arrays, variants in order.
+    ``compiled``: an executable of ``jitted`` for one part (``benchmarks/`` times its compile apart).
+    """
+    parts, n = split_batch(params, host_threads() if threads is None else threads)
+    ex = compiled if compiled is not None else executable(jitted, parts[0], cyc)
+    if len(parts) == 1:
+        outs = [ex(parts[0], cyc)]
+    else:
+        with ThreadPoolExecutor(len(parts)) as pool:
+            outs = list(pool.map(lambda q: jax.block_until_ready(ex(q, cyc)), parts))
+    outs = [jax.tree_util.tree_map(np.asarray, o) for o in outs]
+    return jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:n], *outs)
+
+
+def run(arch, mech, params, cycle, options: SolverOptions = SolverOptions(), *, batched=False, threads=None):
     """Run one variant (``batched=False``) or a batch whose params leaves lead with the variant axis.
 
-    Returns numpy arrays (a nested dict).
+    A batch runs on ``threads`` host threads (default: ``host_threads()``). Returns numpy arrays
+    (a nested dict).
     """
     cyc = CycleArrays.from_cycle(cycle)
     n_out, per, _ = options.grid(cycle.duration)
     fn = _compiled(arch, mech, options, n_out, per, batched)
+    if batched:
+        return call_batched(fn, params, cyc, threads)
     out = fn(params, cyc)
     return jax.tree_util.tree_map(np.asarray, out)
 
@@ -279,10 +518,10 @@ def run(arch, mech, params, cycle, options: SolverOptions = SolverOptions(), *, 
 def run_cycles(arch, mech, params, cycles, options: SolverOptions = SolverOptions()):
     """Run one variant on several cycles of the same mechanics in one vmapped call.
 
-    One compilation serves them all: the cycles are padded to the same row count and share the
-    step count of the longest, each stepping at its duration / steps (so the shorter ones at a
-    smaller step than ``options.dt``, never a larger one), and sampled at the same count of
-    points (so at least as densely as ``options.output_interval``). Returns a list of results,
+    One compilation serves them all: the cycles are padded to the same row count and sampled
+    at the same count of points (so at least as densely as ``options.output_interval``); at a
+    fixed step they share the step count of the longest, each stepping at its duration / steps
+    (so the shorter ones at a smaller step than ``options.dt``, never a larger one). Returns a list of results,
     one per cycle, as ``run`` does.
     """
     rows = max(c.time.size for c in cycles)

@@ -17,6 +17,8 @@ cycle's share of a working hour (``--weight CYCLE=SHARE``; equal shares by defau
 
 from __future__ import annotations
 
+import dataclasses
+
 import hashlib
 import itertools
 import json
@@ -97,7 +99,15 @@ def _slice(tree, i):
     return jax.tree_util.tree_map(lambda a: np.asarray(a)[i] if np.ndim(a) else a, tree)
 
 
-def run_chunk(arch_ref: str, sets: dict, cycle_ref: str, points: dict, dt: float, chunk_size: int) -> list[dict]:
+def _solver_kw(args) -> dict:
+    """The solver settings of a run, as plain data (a Dask task, the resume key, the manifest)."""
+    from .simulate import solver_options
+
+    opts = solver_options(args, record=False)
+    return {k: v for k, v in dataclasses.asdict(opts).items() if k != "record"}
+
+
+def run_chunk(arch_ref: str, sets: dict, cycle_ref: str, points: dict, solver: dict, chunk_size: int) -> list[dict]:
     """Simulate one chunk of variants on one cycle (a task: rebuilds everything from names)."""
     from . import study
     from .params import broadcast_batch
@@ -107,7 +117,7 @@ def run_chunk(arch_ref: str, sets: dict, cycle_ref: str, points: dict, dt: float
     n = len(next(iter(points.values())))
     padded = {k: np.concatenate([v, np.repeat(v[-1:], chunk_size - n)]) for k, v in points.items()}
     batch, _ = broadcast_batch(case.paramset.tree(), padded)
-    out = run(case.arch, case.mechanics, batch, case.cycle, SolverOptions(dt=dt, record=False), batched=True)
+    out = run(case.arch, case.mechanics, batch, case.cycle, SolverOptions(**{**solver, "record": False}), batched=True)
     rows = []
     for i in range(n):
         single = case.paramset.with_overrides({k: float(v[i]) for k, v in points.items()}, where="si")
@@ -199,7 +209,7 @@ def run_size(args) -> int:
     chunk_dir = out_dir / "chunks"
     chunk_dir.mkdir(parents=True, exist_ok=True)
     key = json.dumps({"arch": args.architecture, "sets": sets, "grid": {k: v.tolist() for k, v in axes.items()},
-                      "cycles": names, "dt": args.dt, "chunk": chunk}, sort_keys=True)
+                      "cycles": names, "solver": _solver_kw(args), "chunk": chunk}, sort_keys=True)
     digest = hashlib.sha256(key.encode()).hexdigest()[:16]
     started = study.now_utc()
     tasks = []
@@ -235,11 +245,11 @@ def run_size(args) -> int:
     refined = None
     if best and getattr(args, "refine", False):
         print("effcompare: gradient refinement from the best grid point ...", file=sys.stderr)
-        refined = refine(args.architecture, sets, axes, best, args.cycle, weights, args.dt)
+        refined = refine(args.architecture, sets, axes, best, args.cycle, weights, _solver_kw(args))
     summary_rows = [best["row"]] if best else []
     cases = [study.Case(ps.name, None, ps, c) for c in cycles]
     man = study.manifest(
-        sys.argv, cases, __import__("effcompare.simulate", fromlist=["SolverOptions"]).SolverOptions(dt=args.dt, record=False), started,
+        sys.argv, cases, __import__("effcompare.simulate", fromlist=["SolverOptions"]).SolverOptions(**{**_solver_kw(args), "record": False}), started,
         {
             "sweep": {
                 "axes": {k: {"values_si": v.tolist(), "unit": ps.params[k].unit} for k, v in axes.items()},
@@ -327,7 +337,7 @@ def _execute(args, sets, todo, chunk):
         client = Client(args.scheduler)
         try:
             futures = {
-                client.submit(run_chunk, args.architecture, sets, t[1], t[3], args.dt, chunk, pure=False): t for t in todo
+                client.submit(run_chunk, args.architecture, sets, t[1], t[3], _solver_kw(args), chunk, pure=False): t for t in todo
             }
             for fut in as_completed(futures):
                 task = futures[fut]
@@ -342,7 +352,7 @@ def _execute(args, sets, todo, chunk):
     else:
         for task in todo:
             try:
-                rows = run_chunk(args.architecture, sets, task[1], task[3], args.dt, chunk)
+                rows = run_chunk(args.architecture, sets, task[1], task[3], _solver_kw(args), chunk)
             except InputError:
                 raise
             except Exception as exc:
@@ -361,7 +371,7 @@ def _failed_rows(args, sets, task, reason):
     return [dict(row) for _ in range(n)]
 
 
-def refine(arch_ref: str, sets: dict, axes: dict, best: dict, cycle_refs: list[str], weights: dict, dt: float,
+def refine(arch_ref: str, sets: dict, axes: dict, best: dict, cycle_refs: list[str], weights: dict, solver: dict,
            *, maxiter: int = 12, penalty: float = 200.0) -> dict:
     """Continuous optimum near the best grid point: jax.jacfwd through the simulation.
 
@@ -384,7 +394,11 @@ def refine(arch_ref: str, sets: dict, axes: dict, best: dict, cycle_refs: list[s
     hi = np.array([axes[k].max() for k in paths])
     x_best = np.array([best["_internal"][k] for k in paths])
     scale = np.where(x_best != 0, np.abs(x_best), 1.0)
-    opts = SolverOptions(dt=dt, record=False)
+    # the gradient goes through the fixed-step solver (at the sweep's --dt): its result is a smooth
+    # function of the parameters, where the adaptive step sequence is piecewise; the refined
+    # design is then checked with the sweep's own solver
+    check = SolverOptions(**{**solver, "record": False})
+    opts = dataclasses.replace(check, method="fixed")
     cases = [study.resolve_case(arch_ref, c, sets) for c in cycle_refs]
     ps = cases[0].paramset
     track_lim = math.degrees(ps.value("requirement.tracking_max"))
@@ -435,7 +449,7 @@ def refine(arch_ref: str, sets: dict, axes: dict, best: dict, cycle_refs: list[s
     for case in cases:
         single = case.paramset.with_overrides({k: float(x_opt[i]) for i, k in enumerate(paths)}, where="si")
         sub = study.Case(case.arch_label, case.arch, single, case.cycle)
-        rows.append(study.simulate_case(sub, opts)[0])
+        rows.append(study.simulate_case(sub, check)[0])
     feasible = all(r["status"] == "ok" for r in rows)
     return {
         "parameters": {k: display(k, contract_si(k, float(x_opt[i]), ps), ps) for i, k in enumerate(paths)},

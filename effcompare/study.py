@@ -59,6 +59,9 @@ EXTRA_COLUMNS = (
     "machine_fuel_L_per_h",  # the whole machine (base load + steering), litres per hour of the cycle
     "engine_overload_Nm",  # largest base + steering torque above the engine's full-load torque; 0 if never
     "engine_torque_margin_Nm",  # smallest full-load torque minus base + steering torque (< 0: overloaded)
+    "solver_steps",  # accepted integrator steps over the cycle
+    "solver_rejected_steps",  # adaptive: steps rejected by the error control (0 at a fixed step)
+    "solver_min_step_s",  # smallest accepted step
 )
 
 TIMESERIES_COMMON = (
@@ -137,8 +140,14 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
         "peak_bus_power_W": _finite(ext["peak_bus_power"]),
     }
     engine_reason = _engine_overload_reason(ext)
+    solver = out.get("solver", {})
     if not bool(out["finite"]):
         status, reason = "failed", "the simulation diverged (non-finite state)"
+        if bool(solver.get("stalled", False)):
+            reason = (
+                f"the adaptive step control stalled at t = {float(solver['stalled_at']):.4g} s (more steps than "
+                "max_steps_per_sample in one output interval): the model is too stiff or discontinuous there"
+            )
     else:
         reasons = case.arch.feasibility(metrics, ps)
         if engine_reason:
@@ -175,6 +184,9 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
         "machine_fuel_L_per_h": float(integ["fuel_machine"]) / density * 1e3 * 3600.0 / duration,
         "engine_overload_Nm": max(_finite(ext["engine_overload"]), 0.0) if "engine_overload" in ext else float("nan"),
         "engine_torque_margin_Nm": -_finite(ext["engine_overload"]) if "engine_overload" in ext else float("nan"),
+        "solver_steps": float(solver.get("steps", float("nan"))),
+        "solver_rejected_steps": float(solver.get("rejected", float("nan"))),
+        "solver_min_step_s": float(solver.get("min_step", float("nan"))),
     }
     return {k: row[k] for k in SUMMARY_COLUMNS + EXTRA_COLUMNS}
 
@@ -323,9 +335,19 @@ def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions()):
     groups: dict = {}
     for i, c in enumerate(cases):
         groups.setdefault((id(c.arch), c.cycle.mechanics, id(c.paramset)), []).append(i)
-    for idx in groups.values():
+
+    def one(idx):
         first = cases[idx[0]]
-        outs = run_cycles(first.arch, first.mechanics, first.paramset.tree(), [cases[i].cycle for i in idx], options)
+        return idx, run_cycles(first.arch, first.mechanics, first.paramset.tree(), [cases[i].cycle for i in idx], options)
+
+    # groups side by side on the host threads: XLA compiles and runs without the GIL
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .simulate import host_threads
+
+    with ThreadPoolExecutor(max(1, min(host_threads(), len(groups)))) as pool:
+        done = list(pool.map(one, list(groups.values())))
+    for idx, outs in done:
         for i, out in zip(idx, outs):
             row = summarize(cases[i], out)
             frame = timeseries_frame(cases[i], out) if options.record else None
@@ -399,9 +421,9 @@ def manifest(argv: Iterable[str], cases: list[Case], options: SolverOptions, sta
             "devices": [str(d) for d in jax.devices()],
         },
         "solver": {
-            "method": "ROS2 (2-stage L-stable linearly implicit Rosenbrock W-method), fixed step",
-            "step_s": options.dt,
-            "output_interval_s": options.output_interval,
+            **options.describe(),
+            **({"tolerance_factor_by_architecture": {c.arch_label: float(getattr(c.arch, "tolerance_factor", 1.0)) for c in cases if c.arch is not None}}
+               if options.method == "adaptive" else {}),
             "energy_quadrature": "trapezoidal on step end points, inside the step",
             "balance_tolerance": BALANCE_TOLERANCE,
         },

@@ -26,6 +26,9 @@ def _run(capsys, *argv):
         (["simulate", "-a", "dc_pump", "-c", "static_loading", "--set", "pump.displacement"], "PATH=VALUE"),
         (["compare", "-a", "dc_pump", "-c", "static_loading", "--set", "nothing.here=1"], "nothing.here"),
         (["report", "/nonexistent/folder"], "results folder"),
+        (["simulate", "-a", "dc_pump", "-c", "static_loading", "--rtol=-1e-3"], "--rtol"),
+        (["simulate", "-a", "dc_pump", "-c", "static_loading", "--rtol", "0.5"], "below 0.1"),
+        (["simulate", "-a", "dc_pump", "-c", "static_loading", "--solver", "fixed", "--dt", "0"], "--dt"),
     ],
 )
 def test_bad_input_exit_2(capsys, argv, fragment):
@@ -72,3 +75,27 @@ def test_simulate_writes_the_contract_files(capsys, tmp_path):
     assert any(p.endswith("lane_change_20kmh.csv") for p in man["inputs_sha256"])
     assert (d / "report.html").exists() and (d / "report.md").exists()
     assert list((d / "figures").glob("*.png"))
+
+
+def test_compilation_cache_switch(monkeypatch, tmp_path):
+    """The CLI's persistent compilation cache: off with EFFCOMPARE_CACHE=0, the user's own
+    JAX_COMPILATION_CACHE_DIR respected, else a folder under XDG_CACHE_HOME."""
+    import jax
+
+    from effcompare.cli import enable_compilation_cache
+
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.setenv("EFFCOMPARE_CACHE", "0")
+    assert enable_compilation_cache() is None
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine"))
+    assert enable_compilation_cache() == str(tmp_path / "mine")
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
+    monkeypatch.setenv("EFFCOMPARE_CACHE", "1")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    before = jax.config.jax_compilation_cache_dir
+    try:
+        folder = enable_compilation_cache()
+        assert folder == str(tmp_path / "effcompare" / "jax")
+        assert jax.config.jax_compilation_cache_dir == folder
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)

@@ -45,10 +45,13 @@ def test_vmap_equals_loop(dc_pump):
 
 
 def test_grad_of_shaft_energy_wrt_displacement_is_finite(dc_pump):
+    """Reverse mode through the fixed-step solver (the one ``size --refine`` differentiates: its
+    result is a smooth function of the parameters; the adaptive one's step sequence is not, and
+    reverse mode does not pass a while loop)."""
     arch, ps = dc_pump
     cyc = _short_static(0.8)
     mech = MODELS[cyc.mechanics]
-    opts = SolverOptions(record=False)
+    opts = SolverOptions(method="fixed", record=False)
     n_out, per, _ = opts.grid(cyc.duration)
     cyc_arrays = CycleArrays.from_cycle(cyc)
     p0 = ps.tree()

@@ -64,6 +64,9 @@ class Architecture(abc.ABC):
     state_scale: tuple[float, ...] = ()
     # time-series columns this architecture adds beyond the common ones: {column: signal key}
     extra_columns: dict = {}
+    # the adaptive solver's rtol and atol are multiplied by this (an architecture whose energies
+    # are more sensitive to its states than their scales say tightens its own error control)
+    tolerance_factor: float = 1.0
 
     def __init__(self, paramset: ParamSet):
         self.paramset = paramset

@@ -62,7 +62,7 @@ class DCPump(Architecture):
     hydraulic = True
     description = "pump displacement-controlled steer-by-wire (closed circuit, variable pump)"
     state_names = ("p_A", "p_B", "p_LP", "spool", "spool_rate", "swash", "check_lift_A", "check_lift_B")
-    state_scale = (1e7, 1e7, 1e6, 1.0, 100.0, 1.0, 1e-3, 1e-3)
+    state_scale = (1e7, 1e7, 1e6, 1.0, 500.0, 1.0, 1e-3, 1e-3)
     extra_columns = {"p_LP_bar": "p_LP_bar", "swash_frac": "swash_frac"}
 
     def __init__(self, paramset):

@@ -84,7 +84,7 @@ from .dc_pump import cylinder_areas
 BAR = 1e5
 PUMP_TYPES = ("gear", "load_sensing")
 _STATES = ("p_P", "p_CF", "p_M", "p_LS", "p_A", "p_B", "deflection", "priority_spool")
-_SCALES = (1e7, 1e7, 1e7, 1e7, 1e7, 1e7, 0.1, 1.0)
+_SCALES = (1e7, 1e7, 1e7, 1e7, 1e7, 1e7, 0.01, 1.0)
 
 
 class ValveHydrostatic(Architecture):
@@ -93,6 +93,12 @@ class ValveHydrostatic(Architecture):
     description = "valve-controlled hydrostatic steering: pump, priority valve, LS orbital steering unit"
     state_names = _STATES
     state_scale = _SCALES
+    # Near its overlap edge (the operator holding the wheel, the spool a fraction of a degree
+    # inside inlet_open) the steering unit's LS pressure follows the deflection steeply: at the
+    # default rtol 1e-3 short_loading's shaft energy came out 3.7 % low against a 0.125 ms fixed
+    # step (a 10 bar lower pump pressure for 2 s after t = 23.4 s); at 1e-4 it agrees within
+    # 0.05 %, still in a fifth of the fixed step's steps (tests/architectures/test_valve_hydrostatic.py)
+    tolerance_factor = 0.1
     extra_columns = {
         "p_pump_bar": "p_pump_bar",
         "p_CF_bar": "p_CF_bar",

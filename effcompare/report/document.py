@@ -323,6 +323,8 @@ def _setup(doc: Doc, run: RunData):
     doc.h(3, "Solver")
     if solver:
         labels = {"method": "method", "step_s": "step [s]", "output_interval_s": "output interval [s]",
+                  "rtol": "relative tolerance", "atol_scaled_state": "absolute tolerance (state / its scale)",
+                  "first_step_s": "first step [s]", "min_step_s": "smallest step [s]",
                   "energy_quadrature": "energy quadrature", "balance_tolerance": "energy-balance tolerance"}
         rows = []
         for k, v in solver.items():

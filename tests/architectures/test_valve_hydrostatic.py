@@ -319,3 +319,19 @@ def test_zero_command_standstill_ls_pump_stands_by_at_its_margin(standby):
     assert ts.loss_throttling_W[late].mean() == pytest.approx(q_pil * ts.p_pump_bar[late].mean() * BAR, rel=0.02)
     gear_row = standby["gear"][0]
     assert row["shaft_energy_J"] < 0.7 * gear_row["shaft_energy_J"]
+
+
+def test_short_loading_converges_with_its_tightened_tolerance(run_case):
+    """The architecture's tolerance_factor (0.1) holds short_loading, whose steering unit sits near
+    its overlap edge for seconds: ten times tighter still changes every energy category by less
+    than 0.5 % (of itself, or of the shaft energy for those under 1 % of it). At the factor 1 the
+    shaft energy came out 3.7 % low (the comment in valve_hydrostatic.py)."""
+    from effcompare.architectures.valve_hydrostatic import ValveHydrostatic
+
+    assert ValveHydrostatic.tolerance_factor == pytest.approx(0.1)
+    r1, _, _ = run_case("valve_hydrostatic", "short_loading", solver={"record": False})
+    r2, _, _ = run_case("valve_hydrostatic", "short_loading", solver={"record": False, "rtol": 1e-4, "atol": 1e-4})
+    shaft = r2["shaft_energy_J"]
+    for k in ["shaft_energy_J", "actuator_work_J", *[f"loss_{c}_J" for c in CATEGORIES]]:
+        ref = max(abs(r2[k]), 0.01 * shaft)
+        assert abs(r1[k] - r2[k]) <= 0.005 * ref + 1e-9, (k, r1[k], r2[k])

@@ -8,6 +8,7 @@ import pytest
 from effcompare import study
 from effcompare.cycles import load_cycle
 from effcompare.mechanics.switching import travel_weight
+from effcompare.simulate import SolverOptions
 
 CYCLE = """# name: stop_start
 # source: test: articulate at a standstill, drive off while articulating, stop
@@ -32,7 +33,10 @@ def runs(tmp_path_factory):
     cyc = load_cycle(f)
     assert cyc.mechanics == "switching"
     case = study.resolve_case("dc_pump", str(f))
-    row, ts, _ = study.simulate_case(case)
+    # the fixed step: both runs then take the same steps, so the models can be compared to
+    # rounding (the adaptive control would weigh the switching model's extra states)
+    fixed = SolverOptions(method="fixed")
+    row, ts, _ = study.simulate_case(case, fixed)
     # the standstill prefix alone, on the 1-DOF model
     keep = cyc.time <= 2.0
     prefix = dataclasses.replace(
@@ -41,7 +45,7 @@ def runs(tmp_path_factory):
         tire_friction=cyc.tire_friction[keep],
     )
     case1 = study.Case(case.arch_label, case.arch, case.paramset, prefix)
-    row1, ts1, _ = study.simulate_case(case1)
+    row1, ts1, _ = study.simulate_case(case1, fixed)
     return row, ts, row1, ts1
 
 
