@@ -19,10 +19,9 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
   in the variant count (variants are independent solves), so the loop time for N variants is
   N x the mean per-variant time on the sample.
 * linearity in cycle length (N = 256, quick 16, on the first half of static_loading), and the
-  speed knobs at N = 64 (full run only), each against the default (adaptive ROS2, the batch cut
-  in one part per core on host threads): the previous default (fixed 0.5 ms step, one call), the
-  adaptive step on one thread, a looser and a tighter tolerance (with the shaft-energy change they
-  cost), and XLA CPU single-threading flags.
+  speed knobs at N = 64 (full run only), each against the default (adaptive ROS2, one vmapped
+  call): the previous default (fixed 0.5 ms step), two host threads (experimental), a looser and
+  a tighter tolerance (with the shaft-energy change they cost), and XLA CPU single-threading flags.
 * every timing carries os.getloadavg() next to it, and CPU seconds (user + system, all threads)
   beside the wall seconds; and the code it measured (git HEAD, uncommitted model changes, a
   hash of the model's files at the start, the end and in every child process).
@@ -777,9 +776,11 @@ def main(argv=None):
 
         # what each change bought: the previous defaults one at a time, and the accuracy knob
         variants = {
-            "fixed_step_0.5ms_1_thread": ({"solver": {"method": "fixed"}, "threads": 1},
-                                          "the previous default: ROS2 at a fixed 0.5 ms step, one call on one thread"),
-            "adaptive_1_thread": ({"threads": 1}, "adaptive step, one call on one thread (no host threads)"),
+            "fixed_step_0.5ms": ({"solver": {"method": "fixed"}},
+                                 "the previous default: ROS2 at a fixed 0.5 ms step (same LU, same single call)"),
+            "host_threads_2_experimental": ({"threads": 2},
+                                            "EFFCOMPARE_THREADS=2: the batch in two parts on two host threads "
+                                            "(deadlocks now and then: a 150 s timeout records it)"),
             "rtol_3e-3": ({"solver": {"rtol": 3e-3, "atol": 3e-3}}, "looser error control: speed against accuracy"),
             "rtol_1e-4": ({"solver": {"rtol": 1e-4, "atol": 1e-4}}, "tighter error control"),
         }
@@ -788,7 +789,8 @@ def main(argv=None):
                 continue
             log(f"knob {name} at N = {knob_n}  load {load()}")
             try:
-                r = run_child({"n": knob_n, "return_shaft": True, **extra}, timeout=max(60, left()))["main"]
+                r = run_child({"n": knob_n, "return_shaft": True, **extra},
+                              timeout=min(150, max(60, left())) if "threads" in extra else max(60, left()))["main"]
             except (RuntimeError, subprocess.TimeoutExpired) as exc:
                 knobs[name] = {"error": str(exc)[-500:]}
                 continue

@@ -426,22 +426,24 @@ _EXECUTABLES_KEEP = 8
 
 
 def host_threads() -> int:
-    """Host threads that run compiled chunks side by side: ``EFFCOMPARE_THREADS``, else the CPUs
-    this process may use."""
+    """Host threads that run parts of a batch side by side: ``EFFCOMPARE_THREADS``, default 1.
+
+    EXPERIMENTAL above 1. XLA's CPU runtime runs a compiled call on the calling thread and
+    releases the GIL, so two parts on two threads ran 1.8x faster on 2 cores (N = 256,
+    benchmarks/README.md); but the same runs deadlocked now and then (a 256-variant sweep stopped
+    at 0 % CPU in 2 of about 8 tries, and every try under XLA's single-thread flags), so one
+    thread is the default and the flags force it.
+    """
     flags = os.environ.get("XLA_FLAGS", "")
     if "intra_op_parallelism_threads=1" in flags or "xla_cpu_multi_thread_eigen=false" in flags:
-        # measured: two host threads under XLA's single-thread flags deadlock at a 128-variant part
         return 1
     env = os.environ.get("EFFCOMPARE_THREADS", "").strip()
-    if env:
-        try:
-            return max(1, int(env))
-        except ValueError:
-            raise ValueError(f"EFFCOMPARE_THREADS={env!r} is not a whole number of threads") from None
+    if not env:
+        return 1
     try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+        return max(1, int(env))
+    except ValueError:
+        raise ValueError(f"EFFCOMPARE_THREADS={env!r} is not a whole number of threads") from None
 
 
 def executable(jitted, *args):
@@ -484,9 +486,8 @@ def split_batch(params, threads: int):
 def call_batched(jitted, params, cyc, threads: int | None = None, compiled=None):
     """Run a vmapped, jitted simulation over the variants of ``params`` on ``threads`` host threads.
 
-    XLA's CPU runtime runs a compiled call on the calling thread and releases the GIL, so equal
-    parts of the batch in a thread pool use every core; measured on 2 cores, about 1.8x over one
-    call on the whole batch (benchmarks/README.md). Returns numpy arrays, variants in order.
+    With one thread (the default, see ``host_threads``) it is one call on the whole batch.
+    Returns numpy arrays, variants in order.
     ``compiled``: an executable of ``jitted`` for one part (``benchmarks/`` times its compile apart).
     """
     parts, n = split_batch(params, host_threads() if threads is None else threads)

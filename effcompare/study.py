@@ -340,13 +340,7 @@ def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions()):
         first = cases[idx[0]]
         return idx, run_cycles(first.arch, first.mechanics, first.paramset.tree(), [cases[i].cycle for i in idx], options)
 
-    # groups side by side on the host threads: XLA compiles and runs without the GIL
-    from concurrent.futures import ThreadPoolExecutor
-
-    from .simulate import host_threads
-
-    with ThreadPoolExecutor(max(1, min(host_threads(), len(groups)))) as pool:
-        done = list(pool.map(one, list(groups.values())))
+    done = [one(idx) for idx in groups.values()]
     for idx, outs in done:
         for i, out in zip(idx, outs):
             row = summarize(cases[i], out)
