@@ -1,9 +1,9 @@
-"""effcompare's fixed-step ROS2 run against an independent tight-tolerance scipy solve.
+"""effcompare's default ROS2 run (adaptive step) against an independent tight-tolerance scipy solve.
 
 The reference (tests/reference.py) integrates the same right-hand side with Radau at
 rtol = 1e-8, the energy integrals as quadrature states under the same error control, restarting
 at every cycle row. The requirement checked here is the issue's "within 0.5 % in every energy
-category" at the default step (SolverOptions(): dt = 5e-4 s):
+category" with the default solver (SolverOptions(): adaptive ROS2, rtol = atol = 1e-3):
 
 * every loss category whose reference magnitude is more than 1 % of the shaft energy: within
   0.5 % of itself; the smaller ones (a fraction of a percent of the shaft energy, where 0.5 % of
