@@ -23,7 +23,7 @@ from typing import Mapping
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, require_columns
 
 REQUIRED = ("time_s", "articulation_cmd_deg", "speed_kmh", "engine_speed_rpm")
 OPTIONAL = ("engine_base_torque_Nm", "tire_friction")
@@ -148,13 +148,7 @@ def cycle_from_bytes(raw: bytes, *, where: str, path: Path | None = None) -> Cyc
         raise InputError("has no CSV rows (expected a header row with time_s, articulation_cmd_deg, ...)", file=where)
     rows = list(csv.reader(body))
     columns = [c.strip() for c in rows[0]]
-    for req in REQUIRED:
-        if req not in columns:
-            raise InputError(
-                f"column '{req}' is missing (found {', '.join(columns)}; required {', '.join(REQUIRED)})",
-                file=where,
-                key=req,
-            )
+    require_columns(columns, REQUIRED, where)
     data: dict[str, list[float]] = {c: [] for c in columns}
     for i, row in enumerate(rows[1:], start=2):
         if len(row) != len(columns):

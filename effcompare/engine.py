@@ -57,7 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .components.smooth import spos
-from .errors import InputError
+from .errors import InputError, require_columns
 
 MODELS = ("bsfc_map", "willans")
 FLOOR_WIDTH = 0.5  # [N m] rounding of the ramp to the zero-torque (motoring/idle) floor
@@ -114,13 +114,7 @@ def _read_table(path: Path, required: tuple[str, ...], what: str) -> tuple[dict[
         raise InputError(f"has no rows (expected a header row with {', '.join(required)})", file=where)
     rows = list(csv.reader(body))
     columns = [c.strip() for c in rows[0]]
-    for req in required:
-        if req not in columns:
-            raise InputError(
-                f"column '{req}' is missing (found {', '.join(columns)}; required {', '.join(required)})",
-                file=where,
-                key=req,
-            )
+    require_columns(columns, required, where)
     data: dict[str, list[float]] = {c: [] for c in required}
     idx = [columns.index(c) for c in required]
     for i, row in enumerate(rows[1:], start=1):

@@ -17,5 +17,16 @@ class InputError(Exception):
         super().__init__(prefix + message)
 
 
+def require_columns(columns, required, where: str) -> None:
+    """A CSV header must name every required column: InputError naming the first one missing."""
+    for req in required:
+        if req not in columns:
+            raise InputError(
+                f"column '{req}' is missing (found {', '.join(columns)}; required {', '.join(required)})",
+                file=where,
+                key=req,
+            )
+
+
 class RunError(Exception):
     """The run itself failed (exit status 1)."""

@@ -335,13 +335,9 @@ def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions()):
     groups: dict = {}
     for i, c in enumerate(cases):
         groups.setdefault((id(c.arch), c.cycle.mechanics, id(c.paramset)), []).append(i)
-
-    def one(idx):
+    for idx in groups.values():
         first = cases[idx[0]]
-        return idx, run_cycles(first.arch, first.mechanics, first.paramset.tree(), [cases[i].cycle for i in idx], options)
-
-    done = [one(idx) for idx in groups.values()]
-    for idx, outs in done:
+        outs = run_cycles(first.arch, first.mechanics, first.paramset.tree(), [cases[i].cycle for i in idx], options)
         for i, out in zip(idx, outs):
             row = summarize(cases[i], out)
             frame = timeseries_frame(cases[i], out) if options.record else None
