@@ -56,11 +56,14 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
+from . import linalg
 from .engine import engine_model
 from .mechanics import Inputs, Mechanics
 
 GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 _T_EPS = 1e-9  # [s] adaptive: a cycle row or sample this close ahead counts as reached
+LANES_MIN_BATCH = 128  # linear_solver="auto": the batch-vectorised elimination from this many variants (below,
+# its ~8 s longer compile costs more than it saves: ~10 ms per variant on static_loading)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,10 +85,22 @@ class SolverOptions:
     atol: float = 1e-3  # adaptive: absolute tolerance on the scaled state (x / state_scale)
     dt_min: float = 1e-7  # [s] adaptive: a step this small is accepted whatever its error
     max_steps_per_sample: int = 4000  # adaptive: more than this in one output interval fails the run
+    # adaptive: "lanes" (effcompare/linalg.py: vectorised over the batch, 1.3x faster at N >= 256,
+    # compiles ~8 s longer), "lapack" (jax.scipy.linalg), or "auto": lanes from LANES_MIN_BATCH
+    # variants up (sweeps), lapack below (a comparison's few cases, where compiling dominates)
+    linear_solver: str = "auto"
 
     def __post_init__(self):
         if self.method not in ("adaptive", "fixed"):
             raise ValueError(f"solver method must be 'adaptive' or 'fixed', not {self.method!r}")
+        if self.linear_solver not in ("auto", "lanes", "lapack"):
+            raise ValueError(f"linear solver must be 'auto', 'lanes' or 'lapack', not {self.linear_solver!r}")
+
+    def for_batch(self, n: int) -> "SolverOptions":
+        """These options with ``linear_solver="auto"`` resolved for a batch of ``n`` variants."""
+        if self.linear_solver != "auto":
+            return self
+        return dataclasses.replace(self, linear_solver="lanes" if n >= LANES_MIN_BATCH else "lapack")
 
     def grid(self, duration: float) -> tuple[int, int, float]:
         """(samples, steps per sample, step) covering ``duration`` exactly (adaptive: per = 1)."""
@@ -106,6 +121,12 @@ class SolverOptions:
                 "first_step_s": self.dt,
                 "min_step_s": self.dt_min,
                 "output_interval_s": self.output_interval,
+                "linear_solver": {
+                    "auto": f"auto: elimination vectorised over the batch (residual-checked) from {LANES_MIN_BATCH} "
+                    "variants, LAPACK's pivoted LU below",
+                    "lanes": "elimination vectorised over the batch, residual-checked (effcompare/linalg.py)",
+                    "lapack": "LAPACK's partially pivoted LU (jax.scipy.linalg)",
+                }[self.linear_solver],
             }
         return {
             "method": "ROS2 (2-stage L-stable linearly implicit Rosenbrock W-method), fixed step",
@@ -284,13 +305,21 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         return out, (out, aux)
 
     def ros2(z, h):
-        """One ROS2 step from z: (z_new, k1, k2, aux at z)."""
+        """One ROS2 step from z: (z_new, k1, k2, aux at z, linear solves passed their check)."""
         jac, (f0, aux0) = jax.jacfwd(g, has_aux=True)(z)
-        lu = jsl.lu_factor(eye - (GAMMA * h) * jac)
-        k1 = jsl.lu_solve(lu, f0)
+        w = eye - (GAMMA * h) * jac
+        if options.method == "fixed" or options.linear_solver != "lanes":  # LAPACK's pivoted LU
+            # (the fixed step is differentiated by size --refine: custom_vmap has no reverse mode)
+            lu = jsl.lu_factor(w)
+            k1 = jsl.lu_solve(lu, f0)
+            f1, _ = g(z + h * k1)
+            k2 = jsl.lu_solve(lu, f1 - 2.0 * k1)
+            return z + (1.5 * h) * k1 + (0.5 * h) * k2, k1, k2, aux0, True
+        lu = linalg.factor(w)  # batch-vectorised elimination, residual-checked (effcompare/linalg.py)
+        k1, ok1 = linalg.solve(lu, f0)
         f1, _ = g(z + h * k1)
-        k2 = jsl.lu_solve(lu, f1 - 2.0 * k1)
-        return z + (1.5 * h) * k1 + (0.5 * h) * k2, k1, k2, aux0
+        k2, ok2 = linalg.solve(lu, f1 - 2.0 * k1)
+        return z + (1.5 * h) * k1 + (0.5 * h) * k2, k1, k2, aux0, ok1 & ok2
 
     z0 = jnp.concatenate([y0 / scale[:-1], jnp.zeros(1)])
     _, (_, aux_start) = g(z0)
@@ -302,7 +331,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
 
         def step(carry, _):
             z, acc, ext = carry
-            z_new, _, _, aux0 = ros2(z, h)
+            z_new, _, _, aux0, _ = ros2(z, h)
             acc = {k: acc[k] + h * aux0["rates"][k] for k in acc}
             e0 = _extrema(aux0["signals"])
             ext = {k: jnp.fmax(ext[k], e0[k]) for k in ext}
@@ -318,7 +347,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         # trapezoid: sum h*P_n over n = 0..N-1, then + h/2 (P_N - P_0)
         integrals = {k: acc[k] + 0.5 * h * (aux_end["rates"][k] - aux_start["rates"][k]) for k in acc}
         stats = {"steps": jnp.asarray(n_out * per), "rejected": jnp.asarray(0), "min_step": h, "max_step": h,
-                 "stalled_at": jnp.asarray(jnp.nan), "stalled": jnp.asarray(False)}
+                 "stalled_at": jnp.asarray(jnp.nan), "stalled": jnp.asarray(False), "lu_rejections": jnp.asarray(0)}
         alive = jnp.asarray(True)
     else:
         factor = float(getattr(arch, "tolerance_factor", 1.0))
@@ -334,7 +363,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             t_stop = jnp.minimum(t_target, jnp.where(tgrid[row] > t, tgrid[row], t_target))
             hh = jnp.minimum(h, t_stop - t)
             clipped = hh < h
-            z_new, k1, k2, aux0 = ros2(z, hh)
+            z_new, k1, k2, aux0, solved = ros2(z, hh)
             # trapezoid weight left over from the previous accepted step, at this step's start
             rates0 = aux0["rates"]
             acc = {k: acc[k] + pend * rates0[k] for k in acc}
@@ -345,13 +374,16 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             en = jnp.sqrt(jnp.mean(jnp.square(err[:-1] / sc[:-1])))
             finite = jnp.all(jnp.isfinite(z_new)) & jnp.isfinite(en)
             en = jnp.where(finite, en, jnp.inf)
-            accept = (en <= 1.0) | ((hh <= options.dt_min) & finite)
+            # a linear solve that failed its residual check rejects the step (quartered below:
+            # W -> I as h -> 0, where the elimination without row exchanges is stable)
+            lu_reject = finite & ~solved & (hh > options.dt_min)
+            accept = ((en <= 1.0) | ((hh <= options.dt_min) & finite)) & ~lu_reject
             # elementary controller for the embedded order 1 (exponent 1/2), at most 2x up; after a
             # rejection the step shrinks as 1/err: at a slope jump (valve switching, servo input
             # step) the error falls like h, not h^2, and a square-root cut would be rejected again
             en_ = jnp.where(en > 0, en, 1e-10)
             fac = jnp.where(en_ <= 1.0, jnp.clip(0.9 * en_**-0.5, 0.2, 2.0), jnp.clip(0.9 / en_, 0.1, 0.9))
-            h_next = hh * fac
+            h_next = hh * jnp.where(lu_reject, 0.25, fac)
             h_next = jnp.where(accept & clipped, jnp.maximum(h_next, h), h_next)
             h_next = jnp.maximum(h_next, options.dt_min)
             t_new = jnp.where(hh >= t_stop - t, t_stop, t + hh)
@@ -365,6 +397,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
                 "min_step": jnp.where(accept, jnp.minimum(st["min_step"], hh), st["min_step"]),
                 "max_step": jnp.where(accept, jnp.maximum(st["max_step"], hh), st["max_step"]),
                 "stalled_at": st["stalled_at"],
+                "lu_rejections": st["lu_rejections"] + lu_reject.astype(st["steps"].dtype),
             }
             iters = iters + 1
             within = iters < options.max_steps_per_sample
@@ -382,7 +415,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             return c[:-1], (aux["signals"] if options.record else None)
 
         st0 = {"steps": jnp.asarray(0), "rejected": jnp.asarray(0), "min_step": jnp.asarray(jnp.inf),
-               "max_step": jnp.asarray(0.0), "stalled_at": jnp.asarray(jnp.nan)}
+               "max_step": jnp.asarray(0.0), "stalled_at": jnp.asarray(jnp.nan), "lu_rejections": jnp.asarray(0)}
         h0 = jnp.asarray(float(options.dt))
         carry0 = (z0, acc0, ext0, h0, jnp.asarray(0.0), jnp.asarray(True), st0)
         (z_end, acc, ext, _, pend, alive, stats), series = jax.lax.scan(sample, carry0, jnp.arange(n_out))
@@ -509,7 +542,9 @@ def run(arch, mech, params, cycle, options: SolverOptions = SolverOptions(), *, 
     """
     cyc = CycleArrays.from_cycle(cycle)
     n_out, per, _ = options.grid(cycle.duration)
-    fn = _compiled(arch, mech, options, n_out, per, batched)
+    n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0]) if batched else 1
+    fn = _compiled(arch, mech, options.for_batch(-(-n // max(1, host_threads() if threads is None else threads))),
+                   n_out, per, batched)
     if batched:
         return call_batched(fn, params, cyc, threads)
     out = fn(params, cyc)
@@ -531,6 +566,6 @@ def run_cycles(arch, mech, params, cycles, options: SolverOptions = SolverOption
     stacked = jax.tree_util.tree_map(
         lambda *a: jnp.stack(a), *[CycleArrays.from_cycle(c, rows) for c in cycles]
     )
-    fn = _compiled(arch, mech, options, n_out, per, False, True)
+    fn = _compiled(arch, mech, options.for_batch(len(cycles)), n_out, per, False, True)
     out = jax.tree_util.tree_map(np.asarray, fn(params, stacked))
     return [jax.tree_util.tree_map(lambda a, i=i: a[i], out) for i in range(len(cycles))]

@@ -1,0 +1,109 @@
+"""Small dense linear solves for the ROS2 step, laid out for a batch of design variants.
+
+The adaptive ROS2 step factors one n x n matrix W = I - gamma h J per variant and solves with it
+twice (n = 8 to 16). Under ``jax.vmap`` XLA's CPU LU (LAPACK getrf called once per matrix, then
+a gather for the permutation and two batched triangular solves) cost about 4 us per variant and
+step, more than the Jacobian (benchmarks/README.md). Here the batch axis is moved last, so that
+every matrix entry is one vector over the variants and the elimination is n^3/3 vector
+multiply-adds that XLA fuses (0.6-0.7 us at n = 12, N = 256 to 1024).
+
+Elimination without row exchanges. W = I - gamma h J on the scaled state is close to the identity
+for small steps and dominated by its diagonal where the hydraulic nodes are stiff, but nothing
+guarantees that for every parameter set and step; so every solve is checked: the residual
+r = b - W x of each variant must satisfy ||r||_inf <= 1e-10 (||W||_inf ||x||_inf + ||b||_inf), a
+backward error that a partially pivoted LU also meets. A variant whose solve fails the check
+rejects the step and retries with a quarter of it (``simulate``): as h -> 0, W -> I, and for
+gamma h ||J|| < 1/2 W is diagonally dominant, where elimination without row exchanges is
+backward stable. The retries are counted per variant (``solver.lu_rejections``).
+
+Not differentiable in reverse mode (``custom_vmap``); the fixed-step method, which
+``size --refine`` differentiates, keeps ``jax.scipy.linalg``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.custom_batching import custom_vmap
+
+RESIDUAL_TOL = 1e-10  # relative backward error accepted from the elimination without row exchanges
+
+
+def _factor(w):
+    """LU without row exchanges of w (shape (n, n, *lanes)): unit-lower L and U in one list of rows."""
+    n = w.shape[0]
+    a = [[w[i, j] for j in range(n)] for i in range(n)]
+    for k in range(n - 1):
+        inv = 1.0 / a[k][k]
+        for i in range(k + 1, n):
+            l_ik = a[i][k] * inv
+            a[i][k] = l_ik
+            for j in range(k + 1, n):
+                a[i][j] = a[i][j] - l_ik * a[k][j]
+    return a
+
+
+def _substitute(a, b):
+    n = len(a)
+    y = [b[i] for i in range(n)]
+    for i in range(1, n):
+        s = y[i]
+        for j in range(i):
+            s = s - a[i][j] * y[j]
+        y[i] = s
+    for i in range(n - 1, -1, -1):
+        s = y[i]
+        for j in range(i + 1, n):
+            s = s - a[i][j] * y[j]
+        y[i] = s / a[i][i]
+    return jnp.stack(y)
+
+
+def _pack(a):
+    return jnp.stack([jnp.stack(row) for row in a])
+
+
+def _solve_lanes(lu, w, b):
+    """x with W x = b, lanes last: lu, w (n, n, *lanes), b (n, *lanes). Returns (x, ok)."""
+    n = w.shape[0]
+    x = _substitute([[lu[i, j] for j in range(n)] for i in range(n)], b)
+    r = b - jnp.sum(w * x[None], axis=1)
+    w_norm = jnp.max(jnp.sum(jnp.abs(w), axis=1), axis=0)
+    bound = RESIDUAL_TOL * (w_norm * jnp.max(jnp.abs(x), axis=0) + jnp.max(jnp.abs(b), axis=0))
+    return x, jnp.max(jnp.abs(r), axis=0) <= bound
+
+
+@custom_vmap
+def factor(w):
+    """Factors of the n x n matrix ``w`` for ``solve`` (the LU, and ``w`` for the residual check)."""
+    return _pack(_factor(w)), w
+
+
+@factor.def_vmap
+def _factor_vmap(axis_size, in_batched, w):
+    (batched,) = in_batched
+    if not batched:
+        return factor(w), (False, False)
+    lu = _pack(_factor(jnp.moveaxis(w, 0, -1)))
+    return (jnp.moveaxis(lu, -1, 0), w), (True, True)
+
+
+@custom_vmap
+def solve(factors, b):
+    """(x, ok): x solves W x = b; ok is false where the residual check failed (or W, b not finite)."""
+    lu, w = factors
+    return _solve_lanes(lu, w, b)
+
+
+@solve.def_vmap
+def _solve_vmap(axis_size, in_batched, factors, b):
+    (lu_b, w_b), b_b = in_batched
+    lu, w = factors
+
+    def lanes(a, batched, nd):
+        if not batched:
+            a = jnp.broadcast_to(a, (axis_size,) + a.shape)
+        return jnp.moveaxis(a, 0, nd)
+
+    x, ok = _solve_lanes(lanes(lu, lu_b, 2), lanes(w, w_b, 2), lanes(b, b_b, 1))
+    return (jnp.moveaxis(x, -1, 0), ok), (True, True)

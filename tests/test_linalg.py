@@ -1,0 +1,99 @@
+"""The batch-vectorised linear solve of the ROS2 step (effcompare/linalg.py) and its safeguard."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from effcompare import linalg, simulate
+from effcompare.mechanics import MODELS
+from effcompare.params import broadcast_batch
+from effcompare.simulate import SolverOptions, run
+
+from .test_vectorized import _short_static
+
+
+def _solve_batch(w, b):
+    return jax.jit(jax.vmap(lambda m, v: linalg.solve(linalg.factor(m), v)))(w, b)
+
+
+def test_solves_like_numpy_batched_and_single():
+    rng = np.random.default_rng(3)
+    n, batch = 12, 40
+    # W = I - gamma h J for a random J with entries of both signs and an order-10 norm
+    w = np.eye(n) + 0.8 * rng.standard_normal((batch, n, n))
+    b = rng.standard_normal((batch, n))
+    x, ok = _solve_batch(jnp.asarray(w), jnp.asarray(b))
+    ref = np.linalg.solve(w, b[..., None])[..., 0]
+    assert np.all(np.asarray(ok))
+    np.testing.assert_allclose(np.asarray(x), ref, rtol=1e-9, atol=1e-9)
+    x1, ok1 = jax.jit(lambda m, v: linalg.solve(linalg.factor(m), v))(jnp.asarray(w[0]), jnp.asarray(b[0]))
+    assert bool(ok1)
+    np.testing.assert_allclose(np.asarray(x1), ref[0], rtol=1e-9, atol=1e-9)
+
+
+def test_a_matrix_that_needs_row_exchanges_fails_the_check():
+    """A tiny leading pivot: elimination without row exchanges loses the answer, and says so."""
+    w = np.array([[[1e-17, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1.0]], np.eye(3)])
+    b = np.array([[1.0, 2.0, 3.0], [1.0, 2.0, 3.0]])
+    x, ok = _solve_batch(jnp.asarray(w), jnp.asarray(b))
+    assert not bool(ok[0])  # the bad lane is flagged ...
+    assert bool(ok[1])  # ... and only that one
+    np.testing.assert_allclose(np.asarray(x[1]), b[1], rtol=1e-15)
+    zero_pivot = np.array([[[0.0, 1.0], [1.0, 0.0]]])
+    _, ok = _solve_batch(jnp.asarray(zero_pivot), jnp.ones((1, 2)))
+    assert not bool(ok[0])
+
+
+def _batch(ps):
+    disp = np.array([14.0, 20.0, 26.0]) * 1e-6 / (2 * np.pi)
+    batch, _ = broadcast_batch(ps.tree(), {"pump.displacement": disp})
+    return batch
+
+
+def test_lanes_solver_equals_lapack_in_a_simulation(dc_pump):
+    """Same steps, same energies (to rounding): the solve changes the speed, not the answer."""
+    arch, ps = dc_pump
+    cyc = _short_static(1.0)
+    mech = MODELS[cyc.mechanics]
+    batch = _batch(ps)
+    lanes = run(arch, mech, batch, cyc, SolverOptions(record=False, linear_solver="lanes"), batched=True)
+    lapack = run(arch, mech, batch, cyc, SolverOptions(record=False, linear_solver="lapack"), batched=True)
+    np.testing.assert_array_equal(lanes["solver"]["steps"], lapack["solver"]["steps"])
+    assert np.all(lanes["solver"]["lu_rejections"] == 0)
+    for k, v in lapack["integrals"].items():
+        np.testing.assert_allclose(lanes["integrals"][k], v, rtol=1e-9, atol=1e-9 * np.max(np.abs(lapack["integrals"]["shaft"])))
+
+
+def test_failed_solves_reject_and_shrink_the_step(dc_pump, monkeypatch):
+    """Every solve failing its check (tolerance < 0): each attempt above dt_min is rejected and
+    quartered, counted in lu_rejections; at dt_min the step is taken and the run completes."""
+    arch, ps = dc_pump
+    cyc = _short_static(0.05)
+    mech = MODELS[cyc.mechanics]
+    monkeypatch.setattr(linalg, "RESIDUAL_TOL", -1.0)
+    simulate._compiled.cache_clear()
+    try:
+        opts = SolverOptions(record=False, linear_solver="lanes", dt_min=2e-4)
+        out = run(arch, mech, _batch(ps), cyc, opts, batched=True)
+    finally:
+        simulate._compiled.cache_clear()
+    st = out["solver"]
+    assert np.all(out["finite"])
+    assert np.all(st["lu_rejections"] > 0)
+    assert np.all(st["max_step"] <= 2e-4 + 1e-12)
+    ref = run(arch, mech, _batch(ps), cyc, SolverOptions(record=False, linear_solver="lapack"), batched=True)
+    np.testing.assert_allclose(out["integrals"]["shaft"], ref["integrals"]["shaft"], rtol=5e-3)
+
+
+def test_auto_picks_lanes_for_large_batches_only():
+    o = SolverOptions()
+    assert o.linear_solver == "auto"
+    assert o.for_batch(simulate.LANES_MIN_BATCH).linear_solver == "lanes"
+    assert o.for_batch(simulate.LANES_MIN_BATCH - 1).linear_solver == "lapack"
+    assert SolverOptions(linear_solver="lapack").for_batch(10**6).linear_solver == "lapack"
+    with pytest.raises(ValueError):
+        SolverOptions(linear_solver="cholesky")
+    assert dataclasses.replace(o, method="fixed").describe()["method"].startswith("ROS2")
