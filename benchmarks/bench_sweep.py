@@ -188,7 +188,17 @@ def _reset_hwm() -> bool:
 # --------------------------------------------------------------------------------------------
 
 
-def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threads=None):
+def _barrier(folder: str, part: int, parts: int, timeout: float = 600.0) -> None:
+    """Wait until every one of ``parts`` processes has compiled (a file each in ``folder``)."""
+    Path(folder, f"ready.{part}").touch()
+    t = time.perf_counter()
+    while len(list(Path(folder).glob("ready.*"))) < parts:
+        if time.perf_counter() - t > timeout:
+            raise RuntimeError("the other benchmark processes did not get ready")
+        time.sleep(0.001)
+
+
+def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threads=None, part=None, barrier=None):
     import jax
     import numpy as np
 
@@ -200,6 +210,11 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     threads = host_threads() if threads is None else threads
     n_out, per, h = opts.grid(cyc.duration)
     pump, charge = variant_grid(n)
+    if part is not None:  # this process's share of the grid: part [i, k] of k equal parts
+        i, k = part
+        m = n // k
+        pump, charge = pump[i * m:(i + 1) * m], charge[i * m:(i + 1) * m]
+    opts = opts.for_batch(-(-len(pump) // threads))  # what simulate.run does ("auto" linear solver)
     batch, nb = broadcast_batch(
         ps.tree(), {"pump.displacement": cm3rev_to_si(pump), "charge_pump.displacement": cm3rev_to_si(charge)}
     )
@@ -227,6 +242,9 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     hwm_reset = _reset_hwm()
     runs, cpus = [], []
     out = None
+    if barrier is not None:
+        _barrier(barrier, part[0], part[1])
+    t_run_start = time.time()
     for _ in range(repeat):
         c = _cpu_s()
         t = time.perf_counter()
@@ -268,6 +286,8 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
         "shaft_J_min_max": [float(shaft.min()), float(shaft.max())],
         "load_before": ld0,
         "load_after": ld1,
+        "run_epoch_s": [t_run_start, time.time()],
+        "part": part,
     }
     if return_shaft:
         res["shaft_J"] = shaft.tolist()
@@ -287,7 +307,8 @@ def child_main(spec: dict) -> None:
     t_import = time.perf_counter() - t0
     rss_import = _rss_mb("VmRSS")
     main = _sweep_once(arch, ps, mech, spec["n"], spec.get("fraction", 1.0), spec.get("solver", {}),
-                       spec.get("repeat", 1), spec.get("return_shaft", False), spec.get("threads"))
+                       spec.get("repeat", 1), spec.get("return_shaft", False), spec.get("threads"),
+                       spec.get("part"), spec.get("barrier"))
     main["import_s"] = t_import
     main["code"] = code
     main["rss_after_import_MB"] = rss_import
@@ -316,6 +337,55 @@ def run_child(spec: dict, env_extra: dict | None = None, timeout: float = 1200) 
     res = json.loads(lines[-1][len("RESULT "):])
     res["main"]["process_wall_s"] = wall
     return res
+
+
+def run_parts(n: int, parts: int, timeout: float = 1200) -> dict:
+    """The N-variant grid in ``parts`` equal shares on as many fresh processes at once (what
+    ``effcompare size --workers`` does with its chunks): each compiles, all wait for each other,
+    then run together. wall = last run end - first run start (the epoch clock of every child)."""
+    import tempfile
+
+    env = {k: v for k, v in os.environ.items() if k not in _CACHE_ENV}
+    env.pop("XLA_FLAGS", None)
+    with tempfile.TemporaryDirectory() as barrier:
+        procs = []
+        for i in range(parts):
+            spec = {"n": n, "part": [i, parts], "barrier": barrier, "return_shaft": True}
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--child", json.dumps(spec)]
+            procs.append(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                          cwd=str(REPO)))
+        results = []
+        try:
+            for p in procs:
+                out, err = p.communicate(timeout=timeout)
+                lines = [ln for ln in out.splitlines() if ln.startswith("RESULT ")]
+                if p.returncode != 0 or not lines:
+                    raise RuntimeError(f"part failed (rc {p.returncode}):\n{err[-3000:]}")
+                results.append(json.loads(lines[-1][len("RESULT "):])["main"])
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+    start = min(r["run_epoch_s"][0] for r in results)
+    end = max(r["run_epoch_s"][1] for r in results)
+    wall = end - start
+    return {
+        "n": n, "processes": parts, "variants_per_process": n // parts,
+        "linear_solver": results[0]["solver"].get("linear_solver"),
+        "run_s": wall, "per_variant_ms": 1e3 * wall / n,
+        "run_cpu_s": sum(r["run_cpu_s"] for r in results),
+        "per_variant_cpu_ms": 1e3 * sum(r["run_cpu_s"] for r in results) / n,
+        "compile_s_each": [r["compile_s"] for r in results],
+        "run_s_each": [r["run_s"] for r in results],
+        "start_spread_s": max(r["run_epoch_s"][0] for r in results) - start,
+        "attempts_each": [r["attempts"] for r in results],
+        "peak_rss_process_MB_each": [r["peak_rss_process_MB"] for r in results],
+        "shaft_J": [x for r in results for x in r["shaft_J"]],
+        "load_after": results[-1]["load_after"],
+        "how": (f"{parts} fresh processes, each one vmapped call on its {n // parts} variants (the grid cut in "
+                f"{parts} in order); each compiles, waits for the others, then all run at once; run_s = last end - "
+                "first start; compile excluded as for one process"),
+    }
 
 
 # --------------------------------------------------------------------------------------------
@@ -666,6 +736,23 @@ def main(argv=None):
         do_sweep(n, extras=[{"n": lin_n, "fraction": 0.5}] if (quick and n == lin_n) else [])
     by_n = {s["n"]: s for s in sweeps}
 
+    # ---- the headline size on one process per core (effcompare size --workers auto) ----
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if cores > 1:
+        log(f"effcompare N = {ref_n} on {cores} processes at once  load {load()}")
+        try:
+            par = run_parts(ref_n, cores, timeout=max(120, left()))
+            mism = max(abs(a / b - 1.0) for a, b in zip(par["shaft_J"], by_n[ref_n]["shaft_J"]))
+            par["shaft_max_rel_diff_vs_one_process"] = mism
+            par.pop("shaft_J")
+            log(f"  run {par['run_s']:.2f} s, {par['per_variant_ms']:.2f} ms/variant (one process: "
+                f"{by_n[ref_n]['run_per_variant_ms']:.2f}), start spread {par['start_spread_s']:.3f} s, "
+                f"shaft vs one process {mism:.1e}  load {par['load_after']}")
+        except (RuntimeError, subprocess.TimeoutExpired) as exc:
+            par = {"n": ref_n, "processes": cores, "error": str(exc)[-500:]}
+        report["processes"] = par
+        save()
+
     # ---- cost linear in cycle length ----
     log(f"cycle-length linearity at N = {lin_n}  load {load()}")
     half = by_n[lin_n]["extras"][0] if quick else run_child({"n": lin_n, "fraction": 0.5})["main"]
@@ -911,7 +998,14 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     by_n = {s["n"]: s for s in sweeps}
     head_n = 1024 if 1024 in by_n else max(by_n)
     head = next(r for r in per_n if r["n"] == head_n)
-    speedup = head.get(f"ratio_vs_{best_name}", float("nan")) if best_name else float("nan")
+    speedup_one = head.get(f"ratio_vs_{best_name}", float("nan")) if best_name else float("nan")
+    par = report.get("processes") or {}
+    if par.get("per_variant_ms") and par["n"] == head_n and best_name:
+        par["ratio_vs_best_scipy"] = 1e3 * best_t / par["per_variant_ms"]
+        par["cpu_ratio_vs_best_scipy"] = 1e3 * ok[best_name]["per_variant_cpu_s_mean"] / par["per_variant_cpu_ms"]
+        speedup, headline_path = par["ratio_vs_best_scipy"], f"{par['processes']} processes (size --workers auto)"
+    else:
+        speedup, headline_path = speedup_one, "one process"
     compile_max = max(s["compile_s"] for s in sweeps)
     report["summary"] = {
         "per_n": per_n,
@@ -922,7 +1016,12 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
         "headline_note": ("ratio at N = 1024" if head_n == 1024 else
                           f"--quick: ratio at the largest N measured ({head_n}), NOT at 1024"),
         "speedup_vs_scipy": speedup,
-        "speedup_definition": "best scipy per-variant wall / effcompare per-variant run wall (compile excluded)",
+        "speedup_path": headline_path,
+        "speedup_vs_scipy_one_process": speedup_one,
+        "speedup_definition": ("best scipy per-variant wall / effcompare per-variant run wall (compile excluded), "
+                               "effcompare as `effcompare size` runs a sweep on this machine by default (one "
+                               "worker process per core: `processes`); the one-process figure beside it. The "
+                               "scipy loop is the plain one-variant-after-another loop (one process)"),
         "speedup_cpu_time": head.get(f"cpu_ratio_vs_{best_name}") if best_name else None,
         "speedup_cpu_time_note": ("the same ratio on CPU seconds (user + system, all threads) instead of wall. "
                                   "Caveat: the scipy process's CPU includes JAX's runtime threads around every "
@@ -982,6 +1081,9 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     print(f"code: git {code['git_head']}" + (" + uncommitted model changes" if code["git_dirty"] else "")
           + f", model files {code['model_files_sha256']}"
           + ("" if report["summary"]["code_consistent"] else "  WARNING: the model changed during the run"))
+    if speedup_one != speedup:
+        print(f"one process: {speedup_one:.1f}x; {headline_path}: {speedup:.1f}x "
+              f"({par['per_variant_ms']:.2f} ms/variant, CPU ratio {par.get('cpu_ratio_vs_best_scipy', float('nan')):.1f}x)")
     print(f"speedup_vs_scipy={speedup:.1f}")
     return 0
 

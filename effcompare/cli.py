@@ -238,6 +238,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weight", action="append", metavar="CYCLE=SHARE", help="share of a working hour per cycle")
     p.add_argument("--chunk", type=int, default=256, help="variants per vmapped batch")
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (default: in-process)")
+    p.add_argument(
+        "--workers",
+        default="auto",
+        metavar="N|auto",
+        help="local worker processes that run chunks side by side (default auto: one per available core, "
+        "at most one per chunk; 1 runs in this process)",
+    )
     p.add_argument("--refine", action="store_true", help="refine the best grid point by gradients through the simulation")
     common(p)
     p.set_defaults(func=cmd_size)

@@ -314,7 +314,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             k1 = jsl.lu_solve(lu, f0)
             f1, _ = g(z + h * k1)
             k2 = jsl.lu_solve(lu, f1 - 2.0 * k1)
-            return z + (1.5 * h) * k1 + (0.5 * h) * k2, k1, k2, aux0, True
+            return z + (1.5 * h) * k1 + (0.5 * h) * k2, k1, k2, aux0, jnp.asarray(True)
         lu = linalg.factor(w)  # batch-vectorised elimination, residual-checked (effcompare/linalg.py)
         k1, ok1 = linalg.solve(lu, f0)
         f1, _ = g(z + h * k1)

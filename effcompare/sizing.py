@@ -8,7 +8,8 @@ serves the sweep); only scalars come back (no time series), so memory is bounded
 Each finished chunk is written to ``DIR/chunks/`` at once: an interrupted sweep, rerun with the
 same ``-o DIR`` and the same grid, resumes from its finished chunks. A variant that diverges is
 ``failed`` and every other row is kept. With ``--scheduler ADDRESS`` the chunks are tasks on a
-Dask distributed cluster (each task vmaps its chunk); in-process is the default.
+Dask distributed cluster (each task vmaps its chunk); without it, on ``--workers`` local
+processes (default: one per available core, at most one per chunk).
 
 With several cycles a design must satisfy every one; energies and fuel are weighted by each
 cycle's share of a working hour (``--weight CYCLE=SHARE``; equal shares by default) and
@@ -23,6 +24,7 @@ import hashlib
 import itertools
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -205,6 +207,7 @@ def run_size(args) -> int:
         raise InputError("--weight: the shares add up to 0", key="--weight")
     weights = {k: v / total for k, v in weights.items()}
     chunk = max(1, min(int(args.chunk), n))
+    workers(args, 1)  # a bad --workers stops here, before anything runs
     out_dir = Path(args.output) if args.output else study.new_output_dir("size")
     chunk_dir = out_dir / "chunks"
     chunk_dir.mkdir(parents=True, exist_ok=True)
@@ -255,6 +258,7 @@ def run_size(args) -> int:
                 "axes": {k: {"values_si": v.tolist(), "unit": ps.params[k].unit} for k, v in axes.items()},
                 "variants": n,
                 "chunk": chunk,
+                "workers": "dask: " + str(args.scheduler) if args.scheduler else workers(args, -(-n // chunk) * len(names)),
                 "weights": weights,
                 "energy_basis": "per cycle" if len(names) == 1 else "per working hour of the weighted cycle mix",
                 "thresholds": {k: {"value": p.value, "unit": p.unit} for k, p in ps.params.items() if k.startswith("requirement.")},
@@ -349,6 +353,8 @@ def _execute(args, sets, todo, chunk):
                 bar.update(1)
         finally:
             client.close()
+    elif workers(args, len(todo)) > 1:
+        _execute_local_processes(args, sets, todo, chunk, workers(args, len(todo)), save, bar)
     else:
         for task in todo:
             try:
@@ -360,6 +366,63 @@ def _execute(args, sets, todo, chunk):
             save(task, rows)
             bar.update(1)
     bar.close()
+
+
+def available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def workers(args, chunks: int) -> int:
+    """Local worker processes for ``chunks`` chunks: ``--workers`` (a count, or auto: one per core)."""
+    value = str(getattr(args, "workers", None) or "auto").strip()
+    if value == "auto":
+        n = available_cores()
+    else:
+        try:
+            n = int(value)
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise InputError(f"--workers {value!r} is not allowed: it must be a whole number >= 1, or auto", key="--workers")
+    return max(1, min(n, chunks))
+
+
+def _worker_init():
+    """A chunk worker: the command line's compilation cache, one host thread (the process is the unit)."""
+    os.environ["EFFCOMPARE_THREADS"] = "1"
+    from .cli import enable_compilation_cache
+
+    enable_compilation_cache()
+
+
+def _execute_local_processes(args, sets, todo, chunk, n_workers, save, bar):
+    """Chunks on ``n_workers`` local processes (spawned: JAX does not survive fork).
+
+    Why processes and not threads: two XLA calls on two host threads of one process ran 1.8x
+    faster but deadlocked now and then (simulate.host_threads); separate processes share nothing.
+    Each worker compiles the chunk program once (in parallel, or read from the compilation cache).
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_worker_init) as pool:
+        futures = {
+            pool.submit(run_chunk, args.architecture, sets, t[1], t[3], _solver_kw(args), chunk): t for t in todo
+        }
+        for fut in as_completed(futures):
+            task = futures[fut]
+            try:
+                rows = fut.result()
+            except InputError:
+                raise
+            except Exception as exc:  # a chunk (or its worker) that breaks: its variants failed, others kept
+                rows = _failed_rows(args, sets, task, f"chunk failed in a worker process: {type(exc).__name__}: {exc}")
+            save(task, rows)
+            bar.update(1)
 
 
 def _failed_rows(args, sets, task, reason):

@@ -61,8 +61,11 @@ def test_lanes_solver_equals_lapack_in_a_simulation(dc_pump):
     batch = _batch(ps)
     lanes = run(arch, mech, batch, cyc, SolverOptions(record=False, linear_solver="lanes"), batched=True)
     lapack = run(arch, mech, batch, cyc, SolverOptions(record=False, linear_solver="lapack"), batched=True)
-    np.testing.assert_array_equal(lanes["solver"]["steps"], lapack["solver"]["steps"])
-    assert np.all(lanes["solver"]["lu_rejections"] == 0)
+    for k in ("steps", "rejected"):
+        np.testing.assert_array_equal(lanes["solver"][k], lapack["solver"][k])
+        assert np.all(lapack["solver"][k] >= 0) and lapack["solver"][k].dtype.kind == "i"
+    assert np.all(lanes["solver"]["rejected"] > 0)  # the ramp's corners make the controller reject some
+    assert np.all(lanes["solver"]["lu_rejections"] == 0) and np.all(lapack["solver"]["lu_rejections"] == 0)
     for k, v in lapack["integrals"].items():
         np.testing.assert_allclose(lanes["integrals"][k], v, rtol=1e-9, atol=1e-9 * np.max(np.abs(lapack["integrals"]["shaft"])))
 

@@ -104,6 +104,23 @@ def test_dask_cluster_equals_in_process(tmp_path, ramp_cycle, hand_sweep):
     assert list(remote.status) == list(sweep.status)
 
 
+def test_worker_processes_equal_in_process(tmp_path, ramp_cycle, hand_sweep):
+    """--workers 2 with one variant per chunk: two spawned processes, the same rows."""
+    _, _, sweep, grid = hand_sweep
+    _, local = _size(tmp_path, "workers", ramp_cycle, grid, extra=["--chunk", "1", "--workers", "2"])
+    for k in ("shaft_energy_J", "fuel_g", "tracking_max_deg"):
+        np.testing.assert_allclose(local[k], sweep[k], rtol=1e-9)
+    assert list(local.status) == list(sweep.status)
+
+
+def test_bad_workers_exit_2(capsys, ramp_cycle):
+    for value in ("0", "two", "-1"):
+        assert main(["size", "-a", "dc_pump", "-c", str(ramp_cycle), "--grid", "pump.displacement=10:20:2",
+                     "--workers", value]) == 2
+        err = capsys.readouterr().err
+        assert "--workers" in err and "Traceback" not in err
+
+
 def test_bad_grid_exit_2(capsys, ramp_cycle):
     for grid, frag in (("pump.displacement=10:20", "START:STOP:NUM"), ("pump.displacement=10 bar:20:3", "does not fit"),
                        ("pump.nothing=1:2:2", "no such"), ("pump.displacement=-1:20:3", "greater than 0")):
