@@ -62,7 +62,8 @@ CYCLE = "static_loading"
 PUMP_RANGE = (14.0, 26.0)  # cm^3/rev
 CHARGE_RANGE = (4.0, 10.0)  # cm^3/rev
 ENERGY_TOL = 5e-3  # scipy vs effcompare shaft energy, relative
-RTOL_LADDER = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+RTOL_LADDER = (3e-2, 1e-2, 3e-3, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+SCIPY_METHODS = ("LSODA", "Radau", "LSODA_whole", "Radau_whole")
 TARGETS = {
     "per_variant_speedup_at_1024_min": 300.0,
     "jit_compile_s_max": 30.0,
@@ -459,8 +460,9 @@ class ScipyLoop:
         self.rhs_j, self.jac_j, self.init_j, self.sig_j = jax.jit(rhs), jax.jit(jac), jax.jit(init), jax.jit(signals)
         # compile every callback once (one-off cost, reported apart)
         z0 = jnp.zeros(n + m)
-        jax.block_until_ready(self.rhs_j(z0, 0.0, self.pieces[0], pv0))
-        jax.block_until_ready(self.jac_j(z0, 0.0, self.pieces[0], pv0))
+        for c in (self.pieces[0], cyc):  # a piece (restarts at the rows) and the whole cycle
+            jax.block_until_ready(self.rhs_j(z0, 0.0, c, pv0))
+            jax.block_until_ready(self.jac_j(z0, 0.0, c, pv0))
         jax.block_until_ready(self.init_j(pv0))
         jax.block_until_ready(self.sig_j(jnp.zeros(n), 0.0, pv0))
         self.callback_compile_s = time.perf_counter() - t0
@@ -468,7 +470,7 @@ class ScipyLoop:
     def pvec(self, paramset):
         return self.jnp.asarray([paramset.value(k) for k in self.pkeys], dtype=self.jnp.float64)
 
-    def solve(self, pump_cm3, charge_cm3, method, rtol, atol_scale=None, first_step=1e-6, whole=False):
+    def solve(self, pump_cm3, charge_cm3, method, rtol, atol_scale=None, first_step=1e-6, whole=False, max_wall=None):
         """One variant. ``whole``: one solve_ivp over the whole cycle (no restart at the cycle
         rows; the solver meets the kinks of the command as step rejections) instead of the
         piecewise restarts of tests/reference.py."""
@@ -495,7 +497,11 @@ class ScipyLoop:
             pieces = [self.cyc]
         for k in range(tg.size - 1):
             pc = pieces[k]
-            fun = lambda t, zz, pc=pc: np.asarray(self.rhs_j(zz, t, pc, pv))  # noqa: E731
+            def fun(t, zz, pc=pc):
+                if max_wall is not None and time.perf_counter() - started > max_wall:
+                    raise RuntimeError(f"{method} rtol {rtol:g}: stopped after {max_wall:.0f} s (time cap)")
+                return np.asarray(self.rhs_j(zz, t, pc, pv))
+
             jac = lambda t, zz, pc=pc: np.asarray(self.jac_j(zz, t, pc, pv))  # noqa: E731
             kw = {"first_step": min(first_step, tg[k + 1] - tg[k])} if first_step else {}
             with warnings.catch_warnings():
@@ -515,8 +521,17 @@ class ScipyLoop:
         }
 
 
-def scipy_study(ref_n, ref_shaft, sample_idx, methods, ladder, log):
-    """Tolerance search and per-variant timing for each method on the sampled variants."""
+def scipy_study(ref_n, ref_shaft, sample_idx, methods, ladder, log, cap_s=30.0):
+    """Tolerance search and per-variant timing for each method on the sampled variants.
+
+    A method is ``LSODA`` or ``Radau`` restarted at every cycle row (as tests/reference.py), or
+    ``*_whole``: one solve_ivp over the whole cycle (the solver meets the command's kinks as step
+    rejections). The chosen rtol is the FASTEST rung of the ladder at which every sample's shaft
+    energy is within ENERGY_TOL of effcompare's: every rung runs on the first sample (loose to
+    tight, each solve time-capped at max(cap_s, 3 x the fastest passing so far); the ladder stops
+    once a passing rung is 2x slower than the fastest), then the fastest passing rung runs on the
+    other samples (a rung failing there gives way to the next fastest). Every attempt is kept.
+    """
     from effcompare.architectures.registry import resolve_architecture
     from effcompare.mechanics import MODELS
 
@@ -525,42 +540,55 @@ def scipy_study(ref_n, ref_shaft, sample_idx, methods, ladder, log):
     loop = ScipyLoop(arch, ps, MODELS[cycle.mechanics], cycle)
     pump, charge = variant_grid(ref_n)
     out = {"callback_compile_s": loop.callback_compile_s, "sample_from_N": ref_n,
-           "sample_index": list(map(int, sample_idx)), "methods": {}}
-    for method in methods:
-        attempts, chosen, results = [], None, None
-        li = 0
-        while li < len(ladder):
-            rtol = ladder[li]
-            res, ok = [], True
-            for i in sample_idx:
-                ld = load()
-                try:
-                    r = loop.solve(pump[i], charge[i], method, rtol)
-                    r["rel_diff"] = r["shaft_J"] / ref_shaft[i] - 1.0
-                    r["ok"] = abs(r["rel_diff"]) <= ENERGY_TOL
-                except (RuntimeError, Warning, ValueError) as exc:  # failure at this tolerance
-                    r = {"ok": False, "error": str(exc)[:300]}
-                r.update({"variant": int(i), "pump_cm3_rev": float(pump[i]), "charge_cm3_rev": float(charge[i]),
-                          "rtol": rtol, "load": ld})
-                attempts.append(r)
-                log(f"  scipy {method} rtol {rtol:g} variant {i}: "
-                    + (f"{r['wall_s']:.2f} s, shaft {r['shaft_J']:.2f} J ({100 * r['rel_diff']:+.3f} %)"
-                       if "shaft_J" in r else r.get("error", "")) + f"  load {ld}")
-                res.append(r)
-                if not r["ok"]:
-                    ok = False
+           "sample_index": list(map(int, sample_idx)), "methods": {}, "time_cap_s": cap_s,
+           "selection": "fastest passing rung (see scipy_study's docstring)"}
+
+    for name in methods:
+        method, whole = name.split("_")[0], name.endswith("_whole")
+        attempts = []
+
+        def one(i, rtol, cap):
+            ld = load()
+            try:
+                r = loop.solve(pump[i], charge[i], method, rtol, whole=whole, max_wall=cap)
+                r["rel_diff"] = r["shaft_J"] / ref_shaft[i] - 1.0
+                r["ok"] = abs(r["rel_diff"]) <= ENERGY_TOL
+            except (RuntimeError, Warning, ValueError) as exc:  # failure (or time cap) at this tolerance
+                r = {"ok": False, "error": str(exc)[:300]}
+            r.update({"variant": int(i), "pump_cm3_rev": float(pump[i]), "charge_cm3_rev": float(charge[i]),
+                      "rtol": rtol, "load": ld})
+            attempts.append(r)
+            log(f"  scipy {name} rtol {rtol:g} variant {i}: "
+                + (f"{r['wall_s']:.2f} s, shaft {r['shaft_J']:.2f} J ({100 * r['rel_diff']:+.3f} %)"
+                   if "shaft_J" in r else r.get("error", "")) + f"  load {ld}")
+            return r
+
+        passing, fastest = {}, math.inf
+        for rtol in ladder:
+            r = one(sample_idx[0], rtol, max(cap_s, 3 * fastest) if math.isfinite(fastest) else cap_s)
+            if r["ok"]:
+                passing[rtol] = r
+                fastest = min(fastest, r["wall_s"])
+                if r["wall_s"] > 2 * fastest:
                     break
-            if ok:
+        chosen, results = None, None
+        for rtol in sorted(passing, key=lambda k: passing[k]["wall_s"]):
+            res = [passing[rtol]]
+            for i in sample_idx[1:]:
+                res.append(one(i, rtol, max(cap_s, 5 * passing[rtol]["wall_s"])))
+                if not res[-1]["ok"]:
+                    break
+            if all(r["ok"] for r in res):
                 chosen, results = rtol, res
                 break
-            li += 1
         if chosen is None:
-            out["methods"][method] = {"chosen_rtol": None, "attempts": attempts}
+            out["methods"][name] = {"chosen_rtol": None, "whole_interval": whole, "attempts": attempts}
             continue
         walls = [r["wall_s"] for r in results]
         cpus = [r["cpu_s"] for r in results]
-        out["methods"][method] = {
+        out["methods"][name] = {
             "chosen_rtol": chosen,
+            "whole_interval": whole,
             "atol": "rtol x state scale (pressures 1e7 Pa, ...); integrals: rtol x tests/reference.py's typical magnitudes",
             "per_variant_s_mean": sum(walls) / len(walls),
             "per_variant_s_min": min(walls),
@@ -611,7 +639,7 @@ def linfit(xs, ys):
     return my - b * mx, b
 
 
-def make_plot(path, sweeps, scipy_methods, quick):
+def make_plot(path, sweeps, scipy_methods, quick, par=None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -621,6 +649,9 @@ def make_plot(path, sweeps, scipy_methods, quick):
     fig, ax = plt.subplots(figsize=(7, 4.5))
     ax.loglog(ns, [s["run_s"] / s["n"] for s in sweeps], "o-", label="effcompare vmap: run / N")
     ax.loglog(ns, [(s["run_s"] + s["compile_s"]) / s["n"] for s in sweeps], "s--", label="effcompare: (compile + run) / N")
+    if par and par.get("per_variant_ms"):
+        ax.loglog([par["n"]], [par["per_variant_ms"] / 1e3], "*", ms=12,
+                  label=f"effcompare on {par['processes']} processes at once: run / N")
     best = None
     for name, m in scipy_methods.items():
         if m.get("chosen_rtol") is None:
@@ -672,7 +703,7 @@ def main(argv=None):
 
     if quick:
         ns_first, n_last, ref_n, lin_n, knob_n = [1, 4, 16], None, 16, 16, None
-        ladder = RTOL_LADDER[:4]
+        ladder = RTOL_LADDER[1:5]
     else:
         ns_first, n_last, ref_n, lin_n, knob_n = [1, 16, 256, 1024], 4096, 1024, 256, 64
         ladder = RTOL_LADDER
@@ -780,7 +811,7 @@ def main(argv=None):
     # ---- scipy loop ----
     ref_shaft = by_n[ref_n]["shaft_J"]
     log(f"scipy loop on {len(sample_idx)} variants of the N = {ref_n} grid  load {load()}")
-    sc = scipy_study(ref_n, ref_shaft, sample_idx, ("LSODA", "Radau"), ladder, log)
+    sc = scipy_study(ref_n, ref_shaft, sample_idx, SCIPY_METHODS, ladder, log, cap_s=10.0 if quick else 30.0)
     loop = sc.pop("_loop")
     log(f"  callbacks compiled in {sc['callback_compile_s']:.2f} s")
     pump, charge = variant_grid(ref_n)
@@ -804,19 +835,6 @@ def main(argv=None):
             "note": "reference_solve closes over the parameters, so it re-jits its callbacks on every call "
                     "(its wall includes that compile); this loop compiles them once", "load": ld}
         log(f"  crosscheck vs tests/reference.py: rel diff {sc['crosscheck_tests_reference']['rel_diff']:.2e}")
-        # (b) probe: one solve_ivp over the whole cycle instead of restarting at every cycle row
-        ld = load()
-        try:
-            loop.solve(pump[i], charge[i], "LSODA", rtol, whole=True)  # compiles the full-cycle callbacks
-            w = loop.solve(pump[i], charge[i], "LSODA", rtol, whole=True)
-            w["rel_diff"] = w["shaft_J"] / ref_shaft[i] - 1.0
-        except (RuntimeError, Warning, ValueError) as exc:
-            w = {"error": str(exc)[:300]}
-        w.update({"variant": int(i), "method": "LSODA", "rtol": rtol, "load": ld,
-                  "note": "not used for the ratio: one interval, no restart at the cycle rows (second call timed)"})
-        sc["probe_whole_interval"] = w
-        log(f"  probe LSODA whole interval: {w.get('wall_s', float('nan')):.2f} s, rel diff "
-            f"{w.get('rel_diff', float('nan')):+.2e}  load {ld}")
     sc["loop_cost"] = ("linear in N: the loop solves variants independently, one after another, so the loop "
                        "time for N variants is N x per_variant_s (measured on the sample, extrapolated)")
     report["scipy"] = sc
@@ -1051,7 +1069,7 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
                                              "code_at_end and each sweep's code): its figures mix code versions")
     report["total_wall_s"] = report.get("total_wall_s_before_additions", 0.0) + time.perf_counter() - t_start
     json_path.write_text(json.dumps(report, indent=2, default=float))
-    make_plot(out_dir / "time_per_variant.png", sweeps, ok, quick)
+    make_plot(out_dir / "time_per_variant.png", sweeps, ok, quick, report.get("processes"))
 
     # ---- table ----
     print()
