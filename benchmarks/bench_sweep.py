@@ -10,14 +10,17 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
   and its peak memory is its own: the process peak RSS (``ru_maxrss``, includes the compiler),
   and the peak during the run alone (VmHWM reset through /proc/self/clear_refs before the run),
   plus XLA's own buffer accounting (``compiled.memory_analysis()``).
-* scipy: the same equations (``effcompare.simulate._system``, the approach of
-  ``tests/reference.py``: piecewise between cycle rows, energy integrals as quadrature states,
-  exact jax.jacfwd Jacobian) through ``scipy.integrate.solve_ivp`` with LSODA and Radau, one
-  variant at a time on a sample of the variants. Each method's tolerance is the loosest of
-  1e-3, 1e-4, ... 1e-8 (rtol, and atol = rtol x state scale) for which the cycle shaft energy
-  of every sampled variant agrees with effcompare's within 0.5 %. The loop's cost is linear
-  in the variant count (variants are independent solves), so the loop time for N variants is
-  N x the mean per-variant time on the sample.
+* scipy: the same equations (``effcompare.simulate._system``, energy integrals as quadrature
+  states, exact jax.jacfwd Jacobian) through ``scipy.integrate.solve_ivp``, one variant at a
+  time on a sample of the variants, four ways: LSODA and Radau restarted at every cycle row (the
+  approach of ``tests/reference.py``), and both over the whole cycle in one call (``*_whole``).
+  Each one's tolerance is its FASTEST rung of 3e-2, 1e-2, ... 1e-8 (rtol, and atol = rtol x
+  state scale) at which the cycle shaft energy of every sampled variant agrees with
+  effcompare's within 0.5 % (``scipy_study``). The loop's cost is linear in the variant count
+  (variants are independent solves), so the loop time for N variants is N x the mean
+  per-variant time on the sample.
+* the N = 1024 grid (quick: 16) on one process per core at once (``run_parts``: what
+  ``effcompare size --workers auto`` does); its ratio is the headline.
 * linearity in cycle length (N = 256, quick 16, on the first half of static_loading), and the
   speed knobs at N = 64 (full run only), each against the default (adaptive ROS2, one vmapped
   call): the previous default (fixed 0.5 ms step), two host threads (experimental), a looser and
@@ -33,7 +36,8 @@ size can be measured later and merged with ``--add-n 4096``.
 Writes ``benchmark.json`` and ``time_per_variant.png`` under ``--out`` (default
 benchmarks/results/). Last stdout line: ``speedup_vs_scipy=<ratio>``, the best scipy method's
 per-variant wall time over effcompare's per-variant run time (compile excluded: it is reported
-apart) at N = 1024 (``--quick``: at the largest N measured, marked so in the JSON).
+apart) at N = 1024 on one process per core (``--quick``: at the largest N measured, marked so
+in the JSON); the one-process ratio is printed and stored beside it.
 
 Nothing here is asserted: the targets are written next to the measured figures.
 """
@@ -675,7 +679,7 @@ def make_plot(path, sweeps, scipy_methods, quick, par=None):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true",
-                    help="fewer variants (N = 1, 4, 16; 2 scipy samples; no knobs): about 2 min on 2 shared cores")
+                    help="fewer variants (N = 1, 4, 16; 2 scipy samples, 3 rungs; no knobs): about 3 min on 2 shared cores")
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "results"), help="output folder")
     ap.add_argument("--budget", type=float, default=None,
                     help="wall-clock budget [s] (full run default 1440; run it under timeout 1500): the last sweep "
@@ -703,7 +707,7 @@ def main(argv=None):
 
     if quick:
         ns_first, n_last, ref_n, lin_n, knob_n = [1, 4, 16], None, 16, 16, None
-        ladder = RTOL_LADDER[1:5]
+        ladder = RTOL_LADDER[1:4]
     else:
         ns_first, n_last, ref_n, lin_n, knob_n = [1, 16, 256, 1024], 4096, 1024, 256, 64
         ladder = RTOL_LADDER

@@ -53,14 +53,22 @@ def _batch(ps):
     return batch
 
 
-def test_lanes_solver_equals_lapack_in_a_simulation(dc_pump):
-    """Same steps, same energies (to rounding): the solve changes the speed, not the answer."""
+@pytest.fixture(scope="module")
+def lapack_run(dc_pump):
+    """Three pump sizes on the first second of static_loading, LAPACK's pivoted LU."""
     arch, ps = dc_pump
     cyc = _short_static(1.0)
+    out = run(arch, MODELS[cyc.mechanics], _batch(ps), cyc, SolverOptions(record=False, linear_solver="lapack"),
+              batched=True)
+    return cyc, out
+
+
+def test_lanes_solver_equals_lapack_in_a_simulation(dc_pump, lapack_run):
+    """Same steps, same energies (to rounding): the solve changes the speed, not the answer."""
+    arch, ps = dc_pump
+    cyc, lapack = lapack_run
     mech = MODELS[cyc.mechanics]
-    batch = _batch(ps)
-    lanes = run(arch, mech, batch, cyc, SolverOptions(record=False, linear_solver="lanes"), batched=True)
-    lapack = run(arch, mech, batch, cyc, SolverOptions(record=False, linear_solver="lapack"), batched=True)
+    lanes = run(arch, mech, _batch(ps), cyc, SolverOptions(record=False, linear_solver="lanes"), batched=True)
     for k in ("steps", "rejected"):
         np.testing.assert_array_equal(lanes["solver"][k], lapack["solver"][k])
         assert np.all(lapack["solver"][k] >= 0) and lapack["solver"][k].dtype.kind == "i"
@@ -70,11 +78,11 @@ def test_lanes_solver_equals_lapack_in_a_simulation(dc_pump):
         np.testing.assert_allclose(lanes["integrals"][k], v, rtol=1e-9, atol=1e-9 * np.max(np.abs(lapack["integrals"]["shaft"])))
 
 
-def test_failed_solves_reject_and_shrink_the_step(dc_pump, monkeypatch):
+def test_failed_solves_reject_and_shrink_the_step(dc_pump, lapack_run, monkeypatch):
     """Every solve failing its check (tolerance < 0): each attempt above dt_min is rejected and
     quartered, counted in lu_rejections; at dt_min the step is taken and the run completes."""
     arch, ps = dc_pump
-    cyc = _short_static(0.05)
+    cyc, ref = lapack_run
     mech = MODELS[cyc.mechanics]
     monkeypatch.setattr(linalg, "RESIDUAL_TOL", -1.0)
     simulate._compiled.cache_clear()
@@ -87,7 +95,6 @@ def test_failed_solves_reject_and_shrink_the_step(dc_pump, monkeypatch):
     assert np.all(out["finite"])
     assert np.all(st["lu_rejections"] > 0)
     assert np.all(st["max_step"] <= 2e-4 + 1e-12)
-    ref = run(arch, mech, _batch(ps), cyc, SolverOptions(record=False, linear_solver="lapack"), batched=True)
     np.testing.assert_allclose(out["integrals"]["shaft"], ref["integrals"]["shaft"], rtol=5e-3)
 
 
