@@ -91,7 +91,10 @@ def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None):
         file=sys.stderr,
         flush=True,
     )
-    for case, (row, frame, _) in zip(cases, study.simulate_cases(cases, options)):
+    from .sizing import workers
+
+    n_workers = workers(args, len(cases)) if hasattr(args, "workers") else 1
+    for case, (row, frame, _) in zip(cases, study.simulate_cases(cases, options, n_workers)):
         print(f"effcompare: {case.arch_label} on {case.cycle.name} ({case.cycle.duration:.1f} s simulated)", file=sys.stderr)
         rows.append(row)
         series[f"{case.arch_label}__{case.cycle.name}"] = frame
@@ -228,6 +231,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="CYCLE=SHARE",
         help="share of a working hour per cycle (as size: unnamed cycles keep 1/n, shares are normalised); "
         "writes mix.csv with a 'weighted_mix' row per architecture",
+    )
+    p.add_argument(
+        "--workers",
+        default="auto",
+        metavar="N|auto",
+        help="local worker processes for the batches (one per architecture and mechanics) side by side "
+        "(default auto: one per available core; 1 runs in this process)",
     )
     common(p)
     p.set_defaults(func=cmd_compare)

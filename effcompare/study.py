@@ -324,20 +324,39 @@ def timeseries_frame(case: Case, out: Mapping) -> pd.DataFrame:
     return pd.DataFrame({c: np.asarray(s[c]) for c in cols + extra})
 
 
-def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions()):
-    """Run many cases; the cycles of one architecture and mechanics share one vmapped call.
-
-    Returns [(row, frame, raw)] in the order of ``cases``.
-    """
+def _run_group(cases: list[Case], options: SolverOptions):
+    """The cycles of one architecture and mechanics (same parameters) in one vmapped call."""
     from .simulate import run_cycles
 
+    first = cases[0]
+    return run_cycles(first.arch, first.mechanics, first.paramset.tree(), [c.cycle for c in cases], options)
+
+
+def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions(), workers: int = 1):
+    """Run many cases; the cycles of one architecture and mechanics share one vmapped call.
+
+    ``workers`` > 1: the calls run on that many spawned local processes (at most one per call),
+    so that their compiles, most of a short comparison's time, run side by side (the cases are
+    pickled to the workers and the raw results come back; each worker uses the command line's
+    compilation cache). Returns [(row, frame, raw)] in the order of ``cases``.
+    """
     results: list = [None] * len(cases)
     groups: dict = {}
     for i, c in enumerate(cases):
         groups.setdefault((id(c.arch), c.cycle.mechanics, id(c.paramset)), []).append(i)
-    for idx in groups.values():
-        first = cases[idx[0]]
-        outs = run_cycles(first.arch, first.mechanics, first.paramset.tree(), [cases[i].cycle for i in idx], options)
+    jobs = list(groups.values())
+    n = max(1, min(int(workers), len(jobs)))
+    if n == 1:
+        outs_per_job = [_run_group([cases[i] for i in idx], options) for idx in jobs]
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        from .sizing import _worker_init
+
+        with ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init) as pool:
+            outs_per_job = list(pool.map(_run_group, [[cases[i] for i in idx] for idx in jobs], [options] * len(jobs)))
+    for idx, outs in zip(jobs, outs_per_job):
         for i, out in zip(idx, outs):
             row = summarize(cases[i], out)
             frame = timeseries_frame(cases[i], out) if options.record else None

@@ -99,3 +99,25 @@ def test_compilation_cache_switch(monkeypatch, tmp_path):
         assert jax.config.jax_compilation_cache_dir == folder
     finally:
         jax.config.update("jax_compilation_cache_dir", before)
+
+
+def test_compare_on_worker_processes_equals_in_process(capsys, tmp_path):
+    """Two architectures (two batches) on two spawned workers: the same summary as in-process."""
+    cyc = tmp_path / "ramp.csv"
+    cyc.write_text(
+        "# name: ramp\n# source: test: a 1 s ramp to 10 deg and a hold\n# mechanics: one_dof\n"
+        "time_s,articulation_cmd_deg,speed_kmh,engine_speed_rpm,engine_base_torque_Nm\n"
+        "0,0,0,1500,0\n0.2,0,0,1500,0\n1.0,10,0,1500,0\n1.5,10,0,1500,0\n"
+    )
+    frames = {}
+    for w in ("1", "2"):
+        out = tmp_path / f"w{w}"
+        code, _, err = _run(capsys, "compare", "-a", "dc_pump", "-a", "electric", "-c", str(cyc), "-o", str(out),
+                            "--workers", w)
+        assert code == 0, err
+        frames[w] = pd.read_csv(out / "summary.csv")
+    a, b = frames["1"], frames["2"]
+    assert list(a.architecture) == list(b.architecture) and list(a.status) == list(b.status)
+    for k in ("shaft_energy_J", "fuel_g", "tracking_max_deg", "solver_steps"):
+        pd.testing.assert_series_equal(a[k], b[k], rtol=1e-12)
+    assert _run(capsys, "compare", "-a", "dc_pump", "-c", str(cyc), "--workers", "none")[0] == 2
