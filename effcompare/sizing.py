@@ -353,9 +353,9 @@ def _execute(args, sets, todo, chunk):
                 bar.update(1)
         finally:
             client.close()
-    elif workers(args, len(todo)) > 1:
-        _execute_local_processes(args, sets, todo, chunk, workers(args, len(todo)), save, bar)
     else:
+        if workers(args, len(todo)) > 1:  # what a broken pool left undone runs in this process
+            todo = _execute_local_processes(args, sets, todo, chunk, workers(args, len(todo)), save, bar)
         for task in todo:
             try:
                 rows = run_chunk(args.architecture, sets, task[1], task[3], _solver_kw(args), chunk)
@@ -404,25 +404,36 @@ def _execute_local_processes(args, sets, todo, chunk, n_workers, save, bar):
     Why processes and not threads: two XLA calls on two host threads of one process ran 1.8x
     faster but deadlocked now and then (simulate.host_threads); separate processes share nothing.
     Each worker compiles the chunk program once (in parallel, or read from the compilation cache).
+    Returns the tasks left undone if the pool itself broke (a worker could not start, e.g. a
+    calling script without an ``if __name__ == "__main__"`` guard): they run in this process.
     """
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
 
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_worker_init) as pool:
-        futures = {
-            pool.submit(run_chunk, args.architecture, sets, t[1], t[3], _solver_kw(args), chunk): t for t in todo
-        }
-        for fut in as_completed(futures):
-            task = futures[fut]
-            try:
-                rows = fut.result()
-            except InputError:
-                raise
-            except Exception as exc:  # a chunk (or its worker) that breaks: its variants failed, others kept
-                rows = _failed_rows(args, sets, task, f"chunk failed in a worker process: {type(exc).__name__}: {exc}")
-            save(task, rows)
-            bar.update(1)
+    done = set()
+    try:
+        with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_worker_init) as pool:
+            futures = {
+                pool.submit(run_chunk, args.architecture, sets, t[1], t[3], _solver_kw(args), chunk): k
+                for k, t in enumerate(todo)
+            }
+            for fut in as_completed(futures):
+                task = todo[futures[fut]]
+                try:
+                    rows = fut.result()
+                except (InputError, BrokenProcessPool):
+                    raise
+                except Exception as exc:  # a chunk that breaks: its variants failed, others kept
+                    rows = _failed_rows(args, sets, task, f"chunk failed in a worker process: {type(exc).__name__}: {exc}")
+                save(task, rows)
+                done.add(futures[fut])
+                bar.update(1)
+    except BrokenProcessPool as exc:
+        print(f"effcompare: the worker processes stopped ({exc}); the remaining chunks run in this process",
+              file=sys.stderr)
+    return [t for k, t in enumerate(todo) if k not in done]
 
 
 def _failed_rows(args, sets, task, reason):

@@ -354,8 +354,14 @@ def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions(), 
 
         from .sizing import _worker_init
 
-        with ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init) as pool:
-            outs_per_job = list(pool.map(_run_group, [[cases[i] for i in idx] for idx in jobs], [options] * len(jobs)))
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            with ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init) as pool:
+                outs_per_job = list(pool.map(_run_group, [[cases[i] for i in idx] for idx in jobs], [options] * len(jobs)))
+        except BrokenProcessPool as exc:  # a worker could not start (e.g. a calling script without a main guard)
+            print(f"effcompare: the worker processes stopped ({exc}); running in this process", file=sys.stderr)
+            outs_per_job = [_run_group([cases[i] for i in idx], options) for idx in jobs]
     for idx, outs in zip(jobs, outs_per_job):
         for i, out in zip(idx, outs):
             row = summarize(cases[i], out)
