@@ -62,6 +62,7 @@ EXTRA_COLUMNS = (
     "solver_steps",  # accepted integrator steps over the cycle
     "solver_rejected_steps",  # adaptive: steps rejected by the error control (0 at a fixed step)
     "solver_min_step_s",  # smallest accepted step
+    "solver_lu_rejections",  # adaptive, batch-vectorised solve: steps retried because a solve failed its residual check
 )
 
 TIMESERIES_COMMON = (
@@ -187,6 +188,7 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
         "solver_steps": float(solver.get("steps", float("nan"))),
         "solver_rejected_steps": float(solver.get("rejected", float("nan"))),
         "solver_min_step_s": float(solver.get("min_step", float("nan"))),
+        "solver_lu_rejections": float(solver.get("lu_rejections", 0)),
     }
     return {k: row[k] for k in SUMMARY_COLUMNS + EXTRA_COLUMNS}
 
