@@ -398,6 +398,15 @@ def _worker_init():
     enable_compilation_cache()
 
 
+def spawn_pool(n_workers: int):
+    """A pool of ``n_workers`` spawned local processes (JAX does not survive fork), each set up
+    by ``_worker_init``: what ``size --workers`` and ``compare --workers`` run on."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init)
+
+
 def _execute_local_processes(args, sets, todo, chunk, n_workers, save, bar):
     """Chunks on ``n_workers`` local processes (spawned: JAX does not survive fork).
 
@@ -407,14 +416,12 @@ def _execute_local_processes(args, sets, todo, chunk, n_workers, save, bar):
     Returns the tasks left undone if the pool itself broke (a worker could not start, e.g. a
     calling script without an ``if __name__ == "__main__"`` guard): they run in this process.
     """
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
     from concurrent.futures.process import BrokenProcessPool
 
-    ctx = multiprocessing.get_context("spawn")
     done = set()
     try:
-        with ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_worker_init) as pool:
+        with spawn_pool(n_workers) as pool:
             futures = {
                 pool.submit(run_chunk, args.architecture, sets, t[1], t[3], _solver_kw(args), chunk): k
                 for k, t in enumerate(todo)

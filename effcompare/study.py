@@ -351,15 +351,12 @@ def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions(), 
     if n == 1:
         outs_per_job = [_run_group([cases[i] for i in idx], options) for idx in jobs]
     else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        from .sizing import _worker_init
-
         from concurrent.futures.process import BrokenProcessPool
 
+        from .sizing import spawn_pool
+
         try:
-            with ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init) as pool:
+            with spawn_pool(n) as pool:
                 outs_per_job = list(pool.map(_run_group, [[cases[i] for i in idx] for idx in jobs], [options] * len(jobs)))
         except BrokenProcessPool as exc:  # a worker could not start (e.g. a calling script without a main guard)
             print(f"effcompare: the worker processes stopped ({exc}); running in this process", file=sys.stderr)
