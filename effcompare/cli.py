@@ -87,7 +87,7 @@ def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None):
     rows, series = [], {}
     print(
         f"effcompare: {len(cases)} runs ({', '.join(sorted({c.arch_label for c in cases}))} on "
-        f"{', '.join(c.name for c in cycles)}); the cycles of one architecture and mechanics run in one batch ...",
+        f"{', '.join(c.name for c in cycles)}); the cycles of one architecture run in one batch ...",
         file=sys.stderr,
         flush=True,
     )
@@ -236,7 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers",
         default="auto",
         metavar="N|auto",
-        help="local worker processes for the batches (one per architecture and mechanics) side by side "
+        help="local worker processes for the batches (one per architecture) side by side "
         "(default auto: one per available core; 1 runs in this process)",
     )
     common(p)
@@ -267,8 +267,8 @@ def build_parser() -> argparse.ArgumentParser:
 def enable_compilation_cache() -> str | None:
     """JAX's persistent compilation cache for the command line, unless the user chose otherwise.
 
-    Compiling is most of a short run's time (about 10 s per architecture and mechanics on 2
-    cores); with the cache a repeated ``compare`` reads the executables back (benchmarks/).
+    Compiling is most of a short run's time (about 5-10 s per program on 2 cores, one program
+    per architecture in ``compare``); with the cache a repeated ``compare`` reads the executables back (benchmarks/).
     ``JAX_COMPILATION_CACHE_DIR`` set: JAX uses it as it is. ``EFFCOMPARE_CACHE=0``: no cache.
     Otherwise ``$XDG_CACHE_HOME/effcompare/jax`` (default ``~/.cache/effcompare/jax``).
     Returns the folder in use, or None.

@@ -62,6 +62,15 @@ from .mechanics import Inputs, Mechanics
 
 GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 _T_EPS = 1e-9  # [s] adaptive: a cycle row or sample this close ahead counts as reached
+# XLA CPU compile options for every simulation program. The MLIR fusion emitters (XLA's CPU default
+# in this jaxlib) take about twice as long to compile these programs as the classic elemental
+# emitters, for the same run time and results equal to 1e-15 (dc_pump static_loading, one variant:
+# compile 8.6-16.1 s -> 4.7-8.1 s in three alternating pairs; N = 256 vectorised: 17-19 s -> 14.5 s,
+# run time within the noise). Compiling is most of a comparison's time. EFFCOMPARE_XLA_DEFAULTS=1
+# keeps XLA's defaults.
+COMPILER_OPTIONS = {} if os.environ.get("EFFCOMPARE_XLA_DEFAULTS", "").strip() in ("1", "true") else {
+    "xla_cpu_use_fusion_emitters": False,
+}
 LANES_MIN_BATCH = 128  # linear_solver="auto": the batch-vectorised elimination from this many variants (below,
 # its ~8 s longer compile costs more than it saves: ~10 ms per variant on static_loading)
 
@@ -163,7 +172,8 @@ class CycleArrays:
     """A cycle as arrays for jit (shared by every variant, or batched over cycles).
 
     ``duration`` is the simulated length; rows after it (padding, so that cycles of different
-    row counts stack) are never reached.
+    row counts stack) are never reached. ``mechanics`` selects the model of a ``Union``
+    mechanics (mechanics/union.py) for this cycle; 0 and unused otherwise.
     """
 
     time: Any
@@ -173,9 +183,10 @@ class CycleArrays:
     base_torque: Any
     friction: Any
     duration: Any
+    mechanics: Any = 0
 
     @classmethod
-    def from_cycle(cls, cycle, rows: int | None = None) -> "CycleArrays":
+    def from_cycle(cls, cycle, rows: int | None = None, mechanics: int = 0) -> "CycleArrays":
         t = np.asarray(cycle.time - cycle.time[0], dtype=float)
         cols = [cycle.articulation_cmd, cycle.speed, cycle.engine_speed, cycle.base_torque, cycle.tire_friction]
         cols = [np.asarray(c, dtype=float) for c in cols]
@@ -184,10 +195,11 @@ class CycleArrays:
             t = np.concatenate([t, t[-1] + 1.0 + np.arange(pad)])
             cols = [np.concatenate([c, np.repeat(c[-1:], pad)]) for c in cols]
         f = jnp.asarray
-        return cls(f(t), *(f(c) for c in cols), f(float(cycle.duration)))
+        return cls(f(t), *(f(c) for c in cols), f(float(cycle.duration)), jnp.asarray(int(mechanics), dtype=jnp.int32))
 
     def tree_flatten(self):
-        return (self.time, self.cmd, self.speed, self.engine_speed, self.base_torque, self.friction, self.duration), None
+        return (self.time, self.cmd, self.speed, self.engine_speed, self.base_torque, self.friction, self.duration,
+                self.mechanics), None
 
     @classmethod
     def tree_unflatten(cls, aux, children):
@@ -202,15 +214,7 @@ def _slope(tgrid, values, t):
 def inputs_at(cyc: CycleArrays, t, p, mechanics: Mechanics) -> Inputs:
     tg = cyc.time
     interp = functools.partial(jnp.interp, t, tg)
-    if mechanics.name == "one_dof":
-        default_mu = p.tires.friction_standstill
-    elif mechanics.name == "three_dof":
-        default_mu = p.tires.friction_travel
-    else:  # stops and starts: standstill friction blending to rolling friction with speed
-        from .mechanics.switching import travel_weight
-
-        w = travel_weight(jnp.interp(t, tg, cyc.speed))
-        default_mu = (1.0 - w) * p.tires.friction_standstill + w * p.tires.friction_travel
+    default_mu = mechanics.default_friction(p, interp(cyc.speed), cyc.mechanics)
     # substitute the default before interpolating: a NaN table would poison reverse-mode
     # gradients through the time state even where jnp.where discards it
     mu = interp(jnp.where(jnp.isnan(cyc.friction), default_mu, cyc.friction))
@@ -223,6 +227,7 @@ def inputs_at(cyc: CycleArrays, t, p, mechanics: Mechanics) -> Inputs:
         engine_speed=interp(cyc.engine_speed),
         base_torque=interp(cyc.base_torque),
         tire_friction=mu,
+        mechanics=cyc.mechanics,
     )
 
 
@@ -291,12 +296,15 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
     """Simulate one variant (pure; jit with arch, mech, options, n_out, per static)."""
     f = _system(arch, mech, p, cyc)
     inp0 = inputs_at(cyc, jnp.asarray(0.0), p, mech)
-    xm0 = mech.initial_state(p, inp0.articulation_cmd)
+    xm0 = mech.initial(p, inp0)
     xa0 = arch.initial_state(p, inp0, inp0.articulation_cmd)
     y0 = jnp.concatenate([xa0, xm0])
     scale = jnp.asarray(tuple(arch.state_scale) + tuple(mech.state_scale) + (1.0,))
     n = y0.shape[0] + 1
     duration = cyc.duration
+    # the states the error norm counts (a Union's selected model; all states otherwise), time excluded
+    mw = mech.error_weights(inp0)
+    weights = jnp.concatenate([jnp.ones(xa0.shape[0]), jnp.ones(xm0.shape[0]) if mw is None else mw])
     eye = jnp.eye(n)
 
     def g(z):
@@ -352,7 +360,10 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
     else:
         factor = float(getattr(arch, "tolerance_factor", 1.0))
         rtol, atol = options.rtol * factor, options.atol * factor
-        interval = duration / n_out
+        # this cycle's own samples (a batch of cycles shares the longest one's count n_out; a
+        # shorter cycle keeps its own output_interval and holds its end state for the rest)
+        n_own = jnp.maximum(1, jnp.ceil(duration / options.output_interval - 1e-9)).astype(jnp.int32)
+        interval = duration / n_own
         tgrid = cyc.time
 
         def attempt(c, t_target):
@@ -371,7 +382,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             ext = {k: jnp.fmax(ext[k], e0[k]) for k in ext}
             err = (0.5 * hh) * (k1 + k2)
             sc = atol + rtol * jnp.maximum(jnp.abs(z), jnp.abs(z_new))
-            en = jnp.sqrt(jnp.mean(jnp.square(err[:-1] / sc[:-1])))
+            en = jnp.sqrt(jnp.sum(weights * jnp.square(err[:-1] / sc[:-1])) / jnp.sum(weights))
             finite = jnp.all(jnp.isfinite(z_new)) & jnp.isfinite(en)
             en = jnp.where(finite, en, jnp.inf)
             # a linear solve that failed its residual check rejects the step (quartered below:
@@ -407,7 +418,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
 
         def sample(carry, k):
             _, (_, aux) = g(carry[0])
-            t_target = jnp.where(k == n_out - 1, duration, (k + 1) * interval)
+            t_target = jnp.where(k >= n_own - 1, duration, (k + 1) * interval)
             c = carry + (jnp.asarray(0),)
             c = jax.lax.while_loop(
                 lambda c: c[5] & (c[0][-1] < t_target - _T_EPS), lambda c: attempt(c, t_target), c
@@ -450,7 +461,12 @@ def _compiled(arch, mech, options, n_out, per, batched, over_cycles=False):
         fn = jax.vmap(fn, in_axes=(0, None))
     if over_cycles:
         fn = jax.vmap(fn, in_axes=(None, 0))
-    return jax.jit(fn)
+    return jit(fn)
+
+
+def jit(fn, **kw):
+    """``jax.jit`` with effcompare's compile options (``COMPILER_OPTIONS``)."""
+    return jax.jit(fn, compiler_options=dict(COMPILER_OPTIONS) or None, **kw)
 
 
 _EXECUTABLES: collections.OrderedDict = collections.OrderedDict()
@@ -552,20 +568,40 @@ def run(arch, mech, params, cycle, options: SolverOptions = SolverOptions(), *, 
 
 
 def run_cycles(arch, mech, params, cycles, options: SolverOptions = SolverOptions()):
-    """Run one variant on several cycles of the same mechanics in one vmapped call.
+    """Run one variant on several cycles in one vmapped call.
 
-    One compilation serves them all: the cycles are padded to the same row count and sampled
-    at the same count of points (so at least as densely as ``options.output_interval``); at a
-    fixed step they share the step count of the longest, each stepping at its duration / steps
-    (so the shorter ones at a smaller step than ``options.dt``, never a larger one). Returns a list of results,
-    one per cycle, as ``run`` does.
+    One compilation serves them all: the cycles are padded to the same row count. ``mech`` is
+    their mechanics, or a ``Union`` (mechanics/union.py) when they differ: each cycle then runs
+    on its own model (``cycle.mechanics``) inside the one program, and its final state comes
+    back in that model's layout. Adaptive: every cycle keeps its own output samples (its
+    ``duration`` / ceil(duration / ``output_interval``)) and steps, as when run alone. Fixed:
+    they share the step count of the longest, each stepping at its duration / steps (so the
+    shorter ones at a smaller step than ``options.dt``, never a larger one), sampled at the same
+    count of points. Returns a list of results, one per cycle, as ``run`` does.
     """
+    from .mechanics import MODELS, Union
+
     rows = max(c.time.size for c in cycles)
     longest = max(c.duration for c in cycles)
     n_out, per, _ = options.grid(longest)
+    union = isinstance(mech, Union)
+    sel = [mech.index(c.mechanics) if union else 0 for c in cycles]
     stacked = jax.tree_util.tree_map(
-        lambda *a: jnp.stack(a), *[CycleArrays.from_cycle(c, rows) for c in cycles]
+        lambda *a: jnp.stack(a), *[CycleArrays.from_cycle(c, rows, k) for c, k in zip(cycles, sel)]
     )
     fn = _compiled(arch, mech, options.for_batch(len(cycles)), n_out, per, False, True)
     out = jax.tree_util.tree_map(np.asarray, fn(params, stacked))
-    return [jax.tree_util.tree_map(lambda a, i=i: a[i], out) for i in range(len(cycles))]
+    results = []
+    for i, c in enumerate(cycles):
+        r = jax.tree_util.tree_map(lambda a, i=i: a[i], out)
+        if union:
+            na = r["final_state"].shape[0] - len(mech.state_names)
+            own = MODELS[c.mechanics].state_names
+            r["final_state"] = np.concatenate([r["final_state"][:na], r["final_state"][na:][[mech.state_names.index(s) for s in own]]])
+            if "series" in r and c.mechanics != "switching":  # the signal only the switching model has
+                r["series"].pop("travel_weight", None)
+        if "series" in r and options.method == "adaptive":  # this cycle's samples, then its end
+            n_own = options.grid(c.duration)[0]
+            r["series"] = {k: np.concatenate([v[:n_own], v[-1:]]) for k, v in r["series"].items()}
+        results.append(r)
+    return results

@@ -468,7 +468,7 @@ def refine(arch_ref: str, sets: dict, axes: dict, best: dict, cycle_refs: list[s
     from scipy.optimize import minimize
 
     from . import study
-    from .simulate import CycleArrays, SolverOptions, simulate
+    from .simulate import CycleArrays, SolverOptions, jit, simulate
 
     paths = list(axes)
     lo = np.array([axes[k].min() for k in paths])
@@ -511,8 +511,8 @@ def refine(arch_ref: str, sets: dict, axes: dict, best: dict, cycle_refs: list[s
         fuel, viol = terms(xn)
         return fuel + penalty * viol
 
-    val = jax.jit(objective)
-    grad = jax.jit(jax.jacfwd(objective))
+    val = jit(objective)
+    grad = jit(jax.jacfwd(objective))
     history = []
 
     def fun(xn):

@@ -26,7 +26,7 @@ from .energy import BALANCE_TOLERANCE, CATEGORIES, LOSS_COLUMNS, balance_ok
 from .errors import InputError
 from .mechanics import MODELS
 from .params import ParamSet, sha256
-from .simulate import SolverOptions, run
+from .simulate import COMPILER_OPTIONS, SolverOptions, run
 
 SUMMARY_COLUMNS = (
     "architecture",
@@ -327,15 +327,19 @@ def timeseries_frame(case: Case, out: Mapping) -> pd.DataFrame:
 
 
 def _run_group(cases: list[Case], options: SolverOptions):
-    """The cycles of one architecture and mechanics (same parameters) in one vmapped call."""
+    """The cycles of one architecture (same parameters) in one vmapped call: one compiled program,
+    on a ``Union`` of the mechanics models when the cycles' mechanics differ."""
+    from .mechanics import UNION
     from .simulate import run_cycles
 
     first = cases[0]
-    return run_cycles(first.arch, first.mechanics, first.paramset.tree(), [c.cycle for c in cases], options)
+    mechs = {c.cycle.mechanics for c in cases}
+    mech = first.mechanics if len(mechs) == 1 else UNION
+    return run_cycles(first.arch, mech, first.paramset.tree(), [c.cycle for c in cases], options)
 
 
 def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions(), workers: int = 1):
-    """Run many cases; the cycles of one architecture and mechanics share one vmapped call.
+    """Run many cases; the cycles of one architecture share one vmapped call (mechanics/union.py).
 
     ``workers`` > 1: the calls run on that many spawned local processes (at most one per call),
     so that their compiles, most of a short comparison's time, run side by side (the cases are
@@ -345,7 +349,7 @@ def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions(), 
     results: list = [None] * len(cases)
     groups: dict = {}
     for i, c in enumerate(cases):
-        groups.setdefault((id(c.arch), c.cycle.mechanics, id(c.paramset)), []).append(i)
+        groups.setdefault((id(c.arch), id(c.paramset)), []).append(i)
     jobs = list(groups.values())
     n = max(1, min(int(workers), len(jobs)))
     if n == 1:
@@ -433,6 +437,7 @@ def manifest(argv: Iterable[str], cases: list[Case], options: SolverOptions, sta
             "machine": platform.machine(),
             "jax": jax.__version__,
             "devices": [str(d) for d in jax.devices()],
+            "xla_compiler_options": dict(COMPILER_OPTIONS),
         },
         "solver": {
             **options.describe(),

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from effcompare.simulate import CycleArrays, _system, inputs_at
+from effcompare.simulate import CycleArrays, _system, inputs_at, jit
 
 _COLUMNS = ("articulation_cmd", "speed", "engine_speed", "base_torque", "tire_friction")
 
@@ -148,9 +148,9 @@ def reference_solve(
         jy = jax.jacfwd(lambda y: rhs(jnp.concatenate([y, z[n:]]), t, cyc_))(z[:n])  # (n+m, n)
         return jnp.concatenate([jy, jnp.zeros((n + m, m), jy.dtype)], axis=1)
 
-    rhs_j, jac_j = jax.jit(rhs), jax.jit(jac)
+    rhs_j, jac_j = jit(rhs), jit(jac)
 
-    @jax.jit
+    @jit
     def signals(y, t, cyc_):
         _, aux = full(y, t, cyc_)
         return aux["rates"], aux["signals"]["stored_energy_J"]

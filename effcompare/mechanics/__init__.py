@@ -9,7 +9,9 @@ from .geometry import actuator_kinematics
 from .standstill import Standstill
 from .switching import Switching
 from .travelling import Travelling
+from .union import Union
 
 MODELS = {"one_dof": Standstill(), "three_dof": Travelling(), "switching": Switching()}
+UNION = Union()  # one instance: compiled programs are cached per mechanics object
 
-__all__ = ["Inputs", "Mechanics", "Standstill", "Switching", "Travelling", "MODELS", "actuator_kinematics"]
+__all__ = ["Inputs", "Mechanics", "Standstill", "Switching", "Travelling", "Union", "MODELS", "UNION", "actuator_kinematics"]

@@ -19,6 +19,7 @@ class Inputs(NamedTuple):
     engine_speed: jnp.ndarray  # [rad/s]
     base_torque: jnp.ndarray  # [N m]
     tire_friction: jnp.ndarray  # [-]
+    mechanics: jnp.ndarray = 0  # selector of a Union's model (mechanics/union.py); 0 otherwise
 
 
 class Mechanics(abc.ABC):
@@ -34,6 +35,18 @@ class Mechanics(abc.ABC):
     @abc.abstractmethod
     def derivatives(self, x, joint_torque, inp: Inputs, p) -> tuple[jnp.ndarray, dict]:
         """State derivative and signals (dict of named scalars) for a joint torque [N m]."""
+
+    @abc.abstractmethod
+    def default_friction(self, p, speed, selector) -> jnp.ndarray:
+        """Tire friction coefficient where the cycle gives none, at this travel speed [m/s]."""
+
+    def initial(self, p, inp: Inputs) -> jnp.ndarray:
+        """Initial state for the cycle's first inputs."""
+        return self.initial_state(p, inp.articulation_cmd)
+
+    def error_weights(self, inp: Inputs):
+        """Which states the adaptive step's error norm counts (None: all of them)."""
+        return None
 
     @staticmethod
     def articulation(x):

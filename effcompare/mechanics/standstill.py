@@ -37,6 +37,9 @@ class Standstill(Mechanics):
     def initial_state(self, p, phi0):
         return jnp.stack([phi0, jnp.zeros_like(phi0), jnp.zeros_like(phi0)])
 
+    def default_friction(self, p, speed, selector):
+        return p.tires.friction_standstill
+
     def derivatives(self, x, joint_torque, inp: Inputs, p):
         phi, phid, z = x[0], x[1], x[2]
         v = p.vehicle

@@ -49,11 +49,22 @@ class Switching(Mechanics):
         z = jnp.zeros_like(phi0)
         return jnp.stack([phi0, z, z, z, z])
 
+    def default_friction(self, p, speed, selector):
+        """Standstill friction blending to rolling friction with speed (the same weight)."""
+        w = travel_weight(speed)
+        return (1.0 - w) * p.tires.friction_standstill + w * p.tires.friction_travel
+
     def derivatives(self, x, joint_torque, inp: Inputs, p):
         phi, phid, z, v, r = (x[i] for i in range(5))
-        w = travel_weight(inp.speed)
         d1, s1 = self.one.derivatives(jnp.stack([phi, phid, z]), joint_torque, inp, p)
         d3, s3 = self.three.derivatives(jnp.stack([phi, phid, v, r]), joint_torque, inp, p)
+        return self.blend(x, d1, s1, d3, s3, inp, p)
+
+    @staticmethod
+    def blend(x, d1, s1, d3, s3, inp: Inputs, p):
+        """The blended derivatives and signals from the 1-DOF (d1, s1) and 3-DOF (d3, s3) ones."""
+        phi, phid, z, v, r = (x[i] for i in range(5))
+        w = travel_weight(inp.speed)
         b = p.vehicle.b
         phidd = (1.0 - w) * d1[1] + w * d3[1]
         zdot = (1.0 - w) * d1[2] - w * z * jnp.abs(inp.speed) / RELAX_LENGTH

@@ -86,6 +86,9 @@ class Travelling(Mechanics):
         z = jnp.zeros_like(phi0)
         return jnp.stack([phi0, z, z, z])
 
+    def default_friction(self, p, speed, selector):
+        return p.tires.friction_travel
+
     def _inertia(self, acc, x, u, udot, p):
         phi, phid, v, r = x[0], x[1], x[2], x[3]
         vdot, rdot, phidd = acc[0], acc[1], acc[2]

@@ -73,8 +73,8 @@ def test_cycle_headers_and_limits(name):
 def library_runs():
     """Every registered architecture on every built-in cycle: {(arch, cycle): (row, frame, raw)}.
 
-    The cycles of one architecture and mechanics run in one vmapped call (study.simulate_cases):
-    one compilation per architecture and mechanics keeps this inside the CI budget.
+    The cycles of one architecture run in one vmapped call (study.simulate_cases, on the union
+    of the mechanics models): one compilation per architecture keeps this inside the CI budget.
     """
     from effcompare import study
     from effcompare.architectures.registry import names, resolve_architecture
@@ -123,6 +123,28 @@ def test_every_builtin_cycle_runs_on_every_architecture(library_runs, arch, name
     if not known:
         assert row["engine_overload_Nm"] == 0.0 and row["engine_torque_margin_Nm"] > 0.0
     assert ts.time_s.iloc[-1] == pytest.approx(row["duration_s"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("arch,name", [("dc_pump", "static_loading"), ("dc_pump", "lane_change_20kmh"),
+                                       ("dc_pump", "short_loading"), ("electric", "static_loading"),
+                                       ("electric", "lane_change_20kmh")])
+def test_one_program_per_architecture_is_each_model_alone(library_runs, run_case, arch, name):
+    """library_runs runs every cycle of an architecture in ONE program (mechanics/union.py: one_dof,
+    three_dof and switching cycles side by side, each with its own output samples); each must be
+    what its own mechanics model gives when the cycle runs alone (simulate_case): the same steps
+    and rejections, energies to 1e-9, the same samples."""
+    row_u, ts_u, raw_u = library_runs[(arch, name)]
+    row_s, ts_s, raw_s = run_case(arch, name)
+    assert raw_u["solver"]["steps"] == raw_s["solver"]["steps"]
+    assert raw_u["solver"]["rejected"] == raw_s["solver"]["rejected"]
+    for k, v in raw_s["integrals"].items():
+        assert raw_u["integrals"][k] == pytest.approx(v, rel=1e-9, abs=1e-9 * abs(raw_s["integrals"]["shaft"])), k
+    assert raw_u["final_state"].shape == raw_s["final_state"].shape
+    assert list(ts_u.columns) == list(ts_s.columns) and len(ts_u) == len(ts_s)
+    np.testing.assert_allclose(ts_u.time_s, ts_s.time_s, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ts_u.articulation_deg, ts_s.articulation_deg, rtol=0, atol=1e-6)
+    assert row_u["status"] == row_s["status"]
 
 
 @pytest.mark.slow
