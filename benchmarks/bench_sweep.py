@@ -5,7 +5,7 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
 
 * effcompare: ``dc_pump`` on ``static_loading``, a grid of variants (pump.displacement
   14..26 cm^3/rev x charge_pump.displacement 4..10 cm^3/rev) run as ONE vmapped, jitted call for
-  N = 1, 16, 256, 1024, 4096 (``--quick``: 1, 4, 16). Each N runs in its own fresh Python
+  N = 1, 16, 256, 1024, 4096 (``--quick``: 1, 16). Each N runs in its own fresh Python
   process, so its JIT compile (trace + lower, then XLA compile) is timed apart from the run
   and its peak memory is its own: the process peak RSS (``ru_maxrss``, includes the compiler),
   and the peak during the run alone (VmHWM reset through /proc/self/clear_refs before the run),
@@ -13,7 +13,8 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
 * scipy: the same equations (``effcompare.simulate._system``, energy integrals as quadrature
   states, exact jax.jacfwd Jacobian) through ``scipy.integrate.solve_ivp``, one variant at a
   time on a sample of the variants, four ways: LSODA and Radau restarted at every cycle row (the
-  approach of ``tests/reference.py``), and both over the whole cycle in one call (``*_whole``).
+  approach of ``tests/reference.py``), and both over the whole cycle in one call (``*_whole``;
+  ``--quick``: these two only, on the rungs 1e-2, 3e-3, 1e-3).
   Each one's tolerance is its FASTEST rung of 3e-2, 1e-2, ... 1e-8 (rtol, and atol = rtol x
   state scale) at which the cycle shaft energy of every sampled variant agrees with
   effcompare's within 0.5 % (``scipy_study``). The loop's cost is linear in the variant count
@@ -21,7 +22,8 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
   per-variant time on the sample.
 * the N = 1024 grid (quick: 16) on one process per core at once (``run_parts``: what
   ``effcompare size --workers auto`` does); its ratio is the headline.
-* linearity in cycle length (N = 256, quick 16, on the first half of static_loading), and the
+* linearity in cycle length (N = 256, quick 16, on the first half of static_loading, run in the
+  same process by the whole cycle's compiled program: padded, it holds its end state), and the
   speed knobs at N = 64 (full run only), each against the default (adaptive ROS2, one vmapped
   call): the previous default (fixed 0.5 ms step), two host threads (experimental), a looser and
   a tighter tolerance (with the shaft-energy change they cost), and XLA CPU single-threading flags.
@@ -68,6 +70,7 @@ CHARGE_RANGE = (4.0, 10.0)  # cm^3/rev
 ENERGY_TOL = 5e-3  # scipy vs effcompare shaft energy, relative
 RTOL_LADDER = (3e-2, 1e-2, 3e-3, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
 SCIPY_METHODS = ("LSODA", "Radau", "LSODA_whole", "Radau_whole")
+QUICK_SCIPY_METHODS = ("LSODA_whole", "Radau_whole")
 TARGETS = {
     "per_variant_speedup_at_1024_min": 300.0,
     "jit_compile_s_max": 30.0,
@@ -203,6 +206,9 @@ def _barrier(folder: str, part: int, parts: int, timeout: float = 600.0) -> None
         time.sleep(0.001)
 
 
+_PROGRAMS: dict = {}  # (variants per part, samples, rows, options) -> the compiled program of this process
+
+
 def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threads=None, part=None, barrier=None):
     import jax
     import numpy as np
@@ -211,9 +217,13 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     from effcompare.simulate import CycleArrays, SolverOptions, _compiled, call_batched, host_threads, split_batch
 
     cyc = make_cycle(fraction)
+    full = make_cycle()
     opts = SolverOptions(**{**solver, "record": False})
     threads = host_threads() if threads is None else threads
-    n_out, per, h = opts.grid(cyc.duration)
+    # a part of the cycle runs in the whole cycle's program (padded to its rows and samples: the
+    # adaptive solver keeps each cycle's own samples and holds its end state for the rest), so the
+    # cycle-length figure needs no compile of its own
+    n_out, per, h = opts.grid(full.duration if opts.method == "adaptive" else cyc.duration)
     pump, charge = variant_grid(n)
     if part is not None:  # this process's share of the grid: part [i, k] of k equal parts
         i, k = part
@@ -223,17 +233,23 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     batch, nb = broadcast_batch(
         ps.tree(), {"pump.displacement": cm3rev_to_si(pump), "charge_pump.displacement": cm3rev_to_si(charge)}
     )
-    ca = CycleArrays.from_cycle(cyc)
+    ca = CycleArrays.from_cycle(cyc, full.time.size if opts.method == "adaptive" else None)
     jax.block_until_ready((batch, ca))
     fn = _compiled(arch, mech, opts, n_out, per, True)
     ld0 = load()
     c0 = _cpu_s()
     t0 = time.perf_counter()
     parts, _ = split_batch(batch, threads)  # what effcompare's batched run does (simulate.call_batched)
-    lowered = fn.lower(parts[0], ca)
-    t1 = time.perf_counter()
-    compiled = lowered.compile()
-    t2 = time.perf_counter()
+    key = (int(np.shape(jax.tree_util.tree_leaves(parts[0])[0])[0]), n_out, per, int(ca.time.shape[0]), opts)
+    reused = key in _PROGRAMS
+    if reused:  # compiled by an earlier sweep of this process
+        compiled = _PROGRAMS[key]
+        t1 = t2 = time.perf_counter()
+    else:
+        lowered = fn.lower(parts[0], ca)
+        t1 = time.perf_counter()
+        compiled = _PROGRAMS[key] = lowered.compile()
+        t2 = time.perf_counter()
     c2 = _cpu_s()
     mem = {}
     try:
@@ -277,6 +293,7 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
         "xla_compile_s": t2 - t1,
         "compile_s": t2 - t0,
         "compile_cpu_s": c2 - c0,
+        "program_reused": reused,
         "run_s": min(runs),
         "run_s_all": runs,
         "run_cpu_s": cpus[runs.index(min(runs))],
@@ -406,7 +423,7 @@ class ScipyLoop:
     compile is reported apart (``callback_compile_s``).
     """
 
-    def __init__(self, arch, ps, mech, cycle):
+    def __init__(self, arch, ps, mech, cycle, whole_only=False):
         import jax
         import jax.numpy as jnp
         import numpy as np
@@ -464,7 +481,7 @@ class ScipyLoop:
         self.rhs_j, self.jac_j, self.init_j, self.sig_j = jax.jit(rhs), jax.jit(jac), jax.jit(init), jax.jit(signals)
         # compile every callback once (one-off cost, reported apart)
         z0 = jnp.zeros(n + m)
-        for c in (self.pieces[0], cyc):  # a piece (restarts at the rows) and the whole cycle
+        for c in ((cyc,) if whole_only else (self.pieces[0], cyc)):  # a piece (restarts at the rows), the whole cycle
             jax.block_until_ready(self.rhs_j(z0, 0.0, c, pv0))
             jax.block_until_ready(self.jac_j(z0, 0.0, c, pv0))
         jax.block_until_ready(self.init_j(pv0))
@@ -541,7 +558,7 @@ def scipy_study(ref_n, ref_shaft, sample_idx, methods, ladder, log, cap_s=30.0):
 
     arch, ps = resolve_architecture(ARCH)
     cycle = make_cycle()
-    loop = ScipyLoop(arch, ps, MODELS[cycle.mechanics], cycle)
+    loop = ScipyLoop(arch, ps, MODELS[cycle.mechanics], cycle, whole_only=all(m.endswith("_whole") for m in methods))
     pump, charge = variant_grid(ref_n)
     out = {"callback_compile_s": loop.callback_compile_s, "sample_from_N": ref_n,
            "sample_index": list(map(int, sample_idx)), "methods": {}, "time_cap_s": cap_s,
@@ -679,7 +696,7 @@ def make_plot(path, sweeps, scipy_methods, quick, par=None):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true",
-                    help="fewer variants (N = 1, 4, 16; 2 scipy samples, 3 rungs; no knobs): about 3 min on 2 shared cores")
+                    help="fewer variants (N = 1, 16; 2 scipy samples, whole-cycle solves on 3 rungs; no knobs): about a minute on 2 cores")
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "results"), help="output folder")
     ap.add_argument("--budget", type=float, default=None,
                     help="wall-clock budget [s] (full run default 1440; run it under timeout 1500): the last sweep "
@@ -705,12 +722,14 @@ def main(argv=None):
     def log(msg):
         print(f"[{time.perf_counter() - t_start:7.1f} s] {msg}", flush=True)
 
-    if quick:
-        ns_first, n_last, ref_n, lin_n, knob_n = [1, 4, 16], None, 16, 16, None
+    if quick:  # under a minute: two sizes, the whole-cycle scipy solves on three rungs
+        ns_first, n_last, ref_n, lin_n, knob_n = [1, 16], None, 16, 16, None
         ladder = RTOL_LADDER[1:4]
+        methods = QUICK_SCIPY_METHODS
     else:
         ns_first, n_last, ref_n, lin_n, knob_n = [1, 16, 256, 1024], 4096, 1024, 256, 64
         ladder = RTOL_LADDER
+        methods = SCIPY_METHODS
     if args.dev:
         ns_first, n_last, ref_n, lin_n, knob_n = [1, 4], 16, 4, 4, 4
     side = int(round(math.sqrt(ref_n)))
@@ -768,12 +787,15 @@ def main(argv=None):
 
     # ---- effcompare sweeps, one fresh process per N (the largest N runs last, see below) ----
     for n in ns_first:
-        do_sweep(n, extras=[{"n": lin_n, "fraction": 0.5}] if (quick and n == lin_n) else [])
+        do_sweep(n, extras=[{"n": lin_n, "fraction": 0.5}] if n == lin_n else [])
     by_n = {s["n"]: s for s in sweeps}
 
     # ---- the headline size on one process per core (effcompare size --workers auto) ----
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    if cores > 1:
+    if quick:
+        report["processes"] = {"skipped": "--quick: one process only (the processes' own compiles would double its "
+                                          "time); the full run measures N = 1024 on one process per core"}
+    elif cores > 1:
         log(f"effcompare N = {ref_n} on {cores} processes at once  load {load()}")
         try:
             par = run_parts(ref_n, cores, timeout=max(120, left()))
@@ -790,7 +812,7 @@ def main(argv=None):
 
     # ---- cost linear in cycle length ----
     log(f"cycle-length linearity at N = {lin_n}  load {load()}")
-    half = by_n[lin_n]["extras"][0] if quick else run_child({"n": lin_n, "fraction": 0.5})["main"]
+    half = by_n[lin_n]["extras"][0]  # in the same process and program as the whole cycle
     full_ = by_n[lin_n]
     report["cycle_length_linearity"] = {
         "n": lin_n,
@@ -815,7 +837,10 @@ def main(argv=None):
     # ---- scipy loop ----
     ref_shaft = by_n[ref_n]["shaft_J"]
     log(f"scipy loop on {len(sample_idx)} variants of the N = {ref_n} grid  load {load()}")
-    sc = scipy_study(ref_n, ref_shaft, sample_idx, SCIPY_METHODS, ladder, log, cap_s=10.0 if quick else 30.0)
+    sc = scipy_study(ref_n, ref_shaft, sample_idx, methods, ladder, log, cap_s=5.0 if quick else 30.0)
+    if quick:
+        sc["quick_note"] = ("--quick solves the whole cycle only (LSODA_whole, Radau_whole: the fastest ways in the "
+                            "full run); the full run adds the solves restarted at every cycle row")
     loop = sc.pop("_loop")
     log(f"  callbacks compiled in {sc['callback_compile_s']:.2f} s")
     pump, charge = variant_grid(ref_n)
@@ -981,13 +1006,33 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     xs = [s["n"] for s in sweeps]
     xla_tot = [sum(v for k, v in s["xla_memory"].items()
                    if k in ("argument_size_in_bytes", "output_size_in_bytes", "temp_size_in_bytes")) for s in sweeps]
-    a_x, b_x = linfit(xs, xla_tot)
+    # XLA's buffers, fitted within one linear-solve path (N < 128 run the smaller LAPACK program,
+    # N >= 128 the batch-vectorised one: two programs, two lines); the path with more sizes is the
+    # summary's, and needs at least two sizes (else the fit falls back to every size, said so)
+    paths: dict = {}
+    for x, y, sw in zip(xs, xla_tot, sweeps):
+        paths.setdefault(sw["solver"].get("linear_solver", "?"), []).append((x, y))
+    fits = {}
+    for path, pts in paths.items():
+        if len(pts) >= 2:
+            a_, b_ = linfit([p[0] for p in pts], [p[1] for p in pts])
+            fits[path] = {"n": [p[0] for p in pts], "intercept_bytes": a_, "bytes_per_variant": b_,
+                          "max_rel_residual": max(abs(y - (a_ + b_ * x)) / y for x, y in pts)}
+    main_path = max(fits, key=lambda k: (len(fits[k]["n"]), max(fits[k]["n"]))) if fits else None
+    if main_path is not None:
+        a_x, b_x = fits[main_path]["intercept_bytes"], fits[main_path]["bytes_per_variant"]
+        fit_pts = list(zip(fits[main_path]["n"], [y for x, y in zip(xs, xla_tot) if x in fits[main_path]["n"]]))
+    else:
+        a_x, b_x = linfit(xs, xla_tot)
+        fit_pts = list(zip(xs, xla_tot))
     a_i, b_i = linfit(xs, [s["run_rss_increment_MB"] for s in sweeps])
     a_p, b_p = linfit(xs, [s["peak_rss_process_MB"] for s in sweeps])
     report["memory_linearity"] = {
         "xla_buffers_bytes": dict(zip(map(str, xs), xla_tot)),
-        "xla_buffers_fit": {"intercept_bytes": a_x, "bytes_per_variant": b_x,
-                            "max_rel_residual": max(abs(y - (a_x + b_x * x)) / y for x, y in zip(xs, xla_tot))},
+        "xla_buffers_fit": {"intercept_bytes": a_x, "bytes_per_variant": b_x, "n": [x for x, _ in fit_pts],
+                            "linear_solver": main_path or "every size (no path has two sizes)",
+                            "max_rel_residual": max(abs(y - (a_x + b_x * x)) / y for x, y in fit_pts)},
+        "xla_buffers_fit_by_linear_solver": fits,
         "run_rss_increment_MB": dict(zip(map(str, xs), [s["run_rss_increment_MB"] for s in sweeps])),
         "run_rss_increment_fit_MB": {"intercept": a_i, "per_variant": b_i},
         "peak_rss_process_MB": dict(zip(map(str, xs), [s["peak_rss_process_MB"] for s in sweeps])),
