@@ -25,7 +25,9 @@ the local error estimate h/2 (k1 + k2) at no extra cost; the step is accepted wh
 weighted by atol + rtol |z| on the scaled state z, is at most 1, and the next step follows from
 it. Steps land on every output sample and every cycle row (the command's slope jumps there, as
 the reference solve restarts there). Under vmap each variant keeps its own step in a while loop
-per output interval; a variant whose state becomes non-finite, or that needs more than
+per output interval (with time series), or in one while loop over the whole cycle (without: a
+sweep's variants then need not wait for each other at every sample; the same steps, 1.2x faster
+at N = 256, paired measurement); a variant whose state becomes non-finite, or that needs more than
 ``max_steps_per_sample`` steps in one interval, stops and is marked (``finite`` false, and
 ``solver.stalled``), and the others go on. On static_loading this takes about 3,400 steps
 against the fixed 0.5 ms step's 22,400 at the same accuracy (benchmarks/). ``method="fixed"``
@@ -425,11 +427,34 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             )
             return c[:-1], (aux["signals"] if options.record else None)
 
+        def whole(c):
+            """No time series: one while loop over the whole cycle, the same attempts as ``sample``'s.
+
+            Each variant keeps its own sample index k and lands on the same samples (so a sweep
+            takes exactly the steps of ``simulate``), but the variants of a batch no longer wait
+            for each other at every sample: the loop runs as many attempts as the busiest variant
+            needs over the cycle, not the sum over the samples of the busiest in each (dc_pump
+            static_loading, N = 256: 4,420 against 5,324)."""
+
+            def body(c):
+                k = c[-1]
+                t_target = jnp.where(k >= n_own - 1, duration, (k + 1) * interval)
+                c = attempt(c[:-1], t_target)
+                reached = c[0][-1] >= t_target - _T_EPS
+                return c[:-1] + (jnp.where(reached, 0, c[-1]), jnp.where(reached, k + 1, k))
+
+            c = jax.lax.while_loop(lambda c: c[5] & (c[0][-1] < duration - _T_EPS), body,
+                                   c + (jnp.asarray(0), jnp.asarray(0)))
+            return c[:-2]
+
         st0 = {"steps": jnp.asarray(0), "rejected": jnp.asarray(0), "min_step": jnp.asarray(jnp.inf),
                "max_step": jnp.asarray(0.0), "stalled_at": jnp.asarray(jnp.nan), "lu_rejections": jnp.asarray(0)}
         h0 = jnp.asarray(float(options.dt))
         carry0 = (z0, acc0, ext0, h0, jnp.asarray(0.0), jnp.asarray(True), st0)
-        (z_end, acc, ext, _, pend, alive, stats), series = jax.lax.scan(sample, carry0, jnp.arange(n_out))
+        if options.record:
+            (z_end, acc, ext, _, pend, alive, stats), series = jax.lax.scan(sample, carry0, jnp.arange(n_out))
+        else:
+            z_end, acc, ext, _, pend, alive, stats = whole(carry0)
         _, (_, aux_end) = g(z_end)
         integrals = {k: acc[k] + pend * aux_end["rates"][k] for k in acc}
         h = duration / jnp.maximum(stats["steps"], 1)

@@ -43,6 +43,24 @@ def test_vmap_equals_loop(dc_pump):
     # and the variants differ (a bigger pump follows the ramp better): the batch is not one run repeated
     assert len({round(float(x), 3) for x in out_b["integrals"]["shaft"]}) == 3
 
+    # without time series the batch runs one while loop over the whole cycle (each variant at its
+    # own pace); with them, one loop per output sample (the variants wait for each other at every
+    # sample): the same steps, the same energies
+    out_r = run(arch, mech, batch, cyc, SolverOptions(record=True), batched=True)
+    for k in ("steps", "rejected", "lu_rejections"):
+        np.testing.assert_array_equal(out_r["solver"][k], out_b["solver"][k], err_msg=k)
+    for k, v in out_r["integrals"].items():
+        np.testing.assert_allclose(out_b["integrals"][k], v, rtol=1e-12, atol=1e-12 * np.max(np.abs(v)), err_msg=k)
+
+    # a variant that fails (here a NaN displacement) is marked, and the others keep their results
+    bad, _ = broadcast_batch(ps.tree(), {"pump.displacement": np.array([disp[0], np.nan, disp[2]]),
+                                         "charge_pump.displacement": charge})
+    out_f = run(arch, mech, bad, cyc, opts, batched=True)
+    assert list(map(bool, out_f["finite"])) == [True, False, True]
+    for i in (0, 2):
+        for k, v in out_b["integrals"].items():
+            np.testing.assert_allclose(out_f["integrals"][k][i], v[i], rtol=1e-12, atol=1e-9, err_msg=k)
+
 
 def test_grad_of_shaft_energy_wrt_displacement_is_finite(dc_pump):
     """Reverse mode through the fixed-step solver (the one ``size --refine`` differentiates: its
