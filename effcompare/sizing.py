@@ -129,7 +129,11 @@ def run_chunk(arch_ref: str, sets: dict, cycle_ref: str, points: dict, solver: d
 
 
 def _combine(per_cycle: dict[str, list[dict]], weights: dict[str, float], n: int) -> list[dict]:
-    """One row per variant: worst status over the cycles; energies per working hour of the mix."""
+    """One row per variant: worst status over the cycles; energies per working hour of the mix.
+
+    Peaks are the largest over the cycles (the torque margin and the smallest step the smallest),
+    the whole machine's litres per hour the weighted mean of the cycles' rates, the solver counts
+    the sum over one run of each cycle; the other columns come from the worst cycle's row."""
     from .study import EXTRA_COLUMNS, SUMMARY_COLUMNS
 
     cycles = list(per_cycle)
@@ -152,6 +156,14 @@ def _combine(per_cycle: dict[str, list[dict]], weights: dict[str, float], n: int
         for k, f in (("peak_pressure_bar", max), ("peak_shaft_power_W", max), ("min_low_pressure_bar", min)):
             vals = [r[k] for r in rows if not (isinstance(r[k], float) and math.isnan(r[k]))]
             row[k] = f(vals) if vals else float("nan")
+        for k, f in (("peak_motor_current_A", max), ("peak_bus_power_W", max), ("engine_overload_Nm", max),
+                     ("engine_torque_margin_Nm", min), ("solver_min_step_s", min)):
+            vals = [r[k] for r in rows if k in r and not (isinstance(r[k], float) and math.isnan(r[k]))]
+            row[k] = f(vals) if vals else float("nan")
+        for k in ("solver_steps", "solver_rejected_steps", "solver_lu_rejections"):  # one run of each cycle
+            row[k] = sum(r[k] for r in rows)
+        # litres per hour of the mix: the cycles' rates weighted by their shares of the hour
+        row["machine_fuel_L_per_h"] = sum(weights[c] * r["machine_fuel_L_per_h"] for c, r in zip(cycles, rows))
         row["steering_efficiency"] = row["actuator_work_J"] / row["shaft_energy_J"] if row["shaft_energy_J"] else float("nan")
         row["balance_residual_rel"] = max(abs(r["balance_residual_rel"]) for r in rows)
         row["fuel_L_per_h"] = row["fuel_L"]

@@ -127,3 +127,29 @@ def test_bad_grid_exit_2(capsys, ramp_cycle):
         assert main(["size", "-a", "dc_pump", "-c", str(ramp_cycle), "--grid", grid]) == 2
         err = capsys.readouterr().err
         assert frag in err and "Traceback" not in err
+
+
+def test_combined_cycles_row_takes_peaks_rates_and_counts_over_the_cycles():
+    """sizing._combine on two synthetic rows: energies per working hour of the mix, the peaks and
+    margins over both cycles, the machine's L/h as the share-weighted rate, solver counts summed."""
+    from effcompare.sizing import _combine
+    from effcompare.study import EXTRA_COLUMNS, SUMMARY_COLUMNS
+
+    def row(status, d, shaft, overload, margin, lph, steps, current):
+        r = {k: 1.0 for k in SUMMARY_COLUMNS + EXTRA_COLUMNS}
+        r.update(status=status, reason="" if status == "ok" else "x", duration_s=d, shaft_energy_J=shaft,
+                 actuator_work_J=0.5 * shaft, engine_overload_Nm=overload, engine_torque_margin_Nm=margin,
+                 machine_fuel_L_per_h=lph, solver_steps=steps, solver_rejected_steps=1, solver_lu_rejections=0,
+                 solver_min_step_s=1e-3 * steps, peak_motor_current_A=current, balance_residual_rel=1e-4)
+        return r
+
+    a = row("ok", 10.0, 100.0, 0.0, 50.0, 8.0, 1000, float("nan"))
+    b = row("infeasible", 20.0, 400.0, 5.0, -5.0, 12.0, 3000, float("nan"))
+    (r,) = _combine({"A": [a], "B": [b]}, {"A": 0.25, "B": 0.75}, 1)
+    assert r["status"] == "infeasible" and r["cycle"] == "A+B" and r["duration_s"] == 3600.0
+    assert r["shaft_energy_J"] == pytest.approx(0.25 * 360 * 100.0 + 0.75 * 180 * 400.0)
+    assert r["engine_overload_Nm"] == 5.0 and r["engine_torque_margin_Nm"] == -5.0
+    assert r["machine_fuel_L_per_h"] == pytest.approx(0.25 * 8.0 + 0.75 * 12.0)
+    assert r["solver_steps"] == 4000 and r["solver_rejected_steps"] == 2 and r["solver_min_step_s"] == 1.0
+    assert math.isnan(r["peak_motor_current_A"])  # no cycle has one: stays NaN
+    assert r["steering_efficiency"] == pytest.approx(0.5)
