@@ -350,7 +350,11 @@ def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions(), 
     groups: dict = {}
     for i, c in enumerate(cases):
         groups.setdefault((id(c.arch), id(c.paramset)), []).append(i)
-    jobs = list(groups.values())
+    # the most expensive batch first, so that the last one to start on a worker is a cheap one:
+    # cost ~ simulated seconds over the architecture's tolerance factor (valve_hydrostatic's 0.1
+    # makes it the slowest per simulated second)
+    jobs = sorted(groups.values(), key=lambda idx: -sum(cases[i].cycle.duration for i in idx)
+                  / float(getattr(cases[idx[0]].arch, "tolerance_factor", 1.0)) ** 0.5)
     n = max(1, min(int(workers), len(jobs)))
     if n == 1:
         outs_per_job = [_run_group([cases[i] for i in idx], options) for idx in jobs]
