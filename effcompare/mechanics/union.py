@@ -24,7 +24,7 @@ import jax.numpy as jnp
 
 from .base import Inputs, Mechanics
 from .standstill import Standstill
-from .switching import Switching, travel_weight
+from .switching import Switching
 from .travelling import Travelling
 
 UNION_STATES = ("phi", "phi_dot", "tire_windup", "lateral_velocity", "yaw_rate")
@@ -85,10 +85,8 @@ class Union(Mechanics):
         d1, s1 = self.one.derivatives(jnp.stack([phi, phid, z]), joint_torque, inp, p)
         d3, s3 = self.three.derivatives(jnp.stack([phi, phid, v, r]), joint_torque, inp, p)
         ds, ss = self.switching.blend(x, d1, s1, d3, s3, inp, p)
-        zero = jnp.zeros_like(phi)
-        w = travel_weight(inp.speed)
-        s1 = {**s1, "travel_weight": zero}
-        s3 = {**s3, "travel_weight": jnp.ones_like(w)}
+        s1 = {**s1, "travel_weight": jnp.zeros_like(phi)}
+        s3 = {**s3, "travel_weight": jnp.ones_like(phi)}
         signals = {k: self._pick(inp.mechanics, [s1[k], s3[k], ss[k]]) for k in ss}
         dx = self._pick(inp.mechanics, [self._scatter(0, list(d1)), self._scatter(1, list(d3)), ds])
         return dx, signals
