@@ -351,8 +351,8 @@ def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions(), 
     for i, c in enumerate(cases):
         groups.setdefault((id(c.arch), id(c.paramset)), []).append(i)
     # the most expensive batch first, so that the last one to start on a worker is a cheap one:
-    # cost ~ simulated seconds over the architecture's tolerance factor (valve_hydrostatic's 0.1
-    # makes it the slowest per simulated second)
+    # cost ~ simulated seconds over the square root of the architecture's tolerance factor
+    # (valve_hydrostatic's 0.1 makes it the slowest per simulated second)
     jobs = sorted(groups.values(), key=lambda idx: -sum(cases[i].cycle.duration for i in idx)
                   / float(getattr(cases[idx[0]].arch, "tolerance_factor", 1.0)) ** 0.5)
     n = max(1, min(int(workers), len(jobs)))

@@ -39,10 +39,10 @@ class Union(Mechanics):
 
     def __init__(self):
         self.one, self.three, self.switching = Standstill(), Travelling(), Switching()
-        models = (self.one, self.three, self.switching)
-        self.places = tuple(tuple(UNION_STATES.index(s) for s in m.state_names) for m in models)
+        self.models = (self.one, self.three, self.switching)  # in the order of ``members``
+        self.places = tuple(tuple(UNION_STATES.index(s) for s in m.state_names) for m in self.models)
         scales = {}
-        for m in models:
+        for m in self.models:
             for s, v in zip(m.state_names, m.state_scale):
                 if scales.setdefault(s, v) != v:
                     raise ValueError(f"mechanics {m.name}: state {s} scale {v} differs from {scales[s]}")
@@ -69,12 +69,11 @@ class Union(Mechanics):
         raise TypeError("Union needs the selector: use initial(p, inp)")
 
     def initial(self, p, inp: Inputs):
-        models = (self.one, self.three, self.switching)
-        return self._pick(inp.mechanics, [self._scatter(k, m.initial_state(p, inp.articulation_cmd)) for k, m in enumerate(models)])
+        states = [self._scatter(k, m.initial_state(p, inp.articulation_cmd)) for k, m in enumerate(self.models)]
+        return self._pick(inp.mechanics, states)
 
     def default_friction(self, p, speed, selector):
-        models = (self.one, self.three, self.switching)
-        return self._pick(selector, [m.default_friction(p, speed, selector) for m in models])
+        return self._pick(selector, [m.default_friction(p, speed, selector) for m in self.models])
 
     def error_weights(self, inp: Inputs):
         masks = [jnp.asarray([1.0 if i in pl else 0.0 for i in range(len(UNION_STATES))]) for pl in self.places]
