@@ -1,11 +1,13 @@
-"""Small dense linear solves for the ROS2 step, laid out for a batch of design variants.
+"""Small dense linear solves for the Rosenbrock step, laid out for a batch of design variants.
 
-The adaptive ROS2 step factors one n x n matrix W = I - gamma h J per variant and solves with it
-twice (n = 8 to 16). Under ``jax.vmap`` XLA's CPU LU (LAPACK getrf called once per matrix, then
+The adaptive step factors one n x n matrix W = I - gamma h J per variant and solves with it
+four times (RODAS3; twice with ROS2; n = 4 to 15). Under ``jax.vmap`` XLA's CPU LU (LAPACK getrf called once per matrix, then
 a gather for the permutation and two batched triangular solves) cost about 4 us per variant and
 step, more than the Jacobian (benchmarks/README.md). Here the batch axis is moved last, so that
-every matrix entry is one vector over the variants and the elimination is n^3/3 vector
-multiply-adds that XLA fuses (0.6-0.7 us at n = 12, N = 256 to 1024).
+every matrix entry is one vector over the variants: the elimination is n - 1 masked rank-one
+updates of the whole (n, n, variants) array, the substitutions n^2 vector multiply-adds
+(factor and four solves 2.1 us per variant at n = 12, N = 256; 3.9 us with the elimination as
+n^3/3 separate scalar operations, which XLA fused into many small loops).
 
 Elimination without row exchanges. W = I - gamma h J on the scaled state is close to the identity
 for small steps and dominated by its diagonal where the hydraulic nodes are stiff, but nothing
@@ -30,21 +32,28 @@ RESIDUAL_TOL = 1e-10  # relative backward error accepted from the elimination wi
 
 
 def _factor(w):
-    """LU without row exchanges of w (shape (n, n, *lanes)): unit-lower L and U in one list of rows."""
+    """LU without row exchanges of w (shape (n, n, *lanes)): unit-lower L below the diagonal, U on
+    and above it, in one array. Written as n - 1 masked rank-one updates of the whole matrix (each
+    one fused loop over n x n x lanes) rather than n^3/3 separate scalar operations: XLA fused the
+    scalar form into many small loops, 2.5x slower at n = 12, N = 256 (same result to rounding)."""
     n = w.shape[0]
-    a = [[w[i, j] for j in range(n)] for i in range(n)]
+    idx = jnp.arange(n)
+    extra = (1,) * (w.ndim - 2)
+    a = w
     for k in range(n - 1):
-        inv = 1.0 / a[k][k]
-        for i in range(k + 1, n):
-            l_ik = a[i][k] * inv
-            a[i][k] = l_ik
-            for j in range(k + 1, n):
-                a[i][j] = a[i][j] - l_ik * a[k][j]
+        below = (idx > k).reshape((n,) + extra)
+        right = (idx > k).reshape((1, n) + extra)
+        l_k = jnp.where(below, a[:, k] / a[k, k][None], 0.0)  # column k of L (0 on and above the diagonal)
+        a = a - jnp.where(right, l_k[:, None] * a[k][None, :], 0.0)
+        a = a.at[:, k].set(jnp.where(below, l_k, a[:, k]))
     return a
 
 
-def _substitute(a, b):
-    n = len(a)
+def _substitute(lu, b):
+    """x with L U x = b (lanes last), entry by entry (n^2 vector multiply-adds; the column-wise
+    masked form, as in ``_factor``, was 2.5x slower here)."""
+    n = lu.shape[0]
+    a = [[lu[i, j] for j in range(n)] for i in range(n)]
     y = [b[i] for i in range(n)]
     for i in range(1, n):
         s = y[i]
@@ -59,14 +68,9 @@ def _substitute(a, b):
     return jnp.stack(y)
 
 
-def _pack(a):
-    return jnp.stack([jnp.stack(row) for row in a])
-
-
 def _solve_lanes(lu, w, b):
     """x with W x = b, lanes last: lu, w (n, n, *lanes), b (n, *lanes). Returns (x, ok)."""
-    n = w.shape[0]
-    x = _substitute([[lu[i, j] for j in range(n)] for i in range(n)], b)
+    x = _substitute(lu, b)
     r = b - jnp.sum(w * x[None], axis=1)
     w_norm = jnp.max(jnp.sum(jnp.abs(w), axis=1), axis=0)
     bound = RESIDUAL_TOL * (w_norm * jnp.max(jnp.abs(x), axis=0) + jnp.max(jnp.abs(b), axis=0))
@@ -76,7 +80,7 @@ def _solve_lanes(lu, w, b):
 @custom_vmap
 def factor(w):
     """Factors of the n x n matrix ``w`` for ``solve`` (the LU, and ``w`` for the residual check)."""
-    return _pack(_factor(w)), w
+    return _factor(w), w
 
 
 @factor.def_vmap
@@ -84,7 +88,7 @@ def _factor_vmap(axis_size, in_batched, w):
     (batched,) = in_batched
     if not batched:
         return factor(w), (False, False)
-    lu = _pack(_factor(jnp.moveaxis(w, 0, -1)))
+    lu = _factor(jnp.moveaxis(w, 0, -1))
     return (jnp.moveaxis(lu, -1, 0), w), (True, True)
 
 
