@@ -24,9 +24,11 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
   ``effcompare size --workers auto`` does); its ratio is the headline.
 * linearity in cycle length (N = 256, quick 16, on the first half of static_loading, run in the
   same process by the whole cycle's compiled program: padded, it holds its end state), and the
-  speed knobs at N = 64 (full run only), each against the default (adaptive ROS2, one vmapped
-  call): the previous default (fixed 0.5 ms step), two host threads (experimental), a looser and
-  a tighter tolerance (with the shaft-energy change they cost), and XLA CPU single-threading flags.
+  speed knobs at N = 64 (full run only), each against the default (adaptive ROS2 landing on
+  cycle rows, one vmapped call): the previous defaults (landing on every output sample as well,
+  up to session 4; the fixed 0.5 ms step), the RODAS3 scheme (at the default tolerance and at
+  ROS2's accuracy), two host threads (experimental), a looser and a tighter tolerance (with the
+  shaft-energy change they cost), and XLA CPU single-threading flags.
 * every timing carries os.getloadavg() next to it, and CPU seconds (user + system, all threads)
   beside the wall seconds; and the code it measured (git HEAD, uncommitted model changes, a
   hash of the model's files at the start, the end and in every child process).
@@ -910,8 +912,16 @@ def main(argv=None):
 
         # what each change bought: the previous defaults one at a time, and the accuracy knob
         variants = {
+            "land_on_samples_session4": ({"solver": {"land_on_samples": True}},
+                                         "the default up to session 4: the sweep's steps land on every 10 ms output "
+                                         "sample as well as on the cycle rows (as a recorded run's do)"),
+            "rodas3": ({"solver": {"scheme": "rodas3"}},
+                       "RODAS3 (order 3, Simpson's rule for the integrals) at the same rtol = atol = 1e-3: fewer "
+                       "steps, but less accurate on small states (simulate.py's docstring)"),
+            "rodas3_atol_3e-4": ({"solver": {"scheme": "rodas3", "atol": 3e-4}},
+                                 "RODAS3 with atol 3e-4: about ROS2's accuracy"),
             "fixed_step_0.5ms": ({"solver": {"method": "fixed"}},
-                                 "the previous default: ROS2 at a fixed 0.5 ms step (same LU, same single call)"),
+                                 "the default before session 2: ROS2 at a fixed 0.5 ms step (same LU, same single call)"),
             "host_threads_2_experimental": ({"threads": 2},
                                             "EFFCOMPARE_THREADS=2: the batch in two parts on two host threads "
                                             "(deadlocks now and then: a 150 s timeout records it)"),

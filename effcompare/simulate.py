@@ -10,33 +10,44 @@ of Verwer, Spee, Blom and Hundsdorfer (SIAM J. Sci. Comput. 20, 1999):
     W  = I - gamma h J,            gamma = 1 + 1/sqrt(2)
     k1 = W^-1 f(y_n)
     k2 = W^-1 (f(y_n + h k1) - 2 k1)
-    y_n+1 = y_n + 3/2 h k1 + 1/2 h k2
+    y_n+1 = y_n + 3/2 h k1 + 1/2 h k2,   error estimate h/2 (k1 + k2)
 
 Why: the hydraulic nodes are stiff (check valves open on a 0.1 bar laminar band give
 eigenvalues near -1e5 1/s against a 5 Hz oil-column mode and an 80 Hz servovalve), so an explicit
 fixed step would need h < 1e-5 s. ROS2 is L-stable, needs no Newton iteration (one LU of an
 n x n matrix and two solves per step: a fixed cost that vectorises under vmap with no
 per-variant branching), and keeps order 2 with any Jacobian approximation. Time is carried
-as a state (dt/dt = 1) so the Jacobian holds df/dt and the non-autonomous method stays order 2.
-The Jacobian is exact (``jax.jacfwd``); states are scaled to O(1) for the LU.
+as a state (dt/dt = 1) so the Jacobian holds df/dt and the non-autonomous method stays order 2;
+the time row of J is zero, so only the state rows are factored. The Jacobian is exact
+(``jax.jacfwd``); states are scaled to O(1) for the LU.
 
-Step size (default ``method="adaptive"``): the embedded first-order solution y_n + h k1 gives
-the local error estimate h/2 (k1 + k2) at no extra cost; the step is accepted when its RMS norm,
-weighted by atol + rtol |z| on the scaled state z, is at most 1, and the next step follows from
-it. Steps land on every output sample and every cycle row (the command's slope jumps there, as
-the reference solve restarts there). Under vmap each variant keeps its own step in a while loop
-per output interval (with time series), or in one while loop over the whole cycle (without: a
-sweep's variants then need not wait for each other at every sample; the same steps, 1.2x faster
-at N = 256, paired measurement); a variant whose state becomes non-finite, or that needs more than
-``max_steps_per_sample`` steps in one interval, stops and is marked (``finite`` false, and
-``solver.stalled``), and the others go on. On static_loading this takes about 3,400 steps
-against the fixed 0.5 ms step's 22,400 at the same accuracy (benchmarks/). ``method="fixed"``
-keeps the fixed step: its result is a smooth function of the parameters (``size --refine``
-differentiates it) and reverse-mode differentiation passes it.
+``scheme="rodas3"`` (adaptive only): RODAS3, the four-stage, third-order, L-stable, stiffly
+accurate method with an embedded second-order solution (Sandu, Verwer, Blom, Spee, Carmichael
+and Potra, Atmos. Environ. 31, 1997; KPP's coefficients; ``rodas3_step``), with the energy
+integrals by Simpson's rule on each step. It is not the default, measured: at the same rtol and
+atol (1e-3) it takes ~6x fewer steps on static_loading (580 attempts against 3,520 for a sweep)
+but its error estimate lets small states through (spool and swash near zero, where atol 1e-3 of
+full stroke is a large share of the flow): the first second of static_loading came out 0.5-1 %
+high in shaft energy, ROS2 0.02 %. Tightened to the same accuracy (atol 1e-4: 0.005 %; 3e-4) it
+takes 2,400-3,500 attempts on static_loading, at ~1.4x ROS2's cost each: no faster.
+
+Step size: the step is accepted when the RMS norm of the error estimate, weighted by
+atol + rtol |z| on the scaled state z, is at most 1, and the next step follows from it. Steps
+land on every output sample and every cycle row (the command's slope jumps there, as the
+reference solve restarts there); a sweep may skip the samples (``land_on_samples=False``). Under
+vmap each variant keeps its own step in a while loop per output interval (with time series), or
+in one while loop over the whole cycle (without: a sweep's variants need not wait for each other
+at every sample; the same steps, 1.2x faster at N = 256, paired measurement); a variant whose
+state becomes non-finite, or that needs more than ``max_steps_per_sample`` steps in one
+interval, stops and is marked (``finite`` false, and ``solver.stalled``), and the others go on.
+On static_loading this takes about 3,400 steps against the fixed 0.5 ms step's 22,400 at the same
+accuracy (benchmarks/). ``method="fixed"`` keeps ROS2 at a fixed step: its result is a smooth
+function of the parameters (``size --refine`` differentiates it) and reverse-mode
+differentiation passes it.
 
 Energy: every power the architecture returns (and the fuel rates) is integrated inside the step
-with the trapezoidal rule on step end points (second order, like the method), never from
-decimated output. Stored energy is a function of the state, so the balance residual measures
+with the trapezoidal rule on step end points (second order, like the method; RODAS3: Simpson's
+rule), never from decimated output. Stored energy is a function of the state, so the balance residual measures
 the integration error of the run. Memory: the loop carries only the state, the integrals and
 running extrema; time series are decimated to ``output_interval`` (or not recorded at all for
 sweeps), so a batch's memory grows with the variant count, not variants x steps.
@@ -100,12 +111,25 @@ class SolverOptions:
     # compiles ~8 s longer), "lapack" (jax.scipy.linalg), or "auto": lanes from LANES_MIN_BATCH
     # variants up (sweeps), lapack below (a comparison's few cases, where compiling dominates)
     linear_solver: str = "auto"
+    # adaptive: "ros2" or "rodas3" (order 3: ~6x fewer steps at the same rtol and atol, but on
+    # small states (spool, swash near zero) its error estimate lets through 0.5-1 % energy errors
+    # where ROS2's gives 0.02 %; at matched accuracy, atol 3e-4, it is no faster: module
+    # docstring). The fixed step is always ROS2.
+    scheme: str = "ros2"
+    # adaptive without time series (sweeps): steps land on every output sample too, as a recorded
+    # run's do, so a sweep's row is exactly what ``compare`` gives for that design. False: on the
+    # cycle rows only (1.16x fewer attempts on static_loading; results then differ from a recorded
+    # run's at the error-control level, ~1e-4, and a batch's variants from the same variant run
+    # alone as well: rounding differences flip accept decisions that the landings no longer re-align)
+    land_on_samples: bool = True
 
     def __post_init__(self):
         if self.method not in ("adaptive", "fixed"):
             raise ValueError(f"solver method must be 'adaptive' or 'fixed', not {self.method!r}")
         if self.linear_solver not in ("auto", "lanes", "lapack"):
             raise ValueError(f"linear solver must be 'auto', 'lanes' or 'lapack', not {self.linear_solver!r}")
+        if self.scheme not in ("rodas3", "ros2"):
+            raise ValueError(f"solver scheme must be 'rodas3' or 'ros2', not {self.scheme!r}")
 
     def for_batch(self, n: int) -> "SolverOptions":
         """These options with ``linear_solver="auto"`` resolved for a batch of ``n`` variants."""
@@ -124,9 +148,14 @@ class SolverOptions:
     def describe(self) -> dict:
         if self.method == "adaptive":
             return {
-                "method": "ROS2 (2-stage L-stable linearly implicit Rosenbrock method), adaptive step: "
-                "error estimate against the embedded first-order solution, steps land on every output "
-                "sample and cycle row",
+                "method": (
+                    "RODAS3 (4-stage, order 3, L-stable, stiffly accurate Rosenbrock method), adaptive step: "
+                    "error estimate against the embedded second-order solution"
+                    if self.scheme == "rodas3" else
+                    "ROS2 (2-stage L-stable linearly implicit Rosenbrock method), adaptive step: error "
+                    "estimate against the embedded first-order solution"
+                ) + (", steps land on every output sample and cycle row" if self.record or self.land_on_samples
+                     else ", steps land on every cycle row (no time series: not on output samples)"),
                 "rtol": self.rtol,
                 "atol_scaled_state": self.atol,
                 "first_step_s": self.dt,
@@ -278,6 +307,32 @@ def _system(arch, mech: Mechanics, p, cyc: CycleArrays):
     return f
 
 
+def rodas3_step(g, factorize, z, h):
+    """One RODAS3 step of z' = f(z) (module docstring), ``g(z) -> (f(z), (f(z), aux))``,
+    ``factorize(J, gamma h) -> solve``, ``solve(r) -> (u, ok)`` with (I - gamma h J) u = r.
+
+    Returns (z_new, error estimate K4, aux at z, all solves ok, f(z), f(z4)) with z4 the embedded
+    second-order solution. Coefficients: KPP's Rodas3 (a21 = 0, a31 = 2, a32 = 0, a41 = 2, a42 = 0,
+    a43 = 1; c21 = 4, c31 = 1, c32 = -1, c41 = 1, c42 = -1, c43 = -8/3; m = (2, 0, 1, 1),
+    e = (0, 0, 0, 1), gamma = 1/2), checked by tests/test_integrator.py (orders 3 and 2, stiff decay).
+    """
+    jac, (f0, aux0) = jax.jacfwd(g, has_aux=True)(z)
+    gh = 0.5 * h  # gamma h, gamma = 1/2
+    solve = factorize(jac, gh)  # (1/(gamma h) - J) K = r  <=>  K = gamma h (I - gamma h J)^-1 r
+    u1, ok1 = solve(f0)
+    k1 = gh * u1
+    u2, ok2 = solve(f0 + (4.0 / h) * k1)  # stage 2 reuses f(z)
+    k2 = gh * u2
+    f3, _ = g(z + 2.0 * k1)
+    u3, ok3 = solve(f3 + (k1 - k2) / h)
+    k3 = gh * u3
+    z4 = z + 2.0 * k1 + k3  # the embedded second-order solution
+    f4, _ = g(z4)
+    u4, ok4 = solve(f4 + (k1 - k2 - (8.0 / 3.0) * k3) / h)
+    k4 = gh * u4
+    return z4 + k4, k4, aux0, ok1 & ok2 & ok3 & ok4, f0, f4
+
+
 def _extrema(sig):
     """Running extrema tracked over every step: name -> (signal key, 'max'|'min', transform)."""
     return {
@@ -307,29 +362,54 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
     # the states the error norm counts (a Union's selected model; all states otherwise), time excluded
     mw = mech.error_weights(inp0)
     weights = jnp.concatenate([jnp.ones(xa0.shape[0]), jnp.ones(xm0.shape[0]) if mw is None else mw])
-    eye = jnp.eye(n)
+    eye = jnp.eye(n - 1)
 
     def g(z):
         dy, aux = f(z[:-1] * scale[:-1], z[-1])
         out = jnp.concatenate([dy / scale[:-1], jnp.ones(1)])
         return out, (out, aux)
 
-    def ros2(z, h):
-        """One ROS2 step from z: (z_new, k1, k2, aux at z, linear solves passed their check)."""
-        jac, (f0, aux0) = jax.jacfwd(g, has_aux=True)(z)
-        w = eye - (GAMMA * h) * jac
+
+    def factorize(jac, gh):
+        """solve(r) -> (u, ok) with (I - gh J) u = r. The time row of J is zero (dt/dt = 1), so
+        u_t = r_t and only the n - 1 state rows are factored: (I - gh J_xx) u_x = r_x + gh J_xt u_t."""
+        w = eye - gh * jac[:-1, :-1]
+        jt = gh * jac[:-1, -1]
         if options.method == "fixed" or options.linear_solver != "lanes":  # LAPACK's pivoted LU
             # (the fixed step is differentiated by size --refine: custom_vmap has no reverse mode)
             lu = jsl.lu_factor(w)
-            k1 = jsl.lu_solve(lu, f0)
-            f1, _ = g(z + h * k1)
-            k2 = jsl.lu_solve(lu, f1 - 2.0 * k1)
-            return z + (1.5 * h) * k1 + (0.5 * h) * k2, k1, k2, aux0, jnp.asarray(True)
-        lu = linalg.factor(w)  # batch-vectorised elimination, residual-checked (effcompare/linalg.py)
-        k1, ok1 = linalg.solve(lu, f0)
+            solve_x = lambda r: (jsl.lu_solve(lu, r), jnp.asarray(True))
+        else:
+            lu = linalg.factor(w)  # batch-vectorised elimination, residual-checked (effcompare/linalg.py)
+            solve_x = lambda r: linalg.solve(lu, r)
+
+        def solve(r):
+            ux, ok = solve_x(r[:-1] + jt * r[-1])
+            return jnp.concatenate([ux, r[-1:]]), ok
+
+        return solve
+
+    def ros2(z, h):
+        """One ROS2 step from z: (z_new, error estimate, aux at z, linear solves passed their check, dr/dt)."""
+        jac, (f0, aux0) = jax.jacfwd(g, has_aux=True)(z)
+        solve = factorize(jac, GAMMA * h)
+        k1, ok1 = solve(f0)
         f1, _ = g(z + h * k1)
-        k2, ok2 = linalg.solve(lu, f1 - 2.0 * k1)
-        return z + (1.5 * h) * k1 + (0.5 * h) * k2, k1, k2, aux0, ok1 & ok2
+        k2, ok2 = solve(f1 - 2.0 * k1)
+        return z + (1.5 * h) * k1 + (0.5 * h) * k2, (0.5 * h) * (k1 + k2), aux0, ok1 & ok2, None
+
+    def rodas3(z, h):
+        """One RODAS3 step (module docstring): (z_new, error estimate, aux at z, solves passed, aux at
+        the step's midpoint or None)."""
+        z_new, err, aux0, ok, f0, f4 = rodas3_step(g, factorize, z, h)
+        # the step's midpoint on the cubic Hermite interpolant (f4 = f(z4) stands in for f at z_new:
+        # both O(h^3) apart, so the midpoint is O(h^4)), for Simpson's rule on the rates. At RODAS3's
+        # longer steps the trapezoid was too coarse: the lane change's net actuator work (-31 J)
+        # came out 1.3 % off with it, 0.3 % with Simpson (one more evaluation of f, 16 % slower)
+        _, (_, aux_mid) = g(0.5 * (z + z_new) + (0.125 * h) * (f0 - f4))
+        return z_new, err, aux0, ok, aux_mid
+
+    rstep = rodas3 if options.method == "adaptive" and options.scheme == "rodas3" else ros2
 
     z0 = jnp.concatenate([y0 / scale[:-1], jnp.zeros(1)])
     _, (_, aux_start) = g(z0)
@@ -341,7 +421,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
 
         def step(carry, _):
             z, acc, ext = carry
-            z_new, _, _, aux0, _ = ros2(z, h)
+            z_new, _, aux0, _, _ = rstep(z, h)
             acc = {k: acc[k] + h * aux0["rates"][k] for k in acc}
             e0 = _extrema(aux0["signals"])
             ext = {k: jnp.fmax(ext[k], e0[k]) for k in ext}
@@ -367,22 +447,23 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         n_own = jnp.maximum(1, jnp.ceil(duration / options.output_interval - 1e-9)).astype(jnp.int32)
         interval = duration / n_own
         tgrid = cyc.time
+        land = options.record or options.land_on_samples  # time series: steps land on every sample
 
         def attempt(c, t_target):
             z, acc, ext, h, pend, alive, st, iters = c
             t = z[-1]
             # the next cycle row after t: the inputs' slopes jump there
             row = jnp.clip(jnp.searchsorted(tgrid, t + _T_EPS, side="right"), 0, tgrid.shape[0] - 1)
-            t_stop = jnp.minimum(t_target, jnp.where(tgrid[row] > t, tgrid[row], t_target))
+            t_land = t_target if land else duration
+            t_stop = jnp.minimum(t_land, jnp.where(tgrid[row] > t, tgrid[row], t_land))
             hh = jnp.minimum(h, t_stop - t)
             clipped = hh < h
-            z_new, k1, k2, aux0, solved = ros2(z, hh)
+            z_new, err, aux0, solved, aux_mid = rstep(z, hh)
             # trapezoid weight left over from the previous accepted step, at this step's start
             rates0 = aux0["rates"]
             acc = {k: acc[k] + pend * rates0[k] for k in acc}
             e0 = _extrema(aux0["signals"])
             ext = {k: jnp.fmax(ext[k], e0[k]) for k in ext}
-            err = (0.5 * hh) * (k1 + k2)
             sc = atol + rtol * jnp.maximum(jnp.abs(z), jnp.abs(z_new))
             en = jnp.sqrt(jnp.sum(weights * jnp.square(err[:-1] / sc[:-1])) / jnp.sum(weights))
             finite = jnp.all(jnp.isfinite(z_new)) & jnp.isfinite(en)
@@ -391,19 +472,28 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             # W -> I as h -> 0, where the elimination without row exchanges is stable)
             lu_reject = finite & ~solved & (hh > options.dt_min)
             accept = ((en <= 1.0) | ((hh <= options.dt_min) & finite)) & ~lu_reject
-            # elementary controller for the embedded order 1 (exponent 1/2), at most 2x up; after a
-            # rejection the step shrinks as 1/err: at a slope jump (valve switching, servo input
-            # step) the error falls like h, not h^2, and a square-root cut would be rejected again
+            # elementary controller, at most 2x up: exponent 1/(q+1) for the embedded order q (RODAS3
+            # 1/3, ROS2 1/2). After a rejection the step shrinks faster (RODAS3 err^-1/2, ROS2 1/err):
+            # at a slope jump (valve switching, servo input step) the error falls one order slower
+            # than in smooth flow, and the smooth-flow cut would be rejected again
             en_ = jnp.where(en > 0, en, 1e-10)
-            fac = jnp.where(en_ <= 1.0, jnp.clip(0.9 * en_**-0.5, 0.2, 2.0), jnp.clip(0.9 / en_, 0.1, 0.9))
+            grow, cut = (1.0 / 3.0, 0.5) if rstep is rodas3 else (0.5, 1.0)
+            fac = jnp.where(en_ <= 1.0, jnp.clip(0.9 * en_**-grow, 0.2, 2.0), jnp.clip(0.9 * en_**-cut, 0.1, 0.9))
             h_next = hh * jnp.where(lu_reject, 0.25, fac)
             h_next = jnp.where(accept & clipped, jnp.maximum(h_next, h), h_next)
             h_next = jnp.maximum(h_next, options.dt_min)
             t_new = jnp.where(hh >= t_stop - t, t_stop, t + hh)
             z_acc = z_new.at[-1].set(t_new)
             z = jnp.where(accept, z_acc, z)
-            acc = {k: acc[k] + jnp.where(accept, 0.5 * hh, 0.0) * rates0[k] for k in acc}
-            pend = jnp.where(accept, 0.5 * hh, 0.0)
+            if aux_mid is None:  # trapezoid on the step's end points
+                acc = {k: acc[k] + jnp.where(accept, 0.5 * hh, 0.0) * rates0[k] for k in acc}
+                pend = jnp.where(accept, 0.5 * hh, 0.0)
+            else:  # Simpson: h/6 (r0 + 4 r_mid + r1)
+                w6 = jnp.where(accept, hh / 6.0, 0.0)
+                acc = {k: acc[k] + w6 * (rates0[k] + 4.0 * aux_mid["rates"][k]) for k in acc}
+                pend = w6
+                e_mid = _extrema(aux_mid["signals"])
+                ext = {k: jnp.where(accept, jnp.fmax(ext[k], e_mid[k]), ext[k]) for k in ext}
             st = {
                 "steps": st["steps"] + accept.astype(st["steps"].dtype),
                 "rejected": st["rejected"] + (~accept).astype(st["rejected"].dtype),
@@ -440,8 +530,11 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
                 k = c[-1]
                 t_target = jnp.where(k >= n_own - 1, duration, (k + 1) * interval)
                 c = attempt(c[:-1], t_target)
-                reached = c[0][-1] >= t_target - _T_EPS
-                return c[:-1] + (jnp.where(reached, 0, c[-1]), jnp.where(reached, k + 1, k))
+                t = c[0][-1]
+                reached = t >= t_target - _T_EPS
+                # without landing a step may pass several samples: k follows the time
+                k_new = k + 1 if land else jnp.minimum(jnp.floor((t + _T_EPS) / interval).astype(k.dtype), n_own - 1)
+                return c[:-1] + (jnp.where(reached, 0, c[-1]), jnp.where(reached, k_new, k))
 
             c = jax.lax.while_loop(lambda c: c[5] & (c[0][-1] < duration - _T_EPS), body,
                                    c + (jnp.asarray(0), jnp.asarray(0)))

@@ -51,6 +51,18 @@ def test_vmap_equals_loop(dc_pump):
         np.testing.assert_array_equal(out_r["solver"][k], out_b["solver"][k], err_msg=k)
     for k, v in out_r["integrals"].items():
         np.testing.assert_allclose(out_b["integrals"][k], v, rtol=1e-12, atol=1e-12 * np.max(np.abs(v)), err_msg=k)
+    # a sweep that lands on the cycle rows only: fewer steps, the same energies within the error
+    # control (0.1 % of the shaft energy; fuel 0.2 %; the integral of the squared tracking error,
+    # a difference of two close angles squared, 0.5 %: measured 0.05-0.2 %, and both within 0.25 %
+    # of a solve at rtol 1e-6)
+    out_n = run(arch, mech, batch, cyc, SolverOptions(record=False, land_on_samples=False), batched=True)
+    assert np.all(out_n["solver"]["steps"] < out_r["solver"]["steps"])
+    shaft = out_r["integrals"]["shaft"]
+    for k, v in out_r["integrals"].items():
+        if k.startswith("fuel") or k == "tracking_sq":
+            np.testing.assert_allclose(out_n["integrals"][k], v, rtol=2e-3 if k.startswith("fuel") else 5e-3, err_msg=k)
+        else:
+            np.testing.assert_array_less(np.abs(out_n["integrals"][k] - v), 1e-3 * np.abs(shaft), err_msg=k)
 
     # a variant that fails (here a NaN displacement) is marked, and the others keep their results
     bad, _ = broadcast_batch(ps.tree(), {"pump.displacement": np.array([disp[0], np.nan, disp[2]]),
