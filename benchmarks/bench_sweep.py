@@ -25,9 +25,9 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
 * linearity in cycle length (N = 256, quick 16, on the first half of static_loading, run in the
   same process by the whole cycle's compiled program: padded, it holds its end state), and the
   speed knobs at N = 64 (full run only), each against the default (adaptive ROS2 landing on
-  cycle rows, one vmapped call): the previous defaults (landing on every output sample as well,
-  up to session 4; the fixed 0.5 ms step), the RODAS3 scheme (at the default tolerance and at
-  ROS2's accuracy), two host threads (experimental), a looser and a tighter tolerance (with the
+  every output sample and cycle row, one vmapped call): the previous default (fixed 0.5 ms
+  step), landing on cycle rows only, the RODAS3 scheme (at the default tolerance and at ROS2's
+  accuracy), two host threads (experimental), a looser and a tighter tolerance (with the
   shaft-energy change they cost), and XLA CPU single-threading flags.
 * every timing carries os.getloadavg() next to it, and CPU seconds (user + system, all threads)
   beside the wall seconds; and the code it measured (git HEAD, uncommitted model changes, a
@@ -912,9 +912,9 @@ def main(argv=None):
 
         # what each change bought: the previous defaults one at a time, and the accuracy knob
         variants = {
-            "land_on_samples_session4": ({"solver": {"land_on_samples": True}},
-                                         "the default up to session 4: the sweep's steps land on every 10 ms output "
-                                         "sample as well as on the cycle rows (as a recorded run's do)"),
+            "rows_only": ({"solver": {"land_on_samples": False}},
+                          "the sweep's steps land on the cycle rows only, not on every 10 ms output sample too "
+                          "(fewer steps; rows then differ from a recorded run at the error-control level)"),
             "rodas3": ({"solver": {"scheme": "rodas3"}},
                        "RODAS3 (order 3, Simpson's rule for the integrals) at the same rtol = atol = 1e-3: fewer "
                        "steps, but less accurate on small states (simulate.py's docstring)"),
