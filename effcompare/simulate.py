@@ -47,8 +47,8 @@ differentiation passes it.
 
 Energy: every power the architecture returns (and the fuel rates) is integrated inside the step
 with the trapezoidal rule on step end points (second order, like the method; RODAS3: Simpson's
-rule), never from decimated output. Stored energy is a function of the state, so the balance residual measures
-the integration error of the run. Memory: the loop carries only the state, the integrals and
+rule), never from decimated output. Stored energy is a function of the state, so the balance
+residual measures the integration error of the run. Memory: the loop carries only the state, the integrals and
 running extrema; time series are decimated to ``output_interval`` (or not recorded at all for
 sweeps), so a batch's memory grows with the variant count, not variants x steps.
 """
@@ -369,7 +369,6 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         out = jnp.concatenate([dy / scale[:-1], jnp.ones(1)])
         return out, (out, aux)
 
-
     def factorize(jac, gh):
         """solve(r) -> (u, ok) with (I - gh J) u = r. The time row of J is zero (dt/dt = 1), so
         u_t = r_t and only the n - 1 state rows are factored: (I - gh J_xx) u_x = r_x + gh J_xt u_t."""
@@ -390,7 +389,8 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         return solve
 
     def ros2(z, h):
-        """One ROS2 step from z: (z_new, error estimate, aux at z, linear solves passed their check, dr/dt)."""
+        """One ROS2 step from z: (z_new, error estimate, aux at z, linear solves passed their check, None:
+        no midpoint, the integrals take the trapezoid)."""
         jac, (f0, aux0) = jax.jacfwd(g, has_aux=True)(z)
         solve = factorize(jac, GAMMA * h)
         k1, ok1 = solve(f0)
