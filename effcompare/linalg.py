@@ -1,9 +1,9 @@
 """Small dense linear solves for the Rosenbrock step, laid out for a batch of design variants.
 
 The adaptive step factors one n x n matrix W = I - gamma h J per variant and solves with it
-four times (RODAS3; twice with ROS2; n = 4 to 15). Under ``jax.vmap`` XLA's CPU LU (LAPACK getrf called once per matrix, then
-a gather for the permutation and two batched triangular solves) cost about 4 us per variant and
-step, more than the Jacobian (benchmarks/README.md). Here the batch axis is moved last, so that
+twice (ROS2; four times with RODAS3; n = 4 to 15). Under ``jax.vmap`` XLA's CPU LU (LAPACK
+getrf called once per matrix, then a gather for the permutation and two batched triangular
+solves) cost about 4 us per variant and step, more than the Jacobian (benchmarks/README.md). Here the batch axis is moved last, so that
 every matrix entry is one vector over the variants: the elimination is n - 1 masked rank-one
 updates of the whole (n, n, variants) array, the substitutions n^2 vector multiply-adds
 (factor and four solves 2.1 us per variant at n = 12, N = 256; 3.9 us with the elimination as
