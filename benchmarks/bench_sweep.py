@@ -28,7 +28,11 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
   every output sample and cycle row, one vmapped call): the previous default (fixed 0.5 ms
   step), landing on cycle rows only, the RODAS3 scheme (at the default tolerance and at ROS2's
   accuracy), two host threads (experimental), a looser and a tighter tolerance (with the
-  shaft-energy change they cost), and XLA CPU single-threading flags.
+  shaft-energy change they cost), float32 (experimental, with the shaft-energy change it costs),
+  XLA CPU single-threading flags, and the default once more after them (the drift over the knobs).
+* the machine's own speed, probed between the phases (``speed_probe``: fixed Python, scipy and
+  XLA workloads): how far it moved during the run, and the headline rescaled to the run's median
+  speed with the band a rerun is expected in (``summary.machine_speed_noise``).
 * every timing carries os.getloadavg() next to it, and CPU seconds (user + system, all threads)
   beside the wall seconds; and the code it measured (git HEAD, uncommitted model changes, a
   hash of the model's files at the start, the end and in every child process).
@@ -307,6 +311,7 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
         "run_rss_increment_MB": (hwm_run - rss_before) if hwm_reset else None,
         "xla_memory": mem,  # of one thread's part; every part holds the same
         "all_finite": bool(np.all(np.asarray(out["finite"]))),
+        "dtype": str(shaft.dtype),
         "shaft_J_min_max": [float(shaft.min()), float(shaft.max())],
         "load_before": ld0,
         "load_after": ld1,
@@ -326,6 +331,9 @@ def child_main(spec: dict) -> None:
     from effcompare.architectures.registry import resolve_architecture
     from effcompare.mechanics import MODELS
 
+    if spec.get("float32"):  # the experimental single-precision knob (see the knobs in main)
+        jax.config.update("jax_enable_x64", False)
+        warnings.filterwarnings("ignore", message="Explicitly requested dtype")
     arch, ps = resolve_architecture(ARCH)
     mech = MODELS[make_cycle().mechanics]
     t_import = time.perf_counter() - t0
@@ -630,6 +638,45 @@ def scipy_study(ref_n, ref_shaft, sample_idx, methods, ladder, log, cap_s=30.0):
 # --------------------------------------------------------------------------------------------
 
 
+def speed_probe() -> dict:
+    """This machine's speed now, on three fixed workloads (each the best of 3, ~0.1-0.3 s each):
+    a pure-Python loop, a small scipy LSODA solve with a numpy right-hand side (interpreter-bound,
+    as the scipy loop is) and a jitted vectorised XLA kernel (as the sweep is). Timed between the
+    benchmark's phases, they show how far the VM's own speed moved during the run."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from scipy.integrate import solve_ivp
+
+    from effcompare.simulate import jit
+
+    def best(fn):
+        ts = []
+        for _ in range(3):
+            t = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t)
+        return min(ts)
+
+    def py():
+        s = 0.0
+        for i in range(1_500_000):
+            s += (i % 7) * 0.5
+        return s
+
+    def vdp(t, y, mu=100.0):
+        return np.array([y[1], mu * (1.0 - y[0] * y[0]) * y[1] - y[0]])
+
+    def sp():
+        return solve_ivp(vdp, (0.0, 3000.0), [2.0, 0.0], method="LSODA", rtol=1e-6, atol=1e-8)
+
+    kern = jit(lambda x: jax.lax.fori_loop(0, 1000, lambda i, v: jnp.tanh(v) * 1.0001 + 0.5 * v * v / (1.0 + v * v), x))
+    x0 = jnp.linspace(-1.0, 1.0, 16384)
+    kern(x0).block_until_ready()
+    return {"epoch_s": time.time(), "python_s": best(py), "scipy_s": best(sp),
+            "xla_s": best(lambda: kern(x0).block_until_ready()), "load": load()}
+
+
 def machine_info() -> dict:
     model = ""
     try:
@@ -760,6 +807,7 @@ def main(argv=None):
                           "before the run; xla_memory = compiled.memory_analysis() (the buffers XLA allocates)"),
         "load_at_start": load(),
         "code_at_start": code_state(),
+        "machine_speed": {"how": speed_probe.__doc__.split("\n\n")[0].replace("\n    ", " "), "samples": []},
     }
     json_path = out_dir / "benchmark.json"
 
@@ -770,6 +818,15 @@ def main(argv=None):
         return budget - (time.perf_counter() - t_start)
 
     sweeps = []
+
+    def probe(at):
+        sample = {"at": at, **speed_probe()}
+        report["machine_speed"]["samples"].append(sample)
+        log(f"machine speed probe ({at}): python {sample['python_s']:.3f} s, scipy {sample['scipy_s']:.3f} s, "
+            f"XLA {sample['xla_s']:.3f} s  load {sample['load']}")
+        save()
+
+    probe("start")
 
     def do_sweep(n, extras=(), timeout=1200):
         spec = {"n": n, "repeat": (2 if quick else 3) if n <= 4 else 1, "return_shaft": n in (ref_n, lin_n, knob_n),
@@ -791,6 +848,7 @@ def main(argv=None):
     for n in ns_first:
         do_sweep(n, extras=[{"n": lin_n, "fraction": 0.5}] if n == lin_n else [])
     by_n = {s["n"]: s for s in sweeps}
+    probe("after_sweeps")
 
     # ---- the headline size on one process per core (effcompare size --workers auto) ----
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
@@ -811,6 +869,7 @@ def main(argv=None):
             par = {"n": ref_n, "processes": cores, "error": str(exc)[-500:]}
         report["processes"] = par
         save()
+        probe("after_processes")
 
     # ---- cost linear in cycle length ----
     log(f"cycle-length linearity at N = {lin_n}  load {load()}")
@@ -870,6 +929,7 @@ def main(argv=None):
                        "time for N variants is N x per_variant_s (measured on the sample, extrapolated)")
     report["scipy"] = sc
     save()
+    probe("after_scipy")
 
     # ---- the largest sweep, in what is left of the budget (the speed knobs come after it) ----
     if n_last is not None:
@@ -884,11 +944,11 @@ def main(argv=None):
                 report["skipped_sweeps"] = {str(n_last): f"did not finish in the budget ({str(exc)[-300:]})"}
                 log(f"N = {n_last} did not finish: {str(exc)[-200:]}")
     by_n = {s["n"]: s for s in sweeps}
+    if n_last is not None and str(n_last) not in report.get("skipped_sweeps", {}):
+        probe("after_largest")
 
     # ---- speed knobs ----
-    knobs = {"float32": ("not supported: effcompare enables jax_enable_x64 at import and the model is float64 "
-                         "throughout (stiff hydraulic states: pressures ~1e7 Pa resolved on a 0.1 bar check-valve "
-                         "band); not tried")}
+    knobs = {}
     if quick:
         knobs["skipped"] = "--quick measures no knobs (each needs its own compile); the full run does"
     else:
@@ -927,6 +987,11 @@ def main(argv=None):
                                             "(deadlocks now and then: a 150 s timeout records it)"),
             "rtol_3e-3": ({"solver": {"rtol": 3e-3, "atol": 3e-3}}, "looser error control: speed against accuracy"),
             "rtol_1e-4": ({"solver": {"rtol": 1e-4, "atol": 1e-4}}, "tighter error control"),
+            "float32": ({"float32": True},
+                        "EXPERIMENTAL, benchmark only: the whole program in single precision (jax_enable_x64 "
+                        "switched off in the child after effcompare's import: every array float32, no float64 "
+                        "left in the program), same solver settings; the linear solves' residual check at 64 eps "
+                        "(effcompare/linalg.py)"),
         }
         for name, (extra, what) in variants.items():
             if no_time(name):
@@ -947,7 +1012,7 @@ def main(argv=None):
                 "speedup_vs_default": base["run_s"] / r["run_s"],
                 "shaft_rel_change_vs_default_max_abs": max(abs(x) for x in rel),
                 "shaft_rel_change_vs_default_mean": sum(rel) / len(rel),
-                "all_finite": r["all_finite"], "load": r["load_after"]}
+                "all_finite": r["all_finite"], "dtype": r.get("dtype"), "load": r["load_after"]}
             log(f"  run {r['run_s']:.2f} s (default {base['run_s']:.2f} s), shaft change max "
                 f"{100 * knobs[name]['shaft_rel_change_vs_default_max_abs']:.4f} %  load {r['load_after']}")
             save()
@@ -964,6 +1029,22 @@ def main(argv=None):
             pass
         except (RuntimeError, subprocess.TimeoutExpired) as exc:
             knobs["xla_single_thread"] = {"XLA_FLAGS": XLA_SINGLE_THREAD, "error": str(exc)[-500:]}
+        # the default once more, after the knobs: each knob is timed against a baseline run minutes
+        # earlier, and the VM's speed drifts; this rerun shows by how much over the knobs' span
+        if not no_time("baseline_rerun"):
+            log(f"knob baseline again (default settings) at N = {knob_n}  load {load()}")
+            try:
+                r = run_child({"n": knob_n, "return_shaft": True}, timeout=max(60, left()))["main"]
+                knobs["baseline_rerun"] = {
+                    "run_s": r["run_s"], "compile_s": r["compile_s"], "load": r["load_after"],
+                    "first_over_rerun_run_time": base["run_s"] / r["run_s"],
+                    "shaft_identical": r["shaft_J"] == shaft0,
+                    "note": "the same default program after the knobs: its run time against the first baseline's "
+                            "is the drift over the knobs' span, the noise on every speedup_vs_default above"}
+                log(f"  run {r['run_s']:.2f} s (first {base['run_s']:.2f} s)  load {r['load_after']}")
+            except (RuntimeError, subprocess.TimeoutExpired) as exc:
+                knobs["baseline_rerun"] = {"error": str(exc)[-500:]}
+        probe("after_knobs")
     report["speed_knobs"] = knobs
     save()
 
@@ -1006,6 +1087,38 @@ def add_sweep(args) -> int:
     report.setdefault("total_wall_s_before_additions", report.get("total_wall_s", 0.0))
     return finalize(report, sweeps, report["scipy"], report["summary"]["energies_side_by_side"],
                     report["mode"] == "quick", out_dir, t_start)
+
+
+def speed_noise(ms, ratio, eff_from, eff_to, scipy_to):
+    """How far the machine's speed moved during the run (``speed_probe`` between the phases), and
+    the headline ratio with each side rescaled to the run's median speed: the effcompare sweep by
+    the XLA probe around it (``eff_from`` .. ``eff_to``), the scipy loop by the scipy probe around
+    it (``eff_to`` .. ``scipy_to``)."""
+    samples = (ms or {}).get("samples") or []
+    if len(samples) < 2:
+        return {"note": "no machine-speed probes in this run (a benchmark.json from before they were added)"}
+    at = {x["at"]: x for x in samples}
+    out = {"probes": len(samples)}
+    for k in ("python_s", "scipy_s", "xla_s"):
+        v = [x[k] for x in samples]
+        out[f"{k[:-2]}_spread"] = max(v) / min(v)
+    med = {k: float(sorted(x[k] for x in samples)[len(samples) // 2]) for k in ("scipy_s", "xla_s")}
+    if all(a in at for a in (eff_from, eff_to, scipy_to)) and ratio == ratio:
+        # a phase that ran slow (probe time above the median) took longer than it would at the median
+        # speed: effcompare's time scales by med / probe, and so does scipy's
+        x_eff = 0.5 * (at[eff_from]["xla_s"] + at[eff_to]["xla_s"])
+        s_sci = 0.5 * (at[eff_to]["scipy_s"] + at[scipy_to]["scipy_s"])
+        norm = ratio * (med["scipy_s"] / s_sci) / (med["xla_s"] / x_eff)
+        band = max(out["scipy_spread"], out["xla_spread"])
+        out.update({
+            "speedup_vs_scipy_at_median_speed": norm,
+            "rerun_band": [norm / band, norm * band],
+            "note": ("spread = slowest / fastest probe over the run (1.0: a steady machine). The headline ratio "
+                     "divides a scipy phase's time by an effcompare phase's measured minutes apart: rescaled to "
+                     "the run's median machine speed it is speedup_vs_scipy_at_median_speed; a rerun on this VM "
+                     "is expected within rerun_band (that figure x / the larger spread)"),
+        })
+    return out
 
 
 def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
@@ -1118,6 +1231,9 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
                                             "attempts_ratio": lin["attempts_ratio"]},
         },
     }
+    report["summary"]["machine_speed_noise"] = speed_noise(report.get("machine_speed"), speedup,
+                                                          "after_sweeps", "after_processes" if par.get("per_variant_ms") else "after_sweeps",
+                                                          "after_scipy")
     report["load_at_end"] = load()
     report["code_at_end"] = code_state()
     hashes = {report["code_at_start"]["model_files_sha256"], report["code_at_end"]["model_files_sha256"]}
@@ -1161,6 +1277,11 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     if speedup_one != speedup:
         print(f"one process: {speedup_one:.1f}x; {headline_path}: {speedup:.1f}x "
               f"({par['per_variant_ms']:.2f} ms/variant, CPU ratio {par.get('cpu_ratio_vs_best_scipy', float('nan')):.1f}x)")
+    noise = report["summary"]["machine_speed_noise"]
+    if "rerun_band" in noise:
+        print(f"machine speed over the run: python x{noise['python_spread']:.2f}, scipy x{noise['scipy_spread']:.2f}, "
+              f"XLA x{noise['xla_spread']:.2f} (slowest / fastest probe); at the median speed {noise['speedup_vs_scipy_at_median_speed']:.1f}x, "
+              f"rerun band {noise['rerun_band'][0]:.1f}..{noise['rerun_band'][1]:.1f}x")
     print(f"speedup_vs_scipy={speedup:.1f}")
     return 0
 

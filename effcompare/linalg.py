@@ -31,6 +31,14 @@ from jax.custom_batching import custom_vmap
 RESIDUAL_TOL = 1e-10  # relative backward error accepted from the elimination without row exchanges
 
 
+def _residual_tol(dtype) -> float:
+    """RESIDUAL_TOL in float64 (4.5e5 eps); 64 eps in a coarser precision (float32: 7.6e-6, the
+    experimental single-precision knob of benchmarks/bench_sweep.py), where 1e-10 is below eps."""
+    if jnp.dtype(dtype) == jnp.float64:
+        return RESIDUAL_TOL
+    return 64.0 * float(jnp.finfo(dtype).eps)
+
+
 def _factor(w):
     """LU without row exchanges of w (shape (n, n, *lanes)): unit-lower L below the diagonal, U on
     and above it, in one array. Written as n - 1 masked rank-one updates of the whole matrix (each
@@ -73,7 +81,7 @@ def _solve_lanes(lu, w, b):
     x = _substitute(lu, b)
     r = b - jnp.sum(w * x[None], axis=1)
     w_norm = jnp.max(jnp.sum(jnp.abs(w), axis=1), axis=0)
-    bound = RESIDUAL_TOL * (w_norm * jnp.max(jnp.abs(x), axis=0) + jnp.max(jnp.abs(b), axis=0))
+    bound = _residual_tol(b.dtype) * (w_norm * jnp.max(jnp.abs(x), axis=0) + jnp.max(jnp.abs(b), axis=0))
     return x, jnp.max(jnp.abs(r), axis=0) <= bound
 
 

@@ -47,6 +47,25 @@ def test_a_matrix_that_needs_row_exchanges_fails_the_check():
     assert not bool(ok[0])
 
 
+def test_single_precision_check_scales_with_eps():
+    """In float32 (the benchmark's experimental knob) the check accepts a well-conditioned solve at
+    its precision, where float64's 1e-10 would reject every one, and still flags a lost pivot."""
+    rng = np.random.default_rng(5)
+    n, batch = 12, 40
+    w = np.eye(n) + 0.3 * rng.standard_normal((batch, n, n))
+    b = rng.standard_normal((batch, n))
+    x, ok = _solve_batch(jnp.asarray(w, jnp.float32), jnp.asarray(b, jnp.float32))
+    assert x.dtype == jnp.float32
+    ref = np.linalg.solve(w, b[..., None])[..., 0]
+    cond = np.linalg.cond(w)
+    assert np.all(np.asarray(ok))
+    err = np.max(np.abs(np.asarray(x) - ref), axis=1) / np.max(np.abs(ref), axis=1)
+    assert np.all(err <= 1e-5 * cond)
+    bad = np.array([[[1e-9, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1.0]]])
+    _, ok = _solve_batch(jnp.asarray(bad, jnp.float32), jnp.asarray([[1.0, 2.0, 3.0]], jnp.float32))
+    assert not bool(ok[0])
+
+
 def _batch(ps):
     disp = np.array([14.0, 20.0, 26.0]) * 1e-6 / (2 * np.pi)
     batch, _ = broadcast_batch(ps.tree(), {"pump.displacement": disp})
