@@ -1,7 +1,8 @@
 """Read a run folder (the results contract) and write report.md and report.html from it.
 
 The run folder is the only input: ``manifest.json``, ``summary.csv`` and, where present,
-``timeseries/<architecture>__<cycle>.csv``. The document is first built as a short list of
+``timeseries/<architecture>__<cycle>.csv`` and ``mix.csv`` (``compare --weight``: one working hour
+of the cycles in the given shares, a row per architecture). The document is first built as a short list of
 blocks (headings, paragraphs, tables, figures) and then rendered twice, as Markdown that
 references ``figures/<name>.png`` and as one self-contained HTML file with the PNGs embedded
 as base64 data URIs and the CSS inline.
@@ -84,6 +85,7 @@ class RunData:
         for (arch, cycle), grp in summary.groupby(["architecture", "cycle"], sort=False):
             self.rows0[(arch, cycle)] = grp.sort_values("variant").iloc[0].to_dict()
         self._frames: dict[tuple[str, str], pd.DataFrame | None] = {}
+        self.mix: pd.DataFrame | None = None  # mix.csv (compare --weight), when present and usable
 
     def timeseries_path(self, arch: str, cycle: str) -> Path:
         return self.dir / "timeseries" / f"{arch}__{cycle}.csv"
@@ -229,7 +231,14 @@ def load_run(run_dir) -> RunData:
     spath = run_dir / "summary.csv"
     if not spath.is_file():
         raise InputError("the run folder has no summary.csv, so there are no results to report.", file=str(spath))
-    return RunData(run_dir, manifest, _read_summary(spath))
+    run = RunData(run_dir, manifest, _read_summary(spath))
+    xpath = run_dir / "mix.csv"
+    if xpath.is_file():  # optional: a mix.csv that cannot be read is reported, not fatal
+        try:
+            run.mix = _read_summary(xpath)
+        except InputError as exc:
+            run.problems.append(f"mix.csv could not be used: {str(exc).replace('summary.csv', 'mix.csv')}")
+    return run
 
 
 # =============================================================================== formatting
@@ -415,6 +424,9 @@ def _results(doc: Doc, run: RunData):
           "steering; machine fuel is the whole machine's on the cycle. The low pressure is the lowest pressure "
           "on the low-pressure side (– for non-hydraulic architectures).")
 
+    if run.mix is not None:
+        _mix(doc, run)
+
     if run.n_variants > 1:
         doc.h(3, "Variants")
         rows, classes = [], []
@@ -428,6 +440,43 @@ def _results(doc: Doc, run: RunData):
             classes.append(None if len(ok) == len(grp) else "status-infeasible")
         doc.table(["architecture", "cycle", "variants", "status counts", "shaft energy min [kJ]",
                    "median [kJ]", "max [kJ]"], rows, classes)
+
+
+def _mix(doc: Doc, run: RunData):
+    """The weighted working hour of mix.csv: energies per hour and fuel per hour, a row per architecture."""
+    m = run.mix
+    doc.h(3, "Weighted working hour (mix.csv)")
+    weights = run.manifest.get("weights")
+    if isinstance(weights, dict) and weights:
+        shares = ", ".join(f"{c} {100 * float(w):g} %" for c, w in weights.items() if _isnum(w) and float(w) > 0)
+    else:
+        shares = str(m["weights"].iloc[0]) if "weights" in m and m["weights"].notna().any() else "not recorded"
+    doc.p(f"One working hour of the cycles in these shares of time: {shares}. Each architecture's cycles "
+          "(variant 0) are repeated in proportion to their share, so energies are per hour and fuel is in litres "
+          "per hour; a row is ok only where every cycle with a share is ok.")
+    header = ["architecture", "status", "shaft energy [kWh/h]", "actuator work [kWh/h]"]
+    header += [f"{CATEGORY_LABELS[c]} [kWh/h]" for c in CATEGORIES]
+    header += ["steering fuel [L/h]", "machine fuel [L/h]", "steering share of machine fuel [%]"]
+    rows, classes = [], []
+    for _, r in m.sort_values("architecture", kind="stable").iterrows():
+        r = r.to_dict()
+        share = r["fuel_L_per_h"] / r["machine_fuel_L_per_h"] if _isnum(r.get("machine_fuel_L_per_h")) and \
+            r["machine_fuel_L_per_h"] > 0 else float("nan")
+        rows.append([[("code", r["architecture"])], _status_cell(r), fmt(r["shaft_energy_J"], 3, 1 / 3.6e6),
+                     fmt(r["actuator_work_J"], 3, 1 / 3.6e6)]
+                    + [fmt(r[f"loss_{k}_J"], 3, 1 / 3.6e6) for k in CATEGORIES]
+                    + [fmt(r["fuel_L_per_h"], 3), fmt(r.get("machine_fuel_L_per_h"), 2), fmt(share, 1, 100.0)])
+        classes.append(_row_class(r))
+    doc.table(header, rows, classes)
+    ok = m[(m["status"] == "ok") & m["fuel_L_per_h"].notna()].sort_values("fuel_L_per_h", kind="stable")
+    if len(ok) >= 2:
+        b, s = ok.iloc[0], ok.iloc[1]
+        doc.p(("code", b["architecture"]), f" burns the least steering fuel over the working hour, "
+               f"{fmt(b['fuel_L_per_h'], 3)} L/h, {fmt(s['fuel_L_per_h'] - b['fuel_L_per_h'], 3)} L/h "
+               f"({fmt(_pct(s['fuel_L_per_h'] - b['fuel_L_per_h'], s['fuel_L_per_h']), 1)} %) less than ",
+               ("code", s["architecture"]), ".")
+    elif len(ok) == 0:
+        doc.p("No architecture is ok on every cycle of the mix, so the mix is not compared.")
 
 
 def _reading(doc: Doc, run: RunData):

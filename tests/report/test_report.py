@@ -267,3 +267,43 @@ def test_report_does_not_import_the_simulation():
             "'effcompare.mechanics', 'effcompare.study', 'effcompare.components'))]; print(bad)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert res.stdout.strip() == "[]"
+
+
+def _mix_rows():
+    rows = []
+    for arch, scale, fuel_h in (("dc_pump", 360.0, 0.331), ("electric_ehs", 300.0, 0.275)):
+        r = _row(arch, "weighted_mix", scale=scale)
+        r.update(duration_s=3600.0, fuel_L_per_h=fuel_h, machine_fuel_L_per_h=7.7,
+                 weights="static_loading=0.75;lane_change_20kmh=0.25")
+        rows.append(r)
+    return rows
+
+
+def test_weighted_mix_is_reported(tmp_path):
+    run = make_run(tmp_path / "run")
+    man = json.loads((run / "manifest.json").read_text())
+    man["weights"] = {"static_loading": 0.75, "lane_change_20kmh": 0.25}
+    (run / "manifest.json").write_text(json.dumps(man))
+    pd.DataFrame(_mix_rows()).to_csv(run / "mix.csv", index=False)
+    md = build_report(run)["report_md"].read_text()
+    assert "### Weighted working hour (mix.csv)" in md
+    assert "static_loading 75 %, lane_change_20kmh 25 %" in md
+    row = next(line for line in md.splitlines() if line.startswith("| `electric_ehs` | ok |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    shaft = _row("electric_ehs", "weighted_mix", scale=300.0)["shaft_energy_J"]
+    assert cells[2] == f"{shaft / 3.6e6:.3f}"  # kWh per working hour
+    assert cells[-3:] == ["0.275", "7.70", f"{100 * 0.275 / 7.7:.1f}"]
+    assert ("`electric_ehs` burns the least steering fuel over the working hour, 0.275 L/h, 0.056 L/h "
+            "(16.9 %) less than `dc_pump`.") in md
+    html = (run / "report.html").read_text()
+    assert "Weighted working hour" in html
+
+
+def test_unusable_mix_is_named_and_the_report_still_built(tmp_path):
+    run = make_run(tmp_path / "run")
+    rows = _mix_rows()
+    rows[0]["status"] = "bogus"
+    pd.DataFrame(rows).to_csv(run / "mix.csv", index=False)
+    md = build_report(run)["report_md"].read_text()
+    assert "Weighted working hour" not in md
+    assert "mix.csv could not be used" in md and "bogus" in md
