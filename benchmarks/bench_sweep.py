@@ -30,6 +30,9 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
   accuracy), two host threads (experimental), a looser and a tighter tolerance (with the
   shaft-energy change they cost), float32 (experimental, with the shaft-energy change it costs),
   XLA CPU single-threading flags, and the default once more after them (the drift over the knobs).
+* the headline grid on one process and the best scipy method on the sampled variants in turns
+  (``paired_study``: 3 pairs, one compiled program reused): each pair's ratio is free of the
+  drift between the phases; their median and range (``summary.speedup_vs_scipy_paired_*``).
 * the machine's own speed, probed between the phases (``speed_probe``: fixed Python, scipy and
   XLA workloads): how far it moved during the run, and the headline rescaled to the run's median
   speed with the band a rerun is expected in (``summary.machine_speed_noise``).
@@ -59,6 +62,7 @@ import math
 import os
 import platform
 import resource
+import statistics
 import subprocess
 import sys
 import time
@@ -323,7 +327,24 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     return res
 
 
+def child_serve(spec: dict) -> None:
+    """The paired measurement's effcompare side: compile once, then one sweep per 'run' line on
+    stdin (the program is reused: ``_PROGRAMS``), each answered by a RESULT line."""
+    from effcompare.architectures.registry import resolve_architecture
+    from effcompare.mechanics import MODELS
+
+    arch, ps = resolve_architecture(ARCH)
+    mech = MODELS[make_cycle().mechanics]
+    for line in sys.stdin:
+        if line.strip() != "run":
+            break
+        r = _sweep_once(arch, ps, mech, spec["n"], 1.0, {}, 1, False)
+        print("RESULT " + json.dumps(r), flush=True)
+
+
 def child_main(spec: dict) -> None:
+    if spec.get("serve"):
+        return child_serve(spec)
     code = code_state()  # before the imports: the code this process runs
     t0 = time.perf_counter()
     import jax
@@ -550,6 +571,70 @@ class ScipyLoop:
             "cpu_s": time.process_time() - cpu0,
             "nfev": int(nfev), "njev": int(njev), "nlu": int(nlu),
         }
+
+
+def paired_study(n, loop, name, rtol, sample_idx, pairs, log, timeout=600.0):
+    """effcompare's N-variant sweep and the best scipy method on the sampled variants, measured in
+    turns (``pairs`` times, the order swapped every other pair), so that each ratio divides two
+    timings taken within a minute of each other: the VM's drift over the run (minutes, up to 2x)
+    cancels from each pair's ratio, and the pairs' spread is the noise left."""
+    env = {k: v for k, v in os.environ.items() if k not in _CACHE_ENV}
+    env.pop("XLA_FLAGS", None)
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", json.dumps({"n": n, "serve": True})]
+    method, whole = name.split("_")[0], name.endswith("_whole")
+    pump, charge = variant_grid(n)
+    out = {"n": n, "scipy_method": name, "scipy_rtol": rtol, "scipy_variants": list(map(int, sample_idx)),
+           "how": paired_study.__doc__.split("\n\n")[0].replace("\n    ", " "), "pairs": []}
+    with open(os.devnull, "w") as devnull:
+        p = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=devnull, text=True,
+                             env=env, cwd=str(REPO))
+        started = time.perf_counter()
+        try:
+            def eff():
+                p.stdin.write("run\n")
+                p.stdin.flush()
+                for line in p.stdout:
+                    if line.startswith("RESULT "):
+                        return json.loads(line[len("RESULT "):])
+                    if time.perf_counter() - started > timeout:
+                        break
+                raise RuntimeError("the paired sweep's child stopped without a result")
+
+            def sci():
+                walls = [loop.solve(pump[i], charge[i], method, rtol, whole=whole)["wall_s"] for i in sample_idx]
+                return sum(walls) / len(walls), walls
+
+            first = eff()  # compiles; its run is timed like every other one, but kept apart
+            out["compile_s"] = first["compile_s"]
+            for k in range(pairs):
+                ld = load()
+                if k % 2 == 0:
+                    e = eff()
+                    sv, walls = sci()
+                else:
+                    sv, walls = sci()
+                    e = eff()
+                pv = e["run_s"] / e["n"]
+                out["pairs"].append({"order": "effcompare, scipy" if k % 2 == 0 else "scipy, effcompare",
+                                     "effcompare_per_variant_ms": 1e3 * pv, "scipy_per_variant_s": sv,
+                                     "scipy_walls_s": walls, "ratio": sv / pv, "load": ld})
+                log(f"  pair {k + 1}: effcompare {1e3 * pv:.2f} ms/variant, scipy {sv:.2f} s/variant, "
+                    f"ratio {sv / pv:.1f}  load {ld}")
+        finally:
+            try:
+                p.stdin.close()
+            except OSError:
+                pass
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    ratios = sorted(x["ratio"] for x in out["pairs"])
+    if ratios:
+        out.update({"ratio_median": ratios[len(ratios) // 2] if len(ratios) % 2 else
+                    0.5 * (ratios[len(ratios) // 2 - 1] + ratios[len(ratios) // 2]),
+                    "ratio_min": ratios[0], "ratio_max": ratios[-1]})
+    return out
 
 
 def scipy_study(ref_n, ref_shaft, sample_idx, methods, ladder, log, cap_s=30.0):
@@ -931,6 +1016,28 @@ def main(argv=None):
     save()
     probe("after_scipy")
 
+    # ---- the same ratio measured in turns (paired): the drift between the phases cancels ----
+    best_ok = {k: m for k, m in sc["methods"].items() if m.get("chosen_rtol") is not None}
+    if quick:
+        report["paired"] = {"skipped": "--quick: no paired measurement (its own compile and 3 more sweeps would double "
+                                       "the run); the full run measures it at N = 1024"}
+    elif best_ok:
+        bname = min(best_ok, key=lambda k: best_ok[k]["per_variant_s_mean"])
+        pairs = 3
+        need = pairs * (by_n[ref_n]["run_s"] + len(sample_idx) * best_ok[bname]["per_variant_s_mean"]) \
+            + by_n[ref_n]["run_s"] + 2 * by_n[ref_n]["compile_s"] + 30
+        if left() < need:
+            report["paired"] = {"skipped": f"budget: {left():.0f} s left, about {need:.0f} s needed"}
+        else:
+            log(f"paired: effcompare N = {ref_n} and scipy {bname} in turns, {pairs} pairs  load {load()}")
+            try:
+                report["paired"] = paired_study(ref_n, loop, bname, best_ok[bname]["chosen_rtol"], sample_idx, pairs, log,
+                                                timeout=max(120, left()))
+            except (RuntimeError, OSError) as exc:
+                report["paired"] = {"error": str(exc)[-500:]}
+        save()
+        probe("after_paired")
+
     # ---- the largest sweep, in what is left of the budget (the speed knobs come after it) ----
     if n_last is not None:
         est = sweeps[-1]["run_s"] / sweeps[-1]["n"] * n_last + 60  # from the largest N so far
@@ -1102,7 +1209,7 @@ def speed_noise(ms, ratio, eff_from, eff_to, scipy_to):
     for k in ("python_s", "scipy_s", "xla_s"):
         v = [x[k] for x in samples]
         out[f"{k[:-2]}_spread"] = max(v) / min(v)
-    med = {k: float(sorted(x[k] for x in samples)[len(samples) // 2]) for k in ("scipy_s", "xla_s")}
+    med = {k: statistics.median(x[k] for x in samples) for k in ("scipy_s", "xla_s")}
     if all(a in at for a in (eff_from, eff_to, scipy_to)) and ratio == ratio:
         # a phase that ran slow (probe time above the median) took longer than it would at the median
         # speed: effcompare's time scales by med / probe, and so does scipy's
@@ -1218,6 +1325,12 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
                                   "callback (its CPU exceeds its wall), which inflates this ratio; the wall ratio "
                                   "is the headline"),
         "speedup_incl_compile": head.get(f"ratio_vs_{best_name}_incl_compile") if best_name else None,
+        "speedup_vs_scipy_paired_one_process": (report.get("paired") or {}).get("ratio_median"),
+        "speedup_vs_scipy_paired_range": ([report["paired"]["ratio_min"], report["paired"]["ratio_max"]]
+                                          if "ratio_min" in (report.get("paired") or {}) else None),
+        "speedup_paired_note": ("one process at N = 1024 (the grid of the headline), the sweep and the best scipy "
+                                "method on the same sampled variants measured in turns (`paired`): the median of the "
+                                "pairs' ratios, and their range"),
         "energies_side_by_side": energies,
         "energy_tolerance_rel": ENERGY_TOL,
         "targets_vs_measured": {
@@ -1277,6 +1390,10 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     if speedup_one != speedup:
         print(f"one process: {speedup_one:.1f}x; {headline_path}: {speedup:.1f}x "
               f"({par['per_variant_ms']:.2f} ms/variant, CPU ratio {par.get('cpu_ratio_vs_best_scipy', float('nan')):.1f}x)")
+    pr = report.get("paired") or {}
+    if "ratio_median" in pr:
+        print(f"paired (one process, N = {pr['n']}, {len(pr['pairs'])} pairs in turns with scipy {pr['scipy_method']}): "
+              f"median {pr['ratio_median']:.1f}x, range {pr['ratio_min']:.1f}..{pr['ratio_max']:.1f}x")
     noise = report["summary"]["machine_speed_noise"]
     if "rerun_band" in noise:
         print(f"machine speed over the run: python x{noise['python_spread']:.2f}, scipy x{noise['scipy_spread']:.2f}, "
