@@ -63,12 +63,19 @@ def one_run(label: str, cache_dir: str | None, timeout: float) -> dict:
 
     th = threading.Thread(target=pump_stderr, daemon=True)
     th.start()
+    # stdout in its own reader: communicate() would read stderr too, racing the thread above for
+    # its lines (the case lines went missing from the record that way)
+    chunks: list[str] = []
+    th_out = threading.Thread(target=lambda: chunks.append(p.stdout.read()), daemon=True)
+    th_out.start()
     try:
-        stdout, _ = p.communicate(timeout=timeout)
+        p.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
         p.kill()
-        stdout, _ = p.communicate()
+        p.wait()
     th.join(5)
+    th_out.join(5)
+    stdout = "".join(chunks)
     wall = time.perf_counter() - t0
     cases = [{"t_s": round(t, 2), "line": ln[len("effcompare: "):]} for t, ln in lines if ln.startswith("effcompare: ")]
     res = {
@@ -82,6 +89,8 @@ def one_run(label: str, cache_dir: str | None, timeout: float) -> dict:
         "load_before": ld0,
         "load_after": load(),
         "output_files": sorted(os.listdir(out)) if os.path.isdir(out) else [],
+        "summary_rows": (sum(1 for _ in open(os.path.join(out, "summary.csv"), encoding="utf-8")) - 1
+                         if os.path.isfile(os.path.join(out, "summary.csv")) else 0),
     }
     if cache_dir is not None and os.path.isdir(cache_dir):
         files = [os.path.join(dp, f) for dp, _, fs in os.walk(cache_dir) for f in fs]
