@@ -1031,8 +1031,8 @@ def main(argv=None):
         else:
             log(f"paired: effcompare N = {ref_n} and scipy {bname} in turns, {pairs} pairs  load {load()}")
             try:
-                report["paired"] = paired_study(ref_n, loop, bname, best_ok[bname]["chosen_rtol"], sample_idx, pairs, log,
-                                                timeout=max(120, left()))
+                report["paired"] = paired_study(ref_n, loop, bname, best_ok[bname]["chosen_rtol"], sample_idx,
+                                                pairs, log, timeout=max(120, left()))
             except (RuntimeError, OSError) as exc:
                 report["paired"] = {"error": str(exc)[-500:]}
         save()
@@ -1344,9 +1344,9 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
                                             "attempts_ratio": lin["attempts_ratio"]},
         },
     }
+    eff_to = "after_processes" if par.get("per_variant_ms") else "after_sweeps"  # the headline's phase ends
     report["summary"]["machine_speed_noise"] = speed_noise(report.get("machine_speed"), speedup,
-                                                          "after_sweeps", "after_processes" if par.get("per_variant_ms") else "after_sweeps",
-                                                          "after_scipy")
+                                                          "after_sweeps", eff_to, "after_scipy")
     report["load_at_end"] = load()
     report["code_at_end"] = code_state()
     hashes = {report["code_at_start"]["model_files_sha256"], report["code_at_end"]["model_files_sha256"]}
@@ -1392,13 +1392,15 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
               f"({par['per_variant_ms']:.2f} ms/variant, CPU ratio {par.get('cpu_ratio_vs_best_scipy', float('nan')):.1f}x)")
     pr = report.get("paired") or {}
     if "ratio_median" in pr:
-        print(f"paired (one process, N = {pr['n']}, {len(pr['pairs'])} pairs in turns with scipy {pr['scipy_method']}): "
-              f"median {pr['ratio_median']:.1f}x, range {pr['ratio_min']:.1f}..{pr['ratio_max']:.1f}x")
+        print(f"paired (one process, N = {pr['n']}, {len(pr['pairs'])} pairs in turns with scipy "
+              f"{pr['scipy_method']}): median {pr['ratio_median']:.1f}x, range {pr['ratio_min']:.1f}.."
+              f"{pr['ratio_max']:.1f}x")
     noise = report["summary"]["machine_speed_noise"]
     if "rerun_band" in noise:
         print(f"machine speed over the run: python x{noise['python_spread']:.2f}, scipy x{noise['scipy_spread']:.2f}, "
-              f"XLA x{noise['xla_spread']:.2f} (slowest / fastest probe); at the median speed {noise['speedup_vs_scipy_at_median_speed']:.1f}x, "
-              f"rerun band {noise['rerun_band'][0]:.1f}..{noise['rerun_band'][1]:.1f}x")
+              f"XLA x{noise['xla_spread']:.2f} (slowest / fastest probe); at the median speed "
+              f"{noise['speedup_vs_scipy_at_median_speed']:.1f}x, rerun band {noise['rerun_band'][0]:.1f}.."
+              f"{noise['rerun_band'][1]:.1f}x")
     print(f"speedup_vs_scipy={speedup:.1f}")
     return 0
 

@@ -1,11 +1,11 @@
 """Read a run folder (the results contract) and write report.md and report.html from it.
 
 The run folder is the only input: ``manifest.json``, ``summary.csv`` and, where present,
-``timeseries/<architecture>__<cycle>.csv`` and ``mix.csv`` (``compare --weight``: one working hour
-of the cycles in the given shares, a row per architecture). The document is first built as a short list of
-blocks (headings, paragraphs, tables, figures) and then rendered twice, as Markdown that
-references ``figures/<name>.png`` and as one self-contained HTML file with the PNGs embedded
-as base64 data URIs and the CSS inline.
+``timeseries/<architecture>__<cycle>.csv`` and ``mix.csv`` (``compare --weight``: one working
+hour of the cycles in the given shares, a row per architecture). The document is first built as
+a short list of blocks (headings, paragraphs, tables, figures) and then rendered twice, as
+Markdown that references ``figures/<name>.png`` and as one self-contained HTML file with the
+PNGs embedded as base64 data URIs and the CSS inline.
 """
 
 from __future__ import annotations
