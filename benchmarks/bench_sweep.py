@@ -631,9 +631,7 @@ def paired_study(n, loop, name, rtol, sample_idx, pairs, log, timeout=600.0):
                 p.kill()
     ratios = sorted(x["ratio"] for x in out["pairs"])
     if ratios:
-        out.update({"ratio_median": ratios[len(ratios) // 2] if len(ratios) % 2 else
-                    0.5 * (ratios[len(ratios) // 2 - 1] + ratios[len(ratios) // 2]),
-                    "ratio_min": ratios[0], "ratio_max": ratios[-1]})
+        out.update({"ratio_median": statistics.median(ratios), "ratio_min": ratios[0], "ratio_max": ratios[-1]})
     return out
 
 
