@@ -42,6 +42,14 @@ def load():
     return [round(x, 2) for x in os.getloadavg()]
 
 
+def _rows(path: str) -> int:
+    """Data rows of a CSV file with a header (0 when it is missing)."""
+    if not os.path.isfile(path):
+        return 0
+    with open(path, encoding="utf-8") as fh:
+        return sum(1 for _ in fh) - 1
+
+
 def one_run(label: str, cache_dir: str | None, timeout: float) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in _CACHE_ENV}
     env.pop("XLA_FLAGS", None)
@@ -54,7 +62,9 @@ def one_run(label: str, cache_dir: str | None, timeout: float) -> dict:
     cmd = [sys.executable, "-m", "effcompare", "compare", "-o", out]
     ld0 = load()
     t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, cwd=str(REPO), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # stdout (the output folder's name, known already) is not read; stderr's lines are timestamped
+    # by a thread (communicate() would read stderr too, racing that thread for the case lines)
+    p = subprocess.Popen(cmd, cwd=str(REPO), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     lines = []
 
     def pump_stderr():
@@ -63,19 +73,12 @@ def one_run(label: str, cache_dir: str | None, timeout: float) -> dict:
 
     th = threading.Thread(target=pump_stderr, daemon=True)
     th.start()
-    # stdout in its own reader: communicate() would read stderr too, racing the thread above for
-    # its lines (the case lines went missing from the record that way)
-    chunks: list[str] = []
-    th_out = threading.Thread(target=lambda: chunks.append(p.stdout.read()), daemon=True)
-    th_out.start()
     try:
         p.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
         p.kill()
         p.wait()
     th.join(5)
-    th_out.join(5)
-    stdout = "".join(chunks)
     wall = time.perf_counter() - t0
     cases = [{"t_s": round(t, 2), "line": ln[len("effcompare: "):]} for t, ln in lines if ln.startswith("effcompare: ")]
     res = {
@@ -89,8 +92,7 @@ def one_run(label: str, cache_dir: str | None, timeout: float) -> dict:
         "load_before": ld0,
         "load_after": load(),
         "output_files": sorted(os.listdir(out)) if os.path.isdir(out) else [],
-        "summary_rows": (sum(1 for _ in open(os.path.join(out, "summary.csv"), encoding="utf-8")) - 1
-                         if os.path.isfile(os.path.join(out, "summary.csv")) else 0),
+        "summary_rows": _rows(os.path.join(out, "summary.csv")),
     }
     if cache_dir is not None and os.path.isdir(cache_dir):
         files = [os.path.join(dp, f) for dp, _, fs in os.walk(cache_dir) for f in fs]
