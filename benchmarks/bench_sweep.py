@@ -140,7 +140,10 @@ def code_state(exclude: tuple[str, ...] = ("effcompare/report/",)) -> dict:
         except (OSError, subprocess.SubprocessError):
             return ""
 
-    dirty = git("status", "--porcelain", "--", "effcompare", "architectures", "duty_cycles", "tests/reference.py")
+    # the same paths as the hash (an uncommitted change to the excluded report package is not a
+    # model change: the console used to say "uncommitted model changes" for it)
+    dirty = git("status", "--porcelain", "--", "effcompare", "architectures", "duty_cycles", "tests/reference.py",
+                *(f":(exclude){x}" for x in exclude))
     return {"git_head": git("rev-parse", "--short", "HEAD"), "git_dirty": dirty.splitlines(),
             "model_files_sha256": h.hexdigest()[:16]}
 
@@ -330,6 +333,7 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
 def child_serve(spec: dict) -> None:
     """The paired measurement's effcompare side: compile once, then one sweep per 'run' line on
     stdin (the program is reused: ``_PROGRAMS``), each answered by a RESULT line."""
+    code = code_state()  # before the imports: the code this process runs
     from effcompare.architectures.registry import resolve_architecture
     from effcompare.mechanics import MODELS
 
@@ -339,6 +343,7 @@ def child_serve(spec: dict) -> None:
         if line.strip() != "run":
             break
         r = _sweep_once(arch, ps, mech, spec["n"], 1.0, {}, 1, False)
+        r["code"] = code
         print("RESULT " + json.dumps(r), flush=True)
 
 
@@ -585,8 +590,12 @@ def paired_study(n, loop, name, rtol, sample_idx, pairs, log, timeout=600.0):
     pump, charge = variant_grid(n)
     out = {"n": n, "scipy_method": name, "scipy_rtol": rtol, "scipy_variants": list(map(int, sample_idx)),
            "how": paired_study.__doc__.split("\n\n")[0].replace("\n    ", " "), "pairs": []}
-    with open(os.devnull, "w") as devnull:
-        p = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=devnull, text=True,
+    import tempfile
+
+    # the child's stderr to a file (not a pipe nobody reads, which would block it once full): its
+    # tail goes into the error when the child stops without a result
+    with tempfile.TemporaryFile("w+") as errf:
+        p = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=errf, text=True,
                              env=env, cwd=str(REPO))
         started = time.perf_counter()
         try:
@@ -598,7 +607,9 @@ def paired_study(n, loop, name, rtol, sample_idx, pairs, log, timeout=600.0):
                         return json.loads(line[len("RESULT "):])
                     if time.perf_counter() - started > timeout:
                         break
-                raise RuntimeError("the paired sweep's child stopped without a result")
+                errf.seek(0)
+                tail = errf.read()[-2000:]
+                raise RuntimeError(f"the paired sweep's child stopped without a result (rc {p.poll()}):\n{tail}")
 
             def sci():
                 walls = [loop.solve(pump[i], charge[i], method, rtol, whole=whole)["wall_s"] for i in sample_idx]
@@ -606,6 +617,7 @@ def paired_study(n, loop, name, rtol, sample_idx, pairs, log, timeout=600.0):
 
             first = eff()  # compiles; its run is timed like every other one, but kept apart
             out["compile_s"] = first["compile_s"]
+            out["code"] = first["code"]
             for k in range(pairs):
                 ld = load()
                 if k % 2 == 0:
@@ -1349,6 +1361,8 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     report["code_at_end"] = code_state()
     hashes = {report["code_at_start"]["model_files_sha256"], report["code_at_end"]["model_files_sha256"]}
     hashes |= {s["code"]["model_files_sha256"] for s in sweeps if "code" in s}
+    if "code" in (report.get("paired") or {}):
+        hashes.add(report["paired"]["code"]["model_files_sha256"])
     report["summary"]["code_consistent"] = len(hashes) == 1
     if len(hashes) != 1:
         report["summary"]["code_warning"] = ("the model's files changed while this benchmark ran (see code_at_start, "
