@@ -29,7 +29,12 @@ atol (1e-3) it takes ~6x fewer steps on static_loading (580 attempts against 3,5
 but its error estimate lets small states through (spool and swash near zero, where atol 1e-3 of
 full stroke is a large share of the flow): the first second of static_loading came out 0.5-1 %
 high in shaft energy, ROS2 0.02 %. Tightened to the same accuracy (atol 1e-4: 0.005 %; 3e-4) it
-takes 2,400-3,500 attempts on static_loading, at ~1.4x ROS2's cost each: no faster.
+takes 2,400-3,500 attempts on static_loading, at ~1.4x ROS2's cost each: no faster. On other
+cycles it is worse (dc_pump against a ROS2 solve at rtol = atol = 1e-6): short_loading 0.70 %
+high in shaft energy at 1e-3, landing on samples or not, where ROS2 is 0.02 % off; at 1e-4 it is
+0.0002 % off (8,335 attempts, ROS2 at 1e-3 7,400), so the method converges and what falls short
+at loose tolerances is its error estimate. Stepping over the cycle rows as well (not landing
+there) made it erratic: steady_turn_16kmh 0.50 % off at 1e-3 and 0.01 % at 3e-3.
 
 Step size: the step is accepted when the RMS norm of the error estimate, weighted by
 atol + rtol |z| on the scaled state z, is at most 1, and the next step follows from it. Steps
@@ -113,8 +118,8 @@ class SolverOptions:
     linear_solver: str = "auto"
     # adaptive: "ros2" or "rodas3" (order 3: ~6x fewer steps at the same rtol and atol, but on
     # small states (spool, swash near zero) its error estimate lets through 0.5-1 % energy errors
-    # where ROS2's gives 0.02 %; at matched accuracy, atol 3e-4, it is no faster: module
-    # docstring). The fixed step is always ROS2.
+    # where ROS2's gives 0.02 % (static_loading's first second; short_loading 0.7 %); at matched
+    # accuracy, atol 3e-4, it is no faster: module docstring). The fixed step is always ROS2.
     scheme: str = "ros2"
     # adaptive without time series (sweeps): steps land on every output sample too, as a recorded
     # run's do, so a sweep's row is exactly what ``compare`` gives for that design. False: on the
