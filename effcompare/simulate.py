@@ -79,6 +79,19 @@ from .engine import engine_model
 from .mechanics import Inputs, Mechanics
 
 GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+# RODAS4 (Hairer and Wanner, Solving ODEs II, 2nd ed. 1996, sec. IV.7) in the transformed form of
+# KPP's Rosenbrock integrators: the strictly lower triangles of A and C, row by row
+# (A[i][j] = _RODAS4_A[i (i - 1) / 2 + j], stages 0-based), gamma = 1/4. Stiffly accurate: the
+# last stage point is the embedded third-order solution, M = A's last row + (.., 1, 1), E = (0, .., 1)
+_RODAS4_A = (1.544, 0.9466785280815826, 0.2557011698983284, 3.314825187068521, 2.896124015972201,
+             0.9986419139977817, 1.221224509226641, 6.019134481288629, 12.53708332932087, -0.687886036105895,
+             1.221224509226641, 6.019134481288629, 12.53708332932087, -0.687886036105895, 1.0)
+_RODAS4_C = (-5.6688, -2.430093356833875, -0.2063599157091915, -0.1073529058151375, -9.594562251023355,
+             -20.47028614809616, 7.496443313967647, -10.24680431464352, -33.99990352819905, 11.70890893206160,
+             8.083246795921522, -7.981132988064893, -31.52159432874371, 16.31930543123136, -6.058818238834054)
+RODAS4_A = np.array([[_RODAS4_A[i * (i - 1) // 2 + j] if j < i else 0.0 for j in range(6)] for i in range(6)])
+RODAS4_C = np.array([[_RODAS4_C[i * (i - 1) // 2 + j] if j < i else 0.0 for j in range(6)] for i in range(6)])
+RODAS4_GAMMA = 0.25
 _T_EPS = 1e-9  # [s] adaptive: a cycle row or sample this close ahead counts as reached
 # XLA CPU compile options for every simulation program. The MLIR fusion emitters (XLA's CPU default
 # in this jaxlib) take about twice as long to compile these programs as the classic elemental
@@ -133,8 +146,8 @@ class SolverOptions:
             raise ValueError(f"solver method must be 'adaptive' or 'fixed', not {self.method!r}")
         if self.linear_solver not in ("auto", "lanes", "lapack"):
             raise ValueError(f"linear solver must be 'auto', 'lanes' or 'lapack', not {self.linear_solver!r}")
-        if self.scheme not in ("rodas3", "ros2"):
-            raise ValueError(f"solver scheme must be 'rodas3' or 'ros2', not {self.scheme!r}")
+        if self.scheme not in ("rodas3", "rodas4", "ros2"):
+            raise ValueError(f"solver scheme must be 'ros2', 'rodas3' or 'rodas4', not {self.scheme!r}")
 
     def for_batch(self, n: int) -> "SolverOptions":
         """These options with ``linear_solver="auto"`` resolved for a batch of ``n`` variants."""
@@ -153,13 +166,14 @@ class SolverOptions:
     def describe(self) -> dict:
         if self.method == "adaptive":
             return {
-                "method": (
-                    "RODAS3 (4-stage, order 3, L-stable, stiffly accurate Rosenbrock method), adaptive step: "
-                    "error estimate against the embedded second-order solution"
-                    if self.scheme == "rodas3" else
-                    "ROS2 (2-stage L-stable linearly implicit Rosenbrock method), adaptive step: error "
-                    "estimate against the embedded first-order solution"
-                ) + (", steps land on every output sample and cycle row" if self.record or self.land_on_samples
+                "method": {
+                    "rodas4": "RODAS4 (6-stage, order 4, L-stable, stiffly accurate Rosenbrock method), adaptive "
+                              "step: error estimate against the embedded third-order solution",
+                    "rodas3": "RODAS3 (4-stage, order 3, L-stable, stiffly accurate Rosenbrock method), adaptive "
+                              "step: error estimate against the embedded second-order solution",
+                    "ros2": "ROS2 (2-stage L-stable linearly implicit Rosenbrock method), adaptive step: error "
+                            "estimate against the embedded first-order solution",
+                }[self.scheme] + (", steps land on every output sample and cycle row" if self.record or self.land_on_samples
                      else ", steps land on every cycle row (no time series: not on output samples)"),
                 "rtol": self.rtol,
                 "atol_scaled_state": self.atol,
@@ -338,6 +352,36 @@ def rodas3_step(g, factorize, z, h):
     return z4 + k4, k4, aux0, ok1 & ok2 & ok3 & ok4, f0, f4
 
 
+def rodas4_step(g, factorize, z, h):
+    """One RODAS4 step of z' = f(z) (module docstring), with ``g`` and ``factorize`` as for
+    ``rodas3_step``. Stages 2-6 run in a ``lax.scan`` over the rows of A and C, so the program
+    holds one copy of the model for them (unrolled, the six evaluations made valve_hydrostatic's
+    compile 1.5x longer; the same steps and results).
+
+    Returns (z_new, error estimate K6, aux at z, all solves ok, f(z), f(z6)) with z6, the last
+    stage point, the embedded third-order solution. Checked by tests/test_integrator.py (orders 4
+    and 3, stiff decay).
+    """
+    a_rows, c_rows = jnp.asarray(RODAS4_A, z.dtype), jnp.asarray(RODAS4_C, z.dtype)
+    s = a_rows.shape[0]
+    jac, (f0, aux0) = jax.jacfwd(g, has_aux=True)(z)
+    gh = RODAS4_GAMMA * h
+    solve = factorize(jac, gh)  # (1/(gamma h) - J) K = r  <=>  K = gamma h (I - gamma h J)^-1 r
+    u1, ok1 = solve(f0)
+    ks0 = jnp.zeros((s,) + z.shape, z.dtype).at[0].set(gh * u1)
+
+    def stage(carry, row):
+        ks, ok = carry
+        a, c, i = row
+        fi, _ = g(z + a @ ks)
+        u, oki = solve(fi + (c / h) @ ks)
+        return (ks.at[i].set(gh * u), ok & oki), fi
+
+    (ks, ok), fs = jax.lax.scan(stage, (ks0, ok1), (a_rows[1:], c_rows[1:], jnp.arange(1, s)))
+    z6 = z + a_rows[-1] @ ks
+    return z6 + ks[-1], ks[-1], aux0, ok, f0, fs[-1]
+
+
 def _extrema(sig):
     """Running extrema tracked over every step: name -> (signal key, 'max'|'min', transform)."""
     return {
@@ -419,7 +463,14 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         _, (_, aux_mid) = g(0.5 * (z + z_new) + (0.125 * h) * (f0 - f4))
         return z_new, err, aux0, ok, aux_mid
 
-    rstep = rodas3 if options.method == "adaptive" and options.scheme == "rodas3" else ros2
+    def rodas4(z, h):
+        """One RODAS4 step (module docstring), returning what ``rodas3`` does (Simpson's midpoint)."""
+        z_new, err, aux0, ok, f0, f6 = rodas4_step(g, factorize, z, h)
+        # f6 = f(z6) stands in for f at z_new (O(h^4) apart): the Hermite midpoint is O(h^4)
+        _, (_, aux_mid) = g(0.5 * (z + z_new) + (0.125 * h) * (f0 - f6))
+        return z_new, err, aux0, ok, aux_mid
+
+    rstep = {"rodas3": rodas3, "rodas4": rodas4}.get(options.scheme, ros2) if options.method == "adaptive" else ros2
 
     z0 = jnp.concatenate([y0 / scale[:-1], jnp.zeros(1)])
     _, (_, aux_start) = g(z0)
@@ -482,12 +533,13 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             # W -> I as h -> 0, where the elimination without row exchanges is stable)
             lu_reject = finite & ~solved & (hh > options.dt_min)
             accept = ((en <= 1.0) | ((hh <= options.dt_min) & finite)) & ~lu_reject
-            # elementary controller, at most 2x up: exponent 1/(q+1) for the embedded order q (RODAS3
-            # 1/3, ROS2 1/2). After a rejection the step shrinks faster (RODAS3 err^-1/2, ROS2 1/err):
+            # elementary controller, at most 2x up: exponent 1/(q+1) for the embedded order q (RODAS4
+            # 1/4, RODAS3 1/3, ROS2 1/2). After a rejection the step shrinks faster (one order lower:
+            # RODAS4 err^-1/3, RODAS3 err^-1/2, ROS2 1/err):
             # at a slope jump (valve switching, servo input step) the error falls one order slower
             # than in smooth flow, and the smooth-flow cut would be rejected again
             en_ = jnp.where(en > 0, en, 1e-10)
-            grow, cut = (1.0 / 3.0, 0.5) if rstep is rodas3 else (0.5, 1.0)
+            grow, cut = {rodas4: (0.25, 1.0 / 3.0), rodas3: (1.0 / 3.0, 0.5)}.get(rstep, (0.5, 1.0))
             fac = jnp.where(en_ <= 1.0, jnp.clip(0.9 * en_**-grow, 0.2, 2.0), jnp.clip(0.9 * en_**-cut, 0.1, 0.9))
             h_next = hh * jnp.where(lu_reject, 0.25, fac)
             h_next = jnp.where(accept & clipped, jnp.maximum(h_next, h), h_next)

@@ -447,7 +447,7 @@ def manifest(argv: Iterable[str], cases: list[Case], options: SolverOptions, sta
             **options.describe(),
             **({"tolerance_factor_by_architecture": {c.arch_label: float(getattr(c.arch, "tolerance_factor", 1.0)) for c in cases if c.arch is not None}}
                if options.method == "adaptive" else {}),
-            "energy_quadrature": "trapezoidal on step end points, inside the step (scheme rodas3: Simpson)",
+            "energy_quadrature": "trapezoidal on step end points, inside the step (schemes rodas3 and rodas4: Simpson)",
             "balance_tolerance": BALANCE_TOLERANCE,
         },
         "cycles": {c.cycle.name: c.cycle.describe() for c in cases},
