@@ -24,10 +24,10 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
   ``effcompare size --workers auto`` does); its ratio is the headline.
 * linearity in cycle length (N = 256, quick 16, on the first half of static_loading, run in the
   same process by the whole cycle's compiled program: padded, it holds its end state), and the
-  speed knobs at N = 64 (full run only), each against the default (adaptive ROS2 landing on
-  every output sample and cycle row, one vmapped call): the previous default (fixed 0.5 ms
-  step), landing on cycle rows only, the RODAS3 scheme (at the default tolerance and at ROS2's
-  accuracy), two host threads (experimental), a looser and a tighter tolerance (with the
+  speed knobs at N = 64 (full run only), each against the default (adaptive RODAS4 landing on
+  every output sample and cycle row, one vmapped call): the earlier defaults (ROS2 adaptive;
+  ROS2 at a fixed 0.5 ms step), landing on cycle rows only, the RODAS3 scheme, two host threads
+  (experimental), a looser and a tighter tolerance (with the
   shaft-energy change they cost), float32 (experimental, with the shaft-energy change it costs),
   XLA CPU single-threading flags, and the default once more after them (the drift over the knobs).
 * the headline grid on one process and the best scipy method on the sampled variants in turns
@@ -1091,12 +1091,15 @@ def main(argv=None):
         variants = {
             "rows_only": ({"solver": {"land_on_samples": False}},
                           "the sweep's steps land on the cycle rows only, not on every 10 ms output sample too "
-                          "(fewer steps; rows then differ from a recorded run at the error-control level)"),
+                          "(fewer steps; rows then differ from a recorded run at the error-control level; with "
+                          "RODAS4 not safe: 0.66 % off on dc_pump short_loading, simulate.py's docstring)"),
+            "ros2": ({"solver": {"scheme": "ros2"}},
+                     "ROS2 (order 2, trapezoidal rule for the integrals), the default before session 7, at the "
+                     "same rtol = atol = 1e-3: 2.4x the attempts, ten times the energy error on most cycles "
+                     "(simulate.py's docstring)"),
             "rodas3": ({"solver": {"scheme": "rodas3"}},
                        "RODAS3 (order 3, Simpson's rule for the integrals) at the same rtol = atol = 1e-3: fewer "
                        "steps, but less accurate on small states (simulate.py's docstring)"),
-            "rodas3_atol_3e-4": ({"solver": {"scheme": "rodas3", "atol": 3e-4}},
-                                 "RODAS3 with atol 3e-4: about ROS2's accuracy"),
             "fixed_step_0.5ms": ({"solver": {"method": "fixed"}},
                                  "the default before session 2: ROS2 at a fixed 0.5 ms step (same LU, same single call)"),
             "host_threads_2_experimental": ({"threads": 2},

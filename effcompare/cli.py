@@ -211,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--set", action="append", metavar="PATH=VALUE", help='override a parameter, e.g. pump.displacement="22 cm^3/rev"')
         p.add_argument("-o", "--output", metavar="DIR", help="output folder (default: a new folder under results/)")
         p.add_argument("--solver", choices=("adaptive", "fixed"), default="adaptive",
-                       help="ROS2 with error control (default) or at a fixed step --dt")
+                       help="RODAS4 with error control (default) or ROS2 at a fixed step --dt")
         p.add_argument("--rtol", type=float, default=None,
                        help="adaptive: relative (and scaled absolute) tolerance (default 1e-3)")
         p.add_argument("--dt", type=float, default=None,

@@ -1,7 +1,7 @@
 """Small dense linear solves for the Rosenbrock step, laid out for a batch of design variants.
 
 The adaptive step factors one n x n matrix W = I - gamma h J per variant and solves with it
-twice (ROS2; four times with RODAS3; n = 4 to 15). Under ``jax.vmap`` XLA's CPU LU (LAPACK
+six times (RODAS4, the default; ROS2 twice, RODAS3 four times; n = 4 to 15). Under ``jax.vmap`` XLA's CPU LU (LAPACK
 getrf called once per matrix, then a gather for the permutation and two batched triangular
 solves) cost about 4 us per variant and step, more than the Jacobian (benchmarks/README.md). Here the batch axis is moved last, so that
 every matrix entry is one vector over the variants: the elimination is n - 1 masked rank-one

@@ -4,8 +4,28 @@
 traced arrays: every numeric parameter is a leaf of ``params``, so ``jax.vmap`` runs a batch of
 design variants through the same compiled code (``simulate_batch``).
 
-Integrator: ROS2, the two-stage, second-order, L-stable linearly implicit Rosenbrock (W-)method
-of Verwer, Spee, Blom and Hundsdorfer (SIAM J. Sci. Comput. 20, 1999):
+Integrator (adaptive, the default since session 7): RODAS4 of Hairer and Wanner (Solving ODEs
+II, 2nd ed. 1996), six stages, order 4, L-stable and stiffly accurate, its embedded third-order
+solution giving the error estimate (``rodas4_step``, KPP's coefficients). Per step: one exact
+Jacobian, one LU, six solves and five more evaluations of f (in a ``lax.scan``: the compiled
+program holds the model once for them), and one at the step's Hermite midpoint for Simpson's
+rule on the energy integrals. Why, measured in session 7 (shaft energy against a ROS2 solve at
+rtol = atol = 1e-6 with the same landings): at the default rtol = atol = 1e-3 it took 2-4x fewer
+attempts than ROS2 and was 0.001-0.03 % off on every case checked (dc_pump, valve_hydrostatic and
+electric on static_loading, short_loading and lane_change_20kmh; dc_pump on steady_turn_16kmh and
+load_and_carry too), where ROS2 was 0.003-0.32 % off (dc_pump load_and_carry 0.32 %,
+valve_hydrostatic lane_change_20kmh 0.21 %). An attempt costs ~2.3x ROS2's, so a sweep landing on
+every output sample runs at ROS2's speed (dc_pump static_loading, N = 256: 1,733 attempts against
+4,078 in the same time) with ten times smaller errors, and a comparison's single runs are faster
+(dc_pump short_loading 0.66 s against 0.98 s) for ~0.7 s more compile per program. Stepping
+over samples is not safe with it: landing on the cycle rows only, dc_pump short_loading came out
+0.66 % off (a check valve closing for 40 ms near 8.0 s, stepped over at 20 ms steps, sends the
+5 Hz oil-column oscillation that follows another way), and at rtol 3e-3 0.68 % even with the
+landings.
+
+ROS2 (``scheme="ros2"``, the default before session 7, and always the fixed step): the
+two-stage, second-order, L-stable linearly implicit Rosenbrock (W-)method of Verwer, Spee, Blom
+and Hundsdorfer (SIAM J. Sci. Comput. 20, 1999):
 
     W  = I - gamma h J,            gamma = 1 + 1/sqrt(2)
     k1 = W^-1 f(y_n)
@@ -14,9 +34,10 @@ of Verwer, Spee, Blom and Hundsdorfer (SIAM J. Sci. Comput. 20, 1999):
 
 Why: the hydraulic nodes are stiff (check valves open on a 0.1 bar laminar band give
 eigenvalues near -1e5 1/s against a 5 Hz oil-column mode and an 80 Hz servovalve), so an explicit
-fixed step would need h < 1e-5 s. ROS2 is L-stable, needs no Newton iteration (one LU of an
-n x n matrix and two solves per step: a fixed cost that vectorises under vmap with no
-per-variant branching), and keeps order 2 with any Jacobian approximation. Time is carried
+fixed step would need h < 1e-5 s. These Rosenbrock methods are L-stable and need no Newton
+iteration (one LU of an n x n matrix per step and a fixed number of solves: a fixed cost that
+vectorises under vmap with no per-variant branching); ROS2 keeps order 2 with any Jacobian
+approximation. Time is carried
 as a state (dt/dt = 1) so the Jacobian holds df/dt and the non-autonomous method stays order 2;
 the time row of J is zero, so only the state rows are factored. The Jacobian is exact
 (``jax.jacfwd``); states are scaled to O(1) for the LU.
@@ -45,14 +66,14 @@ in one while loop over the whole cycle (without: a sweep's variants need not wai
 at every sample; the same steps, 1.2x faster at N = 256, paired measurement); a variant whose
 state becomes non-finite, or that needs more than ``max_steps_per_sample`` steps in one
 interval, stops and is marked (``finite`` false, and ``solver.stalled``), and the others go on.
-On static_loading this takes about 3,400 steps against the fixed 0.5 ms step's 22,400 at the same
-accuracy (benchmarks/). ``method="fixed"`` keeps ROS2 at a fixed step: its result is a smooth
+On static_loading RODAS4 takes about 1,700 attempts, ROS2 about 4,100 (3,400 steps), the fixed
+0.5 ms step 22,400 at ROS2's accuracy (benchmarks/). ``method="fixed"`` keeps ROS2 at a fixed step: its result is a smooth
 function of the parameters (``size --refine`` differentiates it) and reverse-mode
 differentiation passes it.
 
 Energy: every power the architecture returns (and the fuel rates) is integrated inside the step
-with the trapezoidal rule on step end points (second order, like the method; RODAS3: Simpson's
-rule), never from decimated output. Stored energy is a function of the state, so the balance
+(RODAS4, RODAS3: Simpson's rule with the midpoint from the cubic Hermite interpolant; ROS2: the
+trapezoidal rule on step end points, second order like the method), never from decimated output. Stored energy is a function of the state, so the balance
 residual measures the integration error of the run. Memory: the loop carries only the state, the integrals and
 running extrema; time series are decimated to ``output_interval`` (or not recorded at all for
 sweeps), so a batch's memory grows with the variant count, not variants x steps.
@@ -110,8 +131,8 @@ LANES_MIN_BATCH = 128  # linear_solver="auto": the batch-vectorised elimination 
 class SolverOptions:
     """Solver settings (static under jit).
 
-    ``method="adaptive"`` (default): ROS2 with its embedded first-order solution as the error
-    estimate and step-size control on the scaled state (``rtol``, ``atol``), every step landing on
+    ``method="adaptive"`` (default): RODAS4 (``scheme``) with its embedded third-order solution
+    as the error estimate and step-size control on the scaled state (``rtol``, ``atol``), every step landing on
     each output sample and on each cycle row (where the inputs' slopes jump), as the reference
     solve restarts there. ``method="fixed"``: ROS2 at the fixed step ``dt`` (a smooth function of
     the parameters: the gradient-based refinement uses it).
@@ -129,16 +150,18 @@ class SolverOptions:
     # compiles ~8 s longer), "lapack" (jax.scipy.linalg), or "auto": lanes from LANES_MIN_BATCH
     # variants up (sweeps), lapack below (a comparison's few cases, where compiling dominates)
     linear_solver: str = "auto"
-    # adaptive: "ros2" or "rodas3" (order 3: ~6x fewer steps at the same rtol and atol, but on
-    # small states (spool, swash near zero) its error estimate lets through 0.5-1 % energy errors
-    # where ROS2's gives 0.02 % (static_loading's first second; short_loading 0.7 %); at matched
-    # accuracy, atol 3e-4, it is no faster: module docstring). The fixed step is always ROS2.
-    scheme: str = "ros2"
+    # adaptive: "rodas4" (order 4: 2-4x fewer attempts than ROS2 at the same rtol and atol and
+    # 0.001-0.03 % energy errors where ROS2 has 0.003-0.32 %), "ros2" (the default before session
+    # 7), or "rodas3" (order 3; on small states, spool and swash near zero, its error estimate lets
+    # through 0.5-1 % energy errors: static_loading's first second; short_loading 0.7 %). Module
+    # docstring. The fixed step is always ROS2.
+    scheme: str = "rodas4"
     # adaptive without time series (sweeps): steps land on every output sample too, as a recorded
     # run's do, so a sweep's row is exactly what ``compare`` gives for that design. False: on the
-    # cycle rows only (1.16x fewer attempts on static_loading; results then differ from a recorded
-    # run's at the error-control level, ~1e-4, and a batch's variants from the same variant run
-    # alone as well: rounding differences flip accept decisions that the landings no longer re-align)
+    # cycle rows only (ROS2: 1.16x fewer attempts on static_loading; results then differ from a
+    # recorded run's at the error-control level, ~1e-4, and a batch's variants from the same variant
+    # run alone as well: rounding differences flip accept decisions that the landings no longer
+    # re-align. RODAS4: 0.66 % off on dc_pump short_loading, module docstring: not safe)
     land_on_samples: bool = True
 
     def __post_init__(self):

@@ -1,9 +1,10 @@
-"""effcompare's default ROS2 run (adaptive step) against an independent tight-tolerance scipy solve.
+"""effcompare's default RODAS4 run (adaptive step) against an independent tight-tolerance scipy solve.
 
 The reference (tests/reference.py) integrates the same right-hand side with Radau at
 rtol = 1e-8, the energy integrals as quadrature states under the same error control, restarting
 at every cycle row. The requirement checked here is the issue's "within 0.5 % in every energy
-category" with the default solver (SolverOptions(): adaptive ROS2, rtol = atol = 1e-3):
+category" with the default solver (SolverOptions(): adaptive RODAS4, rtol = atol = 1e-3; ROS2,
+the default before session 7 and still an option, too, on static_loading):
 
 * every loss category whose reference magnitude is more than 1 % of the shaft energy: within
   0.5 % of itself; the smaller ones (a fraction of a percent of the shaft energy, where 0.5 % of
@@ -40,8 +41,9 @@ ANGLE_DEG = 0.1
 CONVERGED_REL = 1e-5  # reference rtol 1e-8 vs 1e-9
 
 
-def _solve(cycle_name, t_end=None, rtols=(1e-8,)):
-    """effcompare's default run and the reference solve(s) of the identical problem."""
+def _solve(cycle_name, t_end=None, rtols=(1e-8,), also=None):
+    """effcompare's default run and the reference solve(s) of the identical problem (``also``:
+    SolverOptions of a second effcompare run of it, ``out_also``)."""
     arch, ps = resolve_architecture("dc_pump")
     p = ps.tree()
     cycle = resolve_cycle(cycle_name)
@@ -53,7 +55,13 @@ def _solve(cycle_name, t_end=None, rtols=(1e-8,)):
     run_wall = time.perf_counter() - t0
     samples = np.asarray(out["series"]["time_s"])
     refs = {rtol: reference_solve(arch, mech, p, cycle, rtol=rtol, sample_times=samples) for rtol in rtols}
-    return {"cycle": cycle, "out": out, "run_wall_s": run_wall, "refs": refs, "ref": refs[rtols[0]]}
+    case = {"cycle": cycle, "out": out, "run_wall_s": run_wall, "refs": refs, "ref": refs[rtols[0]]}
+    if also is not None:  # the same sample times (every adaptive run lands on each output sample)
+        t0 = time.perf_counter()
+        case["out_also"] = run(arch, mech, p, cycle, also)
+        case["run_wall_also_s"] = time.perf_counter() - t0
+        np.testing.assert_array_equal(np.asarray(case["out_also"]["series"]["time_s"]), samples)
+    return case
 
 
 def test_truncate_cycle_is_the_same_cycle():
@@ -72,7 +80,7 @@ def test_truncate_cycle_is_the_same_cycle():
 
 @pytest.fixture(scope="module")
 def static_loading():
-    return _solve("static_loading")
+    return _solve("static_loading", also=SolverOptions(scheme="ros2"))
 
 
 @pytest.fixture(scope="module")
@@ -134,12 +142,17 @@ def _check(case):
     print(table)
     if worst > ANGLE_DEG:
         bad.append(f"articulation differs by {worst:.4g} deg at t = {at:.2f} s (limit {ANGLE_DEG} deg)")
-    assert not bad, "fixed-step run vs reference:\n  " + "\n  ".join(bad) + "\n" + table
+    assert not bad, "effcompare run vs reference:\n  " + "\n  ".join(bad) + "\n" + table
 
 
 @pytest.mark.slow
 def test_static_loading_matches_reference(static_loading):
     _check(static_loading)
+
+
+@pytest.mark.slow
+def test_ros2_option_matches_reference(static_loading):
+    _check({**static_loading, "out": static_loading["out_also"], "run_wall_s": static_loading["run_wall_also_s"]})
 
 
 @pytest.mark.slow
