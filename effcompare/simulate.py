@@ -67,16 +67,17 @@ at every sample; the same steps, 1.2x faster at N = 256, paired measurement); a 
 state becomes non-finite, or that needs more than ``max_steps_per_sample`` steps in one
 interval, stops and is marked (``finite`` false, and ``solver.stalled``), and the others go on.
 On static_loading RODAS4 takes about 1,700 attempts, ROS2 about 4,100 (3,400 steps), the fixed
-0.5 ms step 22,400 at ROS2's accuracy (benchmarks/). ``method="fixed"`` keeps ROS2 at a fixed step: its result is a smooth
-function of the parameters (``size --refine`` differentiates it) and reverse-mode
-differentiation passes it.
+0.5 ms step 22,400 at ROS2's accuracy (benchmarks/). ``method="fixed"`` keeps ROS2 at a fixed
+step: its result is a smooth function of the parameters (``size --refine`` differentiates it)
+and reverse-mode differentiation passes it.
 
 Energy: every power the architecture returns (and the fuel rates) is integrated inside the step
 (RODAS4, RODAS3: Simpson's rule with the midpoint from the cubic Hermite interpolant; ROS2: the
-trapezoidal rule on step end points, second order like the method), never from decimated output. Stored energy is a function of the state, so the balance
-residual measures the integration error of the run. Memory: the loop carries only the state, the integrals and
-running extrema; time series are decimated to ``output_interval`` (or not recorded at all for
-sweeps), so a batch's memory grows with the variant count, not variants x steps.
+trapezoidal rule on step end points, second order like the method), never from decimated output.
+Stored energy is a function of the state, so the balance residual measures the integration error
+of the run. Memory: the loop carries only the state, the integrals and running extrema; time
+series are decimated to ``output_interval`` (or not recorded at all for sweeps), so a batch's
+memory grows with the variant count, not variants x steps.
 """
 
 from __future__ import annotations
@@ -196,8 +197,9 @@ class SolverOptions:
                               "step: error estimate against the embedded second-order solution",
                     "ros2": "ROS2 (2-stage L-stable linearly implicit Rosenbrock method), adaptive step: error "
                             "estimate against the embedded first-order solution",
-                }[self.scheme] + (", steps land on every output sample and cycle row" if self.record or self.land_on_samples
-                     else ", steps land on every cycle row (no time series: not on output samples)"),
+                }[self.scheme] + (
+                    ", steps land on every output sample and cycle row" if self.record or self.land_on_samples
+                    else ", steps land on every cycle row (no time series: not on output samples)"),
                 "rtol": self.rtol,
                 "atol_scaled_state": self.atol,
                 "first_step_s": self.dt,

@@ -2,11 +2,11 @@
 (simulate.rodas3_step, simulate.rodas4_step).
 
 Prothero-Robinson: y' = lam (y - phi(t)) + phi'(t), y(0) = phi(0), solution y = phi(t) for every
-lam. Time is carried as the last state (dt/dt = 1), as in ``simulate``. Non-stiff (lam = -1): the
-global error falls as h^3 and the error estimate (the local error of the embedded second-order
-solution) as h^3 (RODAS4: h^4 and h^4, embedded third order). Stiff (lam = -1e6, h lam up to -1e5): L-stability and stiff accuracy keep the
-error at the level of the smooth solution's, where a method without them would carry the
-stiff mode's error along.
+lam. Time is carried as the last state (dt/dt = 1), as in ``simulate``. Non-stiff (lam = -1):
+the global error falls as h^3 and the error estimate (the local error of the embedded
+second-order solution) as h^3 (RODAS4: h^4 and h^4, embedded third order). Stiff (lam = -1e6,
+h lam up to -1e5): L-stability and stiff accuracy keep the error at the level of the smooth
+solution's, where a method without them would carry the stiff mode's error along.
 """
 
 import jax
