@@ -37,10 +37,9 @@ eigenvalues near -1e5 1/s against a 5 Hz oil-column mode and an 80 Hz servovalve
 fixed step would need h < 1e-5 s. These Rosenbrock methods are L-stable and need no Newton
 iteration (one LU of an n x n matrix per step and a fixed number of solves: a fixed cost that
 vectorises under vmap with no per-variant branching); ROS2 keeps order 2 with any Jacobian
-approximation. Time is carried
-as a state (dt/dt = 1) so the Jacobian holds df/dt and the non-autonomous method stays order 2;
-the time row of J is zero, so only the state rows are factored. The Jacobian is exact
-(``jax.jacfwd``); states are scaled to O(1) for the LU.
+approximation. Time is carried as a state (dt/dt = 1) so the Jacobian holds df/dt and the
+non-autonomous problem keeps each method's order; the time row of J is zero, so only the state
+rows are factored. The Jacobian is exact (``jax.jacfwd``); states are scaled to O(1) for the LU.
 
 ``scheme="rodas3"`` (adaptive only): RODAS3, the four-stage, third-order, L-stable, stiffly
 accurate method with an embedded second-order solution (Sandu, Verwer, Blom, Spee, Carmichael
@@ -381,7 +380,7 @@ def rodas4_step(g, factorize, z, h):
     """One RODAS4 step of z' = f(z) (module docstring), with ``g`` and ``factorize`` as for
     ``rodas3_step``. Stages 2-6 run in a ``lax.scan`` over the rows of A and C, so the program
     holds one copy of the model for them (unrolled, the six evaluations made valve_hydrostatic's
-    compile 1.5x longer; the same steps and results).
+    compile 1.4x longer: 15.4 s against 10.9 s; the same steps and results).
 
     Returns (z_new, error estimate K6, aux at z, all solves ok, f(z), f(z6)) with z6, the last
     stage point, the embedded third-order solution. Checked by tests/test_integrator.py (orders 4

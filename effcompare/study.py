@@ -447,7 +447,10 @@ def manifest(argv: Iterable[str], cases: list[Case], options: SolverOptions, sta
             **options.describe(),
             **({"tolerance_factor_by_architecture": {c.arch_label: float(getattr(c.arch, "tolerance_factor", 1.0)) for c in cases if c.arch is not None}}
                if options.method == "adaptive" else {}),
-            "energy_quadrature": "trapezoidal on step end points, inside the step (schemes rodas3 and rodas4: Simpson)",
+            "energy_quadrature": (
+                "Simpson's rule on each step (its midpoint on the cubic Hermite interpolant), inside the step"
+                if options.method == "adaptive" and options.scheme in ("rodas3", "rodas4")
+                else "trapezoidal on step end points, inside the step"),
             "balance_tolerance": BALANCE_TOLERANCE,
         },
         "cycles": {c.cycle.name: c.cycle.describe() for c in cases},
