@@ -44,29 +44,26 @@ def _integrate(lam, h, t_end=1.0, method=rodas3_step):
     return float(z[0]) - np.sin(float(z[1])), max(est)
 
 
-def test_rodas3_is_third_order_with_a_second_order_embedded_solution():
-    errs, ests = zip(*[_integrate(-1.0, h) for h in (0.1, 0.05, 0.025)])
+# (step, step sizes, order, embedded order, stiff-decay bound)
+METHODS = {"rodas3": (rodas3_step, (0.1, 0.05, 0.025), 3, 2, 1e-6),
+           "rodas4": (rodas4_step, (0.2, 0.1, 0.05), 4, 3, 1e-7)}
+
+
+@pytest.mark.parametrize("name", sorted(METHODS))
+def test_order_and_embedded_order(name):
+    """Global error falls as h^p; the error estimate, the local error of the order-(p - 1)
+    embedded solution, as h^p too."""
+    method, hs, order, _, _ = METHODS[name]
+    errs, ests = zip(*[_integrate(-1.0, h, method=method) for h in hs])
     global_orders = np.log2(np.abs(errs[:-1]) / np.abs(errs[1:]))
     local_orders = np.log2(np.asarray(ests[:-1]) / np.asarray(ests[1:]))
-    assert np.all(np.abs(global_orders - 3.0) < 0.25), global_orders
-    assert np.all(np.abs(local_orders - 3.0) < 0.25), local_orders  # local error of an order-2 method
+    assert np.all(np.abs(global_orders - order) < 0.25), global_orders
+    assert np.all(np.abs(local_orders - order) < 0.25), local_orders
 
 
+@pytest.mark.parametrize("name", sorted(METHODS))
 @pytest.mark.parametrize("h", [0.1, 0.01])
-def test_rodas3_damps_stiff_modes(h):
-    err, _ = _integrate(-1e6, h)
-    assert abs(err) < 1e-6, err
-
-
-def test_rodas4_is_fourth_order_with_a_third_order_embedded_solution():
-    errs, ests = zip(*[_integrate(-1.0, h, method=rodas4_step) for h in (0.2, 0.1, 0.05)])
-    global_orders = np.log2(np.abs(errs[:-1]) / np.abs(errs[1:]))
-    local_orders = np.log2(np.asarray(ests[:-1]) / np.asarray(ests[1:]))
-    assert np.all(np.abs(global_orders - 4.0) < 0.25), global_orders
-    assert np.all(np.abs(local_orders - 4.0) < 0.25), local_orders  # local error of an order-3 method
-
-
-@pytest.mark.parametrize("h", [0.1, 0.01])
-def test_rodas4_damps_stiff_modes(h):
-    err, _ = _integrate(-1e6, h, method=rodas4_step)
-    assert abs(err) < 1e-7, err
+def test_damps_stiff_modes(name, h):
+    method, _, _, _, bound = METHODS[name]
+    err, _ = _integrate(-1e6, h, method=method)
+    assert abs(err) < bound, err
