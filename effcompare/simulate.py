@@ -476,24 +476,23 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         k2, ok2 = solve(f1 - 2.0 * k1)
         return z + (1.5 * h) * k1 + (0.5 * h) * k2, (0.5 * h) * (k1 + k2), aux0, ok1 & ok2, None
 
-    def rodas3(z, h):
-        """One RODAS3 step (module docstring): (z_new, error estimate, aux at z, solves passed, aux at
-        the step's midpoint or None)."""
-        z_new, err, aux0, ok, f0, f4 = rodas3_step(g, factorize, z, h)
-        # the step's midpoint on the cubic Hermite interpolant (f4 = f(z4) stands in for f at z_new:
-        # both O(h^3) apart, so the midpoint is O(h^4)), for Simpson's rule on the rates. At RODAS3's
-        # longer steps the trapezoid was too coarse: the lane change's net actuator work (-31 J)
-        # came out 1.3 % off with it, 0.3 % with Simpson (one more evaluation of f, 16 % slower)
-        _, (_, aux_mid) = g(0.5 * (z + z_new) + (0.125 * h) * (f0 - f4))
-        return z_new, err, aux0, ok, aux_mid
+    def with_simpson(step):
+        """A stiffly accurate step (``rodas3_step``, ``rodas4_step``) returning (z_new, error estimate,
+        aux at z, solves passed, aux at the step's midpoint), as ``ros2`` does with None there."""
 
-    def rodas4(z, h):
-        """One RODAS4 step (module docstring), returning what ``rodas3`` does (Simpson's midpoint)."""
-        z_new, err, aux0, ok, f0, f6 = rodas4_step(g, factorize, z, h)
-        # f6 = f(z6) stands in for f at z_new (O(h^4) apart): the Hermite midpoint is O(h^4)
-        _, (_, aux_mid) = g(0.5 * (z + z_new) + (0.125 * h) * (f0 - f6))
-        return z_new, err, aux0, ok, aux_mid
+        def one(z, h):
+            z_new, err, aux0, ok, f0, f_emb = step(g, factorize, z, h)
+            # the step's midpoint on the cubic Hermite interpolant (f_emb, f at the embedded solution,
+            # stands in for f at z_new: RODAS3 O(h^3), RODAS4 O(h^4) apart, so the midpoint is
+            # O(h^4)), for Simpson's rule on the rates. At RODAS3's longer steps the trapezoid was
+            # too coarse: the lane change's net actuator work (-31 J) came out 1.3 % off with it,
+            # 0.3 % with Simpson (one more evaluation of f, 16 % slower)
+            _, (_, aux_mid) = g(0.5 * (z + z_new) + (0.125 * h) * (f0 - f_emb))
+            return z_new, err, aux0, ok, aux_mid
 
+        return one
+
+    rodas3, rodas4 = with_simpson(rodas3_step), with_simpson(rodas4_step)
     rstep = {"rodas3": rodas3, "rodas4": rodas4}.get(options.scheme, ros2) if options.method == "adaptive" else ros2
 
     z0 = jnp.concatenate([y0 / scale[:-1], jnp.zeros(1)])
