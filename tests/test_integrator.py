@@ -44,16 +44,16 @@ def _integrate(lam, h, t_end=1.0, method=rodas3_step):
     return float(z[0]) - np.sin(float(z[1])), max(est)
 
 
-# (step, step sizes, order, embedded order, stiff-decay bound)
-METHODS = {"rodas3": (rodas3_step, (0.1, 0.05, 0.025), 3, 2, 1e-6),
-           "rodas4": (rodas4_step, (0.2, 0.1, 0.05), 4, 3, 1e-7)}
+# (step, step sizes, order p (embedded order p - 1), stiff-decay bound)
+METHODS = {"rodas3": (rodas3_step, (0.1, 0.05, 0.025), 3, 1e-6),
+           "rodas4": (rodas4_step, (0.2, 0.1, 0.05), 4, 1e-7)}
 
 
 @pytest.mark.parametrize("name", sorted(METHODS))
 def test_order_and_embedded_order(name):
     """Global error falls as h^p; the error estimate, the local error of the order-(p - 1)
     embedded solution, as h^p too."""
-    method, hs, order, _, _ = METHODS[name]
+    method, hs, order, _ = METHODS[name]
     errs, ests = zip(*[_integrate(-1.0, h, method=method) for h in hs])
     global_orders = np.log2(np.abs(errs[:-1]) / np.abs(errs[1:]))
     local_orders = np.log2(np.asarray(ests[:-1]) / np.asarray(ests[1:]))
@@ -64,6 +64,6 @@ def test_order_and_embedded_order(name):
 @pytest.mark.parametrize("name", sorted(METHODS))
 @pytest.mark.parametrize("h", [0.1, 0.01])
 def test_damps_stiff_modes(name, h):
-    method, _, _, _, bound = METHODS[name]
+    method, _, _, bound = METHODS[name]
     err, _ = _integrate(-1e6, h, method=method)
     assert abs(err) < bound, err
