@@ -25,8 +25,9 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
 * linearity in cycle length (N = 256, quick 16, on the first half of static_loading, run in the
   same process by the whole cycle's compiled program: padded, it holds its end state), and the
   speed knobs at N = 64 (full run only), each against the default (adaptive RODAS4 landing on
-  every output sample and cycle row, one vmapped call): the earlier defaults (ROS2 adaptive;
-  ROS2 at a fixed 0.5 ms step), landing on cycle rows only, the RODAS3 scheme, two host threads
+  every cycle row, steps at most 20 ms, one vmapped call): the earlier defaults (landing on every
+  output sample too, session 7; ROS2 adaptive; ROS2 at a fixed 0.5 ms step), no step cap, the
+  RODAS3 scheme, two host threads
   (experimental), a looser and a tighter tolerance (with the
   shaft-energy change they cost), float32 (experimental, with the shaft-energy change it costs),
   XLA CPU single-threading flags, and the default once more after them (the drift over the knobs).
@@ -1089,10 +1090,14 @@ def main(argv=None):
 
         # what each change bought: the previous defaults one at a time, and the accuracy knob
         variants = {
-            "rows_only": ({"solver": {"land_on_samples": False}},
-                          "the sweep's steps land on the cycle rows only, not on every 10 ms output sample too "
-                          "(fewer steps; rows then differ from a recorded run at the error-control level; with "
-                          "RODAS4 not safe: 0.66 % off on dc_pump short_loading, simulate.py's docstring)"),
+            "land_on_samples": ({"solver": {"land_on_samples": True}},
+                                "the default before session 8: steps land on every 10 ms output sample too, "
+                                "not only on the cycle rows (more steps: a natural step between 10 and 20 ms "
+                                "became 10 ms, one of 7 ms two steps, 7 and 3 ms)"),
+            "no_max_step": ({"solver": {"max_step": 1e9}},
+                            "no 20 ms cap on the step (landing on the cycle rows only; measured in session 7: "
+                            "RODAS4 then steps over a 40 ms check-valve event of dc_pump short_loading, 0.66 % "
+                            "off: not safe)"),
             "ros2": ({"solver": {"scheme": "ros2"}},
                      "ROS2 (order 2, trapezoidal rule for the integrals), the default before session 7, at the "
                      "same rtol = atol = 1e-3: 2.4x the attempts, ten times the energy error on most cycles "

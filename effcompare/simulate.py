@@ -17,11 +17,9 @@ load_and_carry too), where ROS2 was 0.003-0.32 % off (dc_pump load_and_carry 0.3
 valve_hydrostatic lane_change_20kmh 0.21 %). An attempt costs ~2.3x ROS2's, so a sweep landing on
 every output sample runs at ROS2's speed (dc_pump static_loading, N = 256: 1,733 attempts against
 4,078 in the same time) with ten times smaller errors, and a comparison's single runs are faster
-(dc_pump short_loading 0.66 s against 0.98 s) for ~0.7 s more compile per program. Stepping
-over samples is not safe with it: landing on the cycle rows only, dc_pump short_loading came out
-0.66 % off (a check valve closing for 40 ms near 8.0 s, stepped over at 20 ms steps, sends the
-5 Hz oil-column oscillation that follows another way), and at rtol 3e-3 0.68 % even with the
-landings.
+(dc_pump short_loading 0.66 s against 0.98 s) for ~0.7 s more compile per program. dc_pump
+short_loading has a branch point near 8.03 s (below, "Step size") where an error at the
+tolerance's level sends the run 0.66 % off in shaft energy, whichever way the steps land.
 
 ROS2 (``scheme="ros2"``, the default before session 7, and always the fixed step): the
 two-stage, second-order, L-stable linearly implicit Rosenbrock (W-)method of Verwer, Spee, Blom
@@ -58,17 +56,44 @@ there) made it erratic: steady_turn_16kmh 0.50 % off at 1e-3 and 0.01 % at 3e-3.
 
 Step size: the step is accepted when the RMS norm of the error estimate, weighted by
 atol + rtol |z| on the scaled state z, is at most 1, and the next step follows from it. Steps
-land on every output sample and every cycle row (the command's slope jumps there, as the
-reference solve restarts there); a sweep may skip the samples (``land_on_samples=False``). Under
-vmap each variant keeps its own step in a while loop per output interval (with time series), or
-in one while loop over the whole cycle (without: a sweep's variants need not wait for each other
-at every sample; the same steps, 1.2x faster at N = 256, paired measurement); a variant whose
+land on every cycle row (the command's slope jumps there, as the reference solve restarts there)
+and are at most ``max_step`` = 20 ms long. With time series they land on every output sample
+too (the series are the states at the samples; a cubic Hermite interpolant between 20 ms steps
+misses the 80 Hz servovalve spool: tried on dc_pump short_loading, the interpolated spool
+position jumped from sample to sample, up to a fifth of its value off the tight solve's). A sweep
+(no time series) lands on the rows only (``land_on_samples=False``, the default since session
+8): landing on the 10 ms samples cut a natural step of 10-20 ms to 10 ms and one of 7 ms into
+two (7 and 3 ms). Measured in session 8, one variant each, shaft energy against a solve at
+rtol = atol = 1e-6 (dc_pump, valve_hydrostatic and electric on static_loading, short_loading,
+lane_change_20kmh, steady_turn_16kmh and load_and_carry: 15 cases): rows only with the cap took
+1.1-1.8x fewer attempts (dc_pump static_loading 1,157 against 1,755) at errors of 0.0004-0.04 %
+(landing on the samples: 0.001-0.03 %; the largest, valve_hydrostatic load_and_carry, 0.038 %
+against 0.009 %). A sweep's row then differs from a recorded run of the same design at the
+error-control level (~1e-5 to 1e-4), and a batch's variant from the same variant run alone too:
+a rounding difference that flips one accept decision sends the rest of the cycle along other
+steps (the landings on the samples re-align them).
+
+The branch point of dc_pump short_loading (measured in session 8): near 8.03 s the
+pilot-operated check valve A nearly closes (lift 2.5 -> 0.8 mm in the tight solve); an error of
+the tolerance's order before it makes valve B open instead, and the run comes out 0.66-0.68 %
+high in shaft energy (the energy balance still closes: it is another solution of the same
+equations, not a leak). Landing on the samples, rtol = atol = 7e-4, 8e-4, 9e-4, 1.2e-3, 1.5e-3
+and 2e-3 took that branch and 1e-3, 5e-4, 3e-4 did not; rows only with the 20 ms cap, 1.2e-3 and
+2e-3 took it and 1e-4 to 1e-3 and 1.5e-3 did not. Session 7 measured rows only without the cap
+on that branch at 1e-3: its steps were as long (the rows are 20 ms apart) and differed from the
+capped run's at rounding level only, so the cap is not what keeps the run off the branch, the
+tolerance is; 5e-4 and tighter kept both ways of landing off it. A design near such a point can
+take either branch in a sweep: a step in a sweep's energy curve of that size is a sign of it.
+
+Under vmap each variant keeps its own step in a while loop per output interval (with time
+series), or in one while loop over the whole cycle (without: a sweep's variants need not wait
+for each other at every sample, 1.2x faster at N = 256, paired measurement); a variant whose
 state becomes non-finite, or that needs more than ``max_steps_per_sample`` steps in one
 interval, stops and is marked (``finite`` false, and ``solver.stalled``), and the others go on.
-On static_loading RODAS4 takes about 1,700 attempts, ROS2 about 4,100 (3,400 steps), the fixed
-0.5 ms step 22,400 at ROS2's accuracy (benchmarks/). ``method="fixed"`` keeps ROS2 at a fixed
-step: its result is a smooth function of the parameters (``size --refine`` differentiates it)
-and reverse-mode differentiation passes it.
+On static_loading RODAS4 takes about 1,160 attempts in a sweep (1,750 landing on the samples),
+ROS2 about 4,100 landing on the samples, the fixed 0.5 ms step 22,400 at ROS2's accuracy
+(benchmarks/). ``method="fixed"`` keeps ROS2 at a fixed step: its result is a smooth function of
+the parameters (``size --refine`` differentiates it) and reverse-mode differentiation passes it.
 
 Energy: every power the architecture returns (and the fuel rates) is integrated inside the step
 (RODAS4, RODAS3: Simpson's rule with the midpoint from the cubic Hermite interpolant; ROS2: the
@@ -156,13 +181,20 @@ class SolverOptions:
     # through 0.5-1 % energy errors: static_loading's first second; short_loading 0.7 %). Module
     # docstring. The fixed step is always ROS2.
     scheme: str = "rodas4"
-    # adaptive without time series (sweeps): steps land on every output sample too, as a recorded
-    # run's do, so a sweep's row is exactly what ``compare`` gives for that design. False: on the
-    # cycle rows only (ROS2: 1.16x fewer attempts on static_loading; results then differ from a
-    # recorded run's at the error-control level, ~1e-4, and a batch's variants from the same variant
-    # run alone as well: rounding differences flip accept decisions that the landings no longer
-    # re-align. RODAS4: 0.66 % off on dc_pump short_loading, module docstring: not safe)
-    land_on_samples: bool = True
+    # adaptive: the longest step [s] (module docstring, "Step size"): ten steps per period of the
+    # 5 Hz oil-column mode, the cycle files' row spacing (a cap that is not a divisor of the 20 ms
+    # rows cost a remainder step at nearly every row: dc_pump short_loading 4,000 attempts at
+    # 19.9 ms against 3,070 at 20 ms)
+    max_step: float = 0.02
+    # adaptive without time series (sweeps): steps land on the cycle rows only, at most
+    # ``max_step`` long (1.1-1.8x fewer attempts than landing on every 10 ms output sample as well,
+    # at the same accuracy: module docstring). A sweep's row then differs from a recorded run of
+    # the same design (which lands on its samples) at the error-control level, ~1e-5 to 1e-4, and
+    # a batch's variant from the same variant run alone too: a rounding difference that flips one
+    # accept decision sends the rest of the cycle along other steps. True (the default before
+    # session 8): steps land on every output sample too, as a recorded run's do, so a sweep's row
+    # is what ``compare`` gives for that design to rounding
+    land_on_samples: bool = False
 
     def __post_init__(self):
         if self.method not in ("adaptive", "fixed"):
@@ -171,6 +203,8 @@ class SolverOptions:
             raise ValueError(f"linear solver must be 'auto', 'lanes' or 'lapack', not {self.linear_solver!r}")
         if self.scheme not in ("rodas3", "rodas4", "ros2"):
             raise ValueError(f"solver scheme must be 'ros2', 'rodas3' or 'rodas4', not {self.scheme!r}")
+        if not self.max_step > 0.0:
+            raise ValueError(f"solver max_step must be positive, not {self.max_step!r}")
 
     def for_batch(self, n: int) -> "SolverOptions":
         """These options with ``linear_solver="auto"`` resolved for a batch of ``n`` variants."""
@@ -199,6 +233,7 @@ class SolverOptions:
                 }[self.scheme] + (
                     ", steps land on every output sample and cycle row" if self.record or self.land_on_samples
                     else ", steps land on every cycle row (no time series: not on output samples)"),
+                "max_step_s": self.max_step,
                 "rtol": self.rtol,
                 "atol_scaled_state": self.atol,
                 "first_step_s": self.dt,
@@ -540,7 +575,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             row = jnp.clip(jnp.searchsorted(tgrid, t + _T_EPS, side="right"), 0, tgrid.shape[0] - 1)
             t_land = t_target if land else duration
             t_stop = jnp.minimum(t_land, jnp.where(tgrid[row] > t, tgrid[row], t_land))
-            hh = jnp.minimum(h, t_stop - t)
+            hh = jnp.minimum(jnp.minimum(h, t_stop - t), options.max_step)
             clipped = hh < h
             z_new, err, aux0, solved, aux_mid = rstep(z, hh)
             # trapezoid weight left over from the previous accepted step, at this step's start
@@ -605,8 +640,8 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         def whole(c):
             """No time series: one while loop over the whole cycle, the same attempts as ``sample``'s.
 
-            Each variant keeps its own sample index k and lands on the same samples (so a sweep
-            takes exactly the steps of ``simulate``), but the variants of a batch no longer wait
+            Each variant keeps its own sample index k (and, with ``land_on_samples``, lands on the
+            same samples, so that a sweep takes exactly the steps of a recorded run), but the variants of a batch no longer wait
             for each other at every sample: the loop runs as many attempts as the busiest variant
             needs over the cycle, not the sum over the samples of the busiest in each (dc_pump
             static_loading, N = 256: 4,420 against 5,324)."""

@@ -10,6 +10,7 @@ import pytest
 
 from effcompare import study
 from effcompare.cli import main
+from effcompare.simulate import SolverOptions
 
 RATE = 25.0  # deg/s, commanded articulation rate to the right (the pump fills side A)
 
@@ -75,10 +76,18 @@ def test_sweep_row_reproduces_alone(hand_sweep, ramp_cycle):
     _, _, sweep, _ = hand_sweep
     row = sweep.iloc[1]
     case = study.resolve_case("dc_pump", str(ramp_cycle), {"pump.displacement": f"{float(row['pump.displacement']) * 1e6!r} cm^3/rev"})
-    alone, _, _ = study.simulate_case(case)
+    alone, _, _ = study.simulate_case(case)  # as ``compare`` runs it: steps on every output sample
+    same, _, _ = study.simulate_case(case, SolverOptions(record=False))  # with the sweep's solver settings
     for k in ("shaft_energy_J", "actuator_work_J", "loss_pump_torque_J", "loss_charge_J", "fuel_g", "tracking_max_deg"):
-        # vmapped and single runs do the same float64 operations: equal to rounding
-        assert alone[k] == pytest.approx(row[k], rel=1e-9, abs=1e-9), k
+        # the same settings, one variant instead of a vmapped chunk: the same operations in another
+        # program (measured 1e-7 apart; a rounding difference that flips one accept decision would
+        # be ~1e-5, within the error control: no landing on the samples re-aligns it)
+        assert same[k] == pytest.approx(row[k], rel=1e-4), k
+        # a recorded run steps on every 10 ms output sample, a sweep on the cycle rows only (at most
+        # 20 ms): two solutions within the error control (rtol 1e-3). Measured: energies and fuel
+        # 1e-6 to 3e-5 apart, the largest tracking error 6.7e-4 deg (3.6e-4 of it)
+        tol = dict(abs=5e-3) if k == "tracking_max_deg" else dict(rel=2e-4)
+        assert alone[k] == pytest.approx(row[k], **tol), k
 
 
 def test_resume_reuses_finished_chunks(hand_sweep, ramp_cycle, capsys):

@@ -28,14 +28,18 @@ def test_vmap_equals_loop(dc_pump):
     arch, ps = dc_pump
     cyc = _short_static()
     mech = MODELS[cyc.mechanics]
-    opts = SolverOptions(record=False)
+    # landing on every output sample, as a recorded run does: the batch takes the same steps as
+    # each variant alone (the landings re-align any rounding difference)
+    opts = SolverOptions(record=False, land_on_samples=True)
     disp = np.array([14.0, 18.0, 22.0]) * 1e-6 / (2 * np.pi)
     charge = np.array([5.0, 6.0, 8.0]) * 1e-6 / (2 * np.pi)
     batch, n = broadcast_batch(ps.tree(), {"pump.displacement": disp, "charge_pump.displacement": charge})
     assert n == 3
     out_b = run(arch, mech, batch, cyc, opts, batched=True)
+    singles = []
     for i in range(n):
         single = ps.with_overrides({"pump.displacement": disp[i], "charge_pump.displacement": charge[i]}, where="si")
+        singles.append(single)
         out_s = run(arch, mech, single.tree(), cyc, opts)
         for k, v in out_s["integrals"].items():
             # same operations, batched: equal to rounding
@@ -51,27 +55,40 @@ def test_vmap_equals_loop(dc_pump):
         np.testing.assert_array_equal(out_r["solver"][k], out_b["solver"][k], err_msg=k)
     for k, v in out_r["integrals"].items():
         np.testing.assert_allclose(out_b["integrals"][k], v, rtol=1e-12, atol=1e-12 * np.max(np.abs(v)), err_msg=k)
-    # a sweep that lands on the cycle rows only: fewer steps, the same energies within the error
-    # control (0.1 % of the shaft energy; fuel 0.2 %; the integral of the squared tracking error,
-    # a difference of two close angles squared, 0.5 %: measured 0.05-0.2 %, and both within 0.25 %
-    # of a solve at rtol 1e-6)
-    out_n = run(arch, mech, batch, cyc, SolverOptions(record=False, land_on_samples=False), batched=True)
+
+    # a sweep's default: steps on the cycle rows only, at most max_step long: fewer steps, the same
+    # energies within the error control (0.1 % of the shaft energy; fuel 0.2 %; the integral of the
+    # squared tracking error, a difference of two close angles squared, 0.5 %: measured 0.05-0.2 %,
+    # and both within 0.25 % of a solve at rtol 1e-6), and no step longer than max_step
+    sweep = SolverOptions(record=False)
+    assert not sweep.land_on_samples
+    out_n = run(arch, mech, batch, cyc, sweep, batched=True)
     assert np.all(out_n["solver"]["steps"] < out_r["solver"]["steps"])
+    assert np.all(out_n["solver"]["max_step"] <= sweep.max_step * (1 + 1e-12))
     shaft = out_r["integrals"]["shaft"]
     for k, v in out_r["integrals"].items():
         if k.startswith("fuel") or k == "tracking_sq":
             np.testing.assert_allclose(out_n["integrals"][k], v, rtol=2e-3 if k.startswith("fuel") else 5e-3, err_msg=k)
         else:
             np.testing.assert_array_less(np.abs(out_n["integrals"][k] - v), 1e-3 * np.abs(shaft), err_msg=k)
+    # ... and each variant alone within the error control of its batched run (not to rounding:
+    # without the landings a flipped accept decision is not re-aligned)
+    for i, single in enumerate(singles):
+        out_s = run(arch, mech, single.tree(), cyc, sweep)
+        np.testing.assert_allclose(out_s["integrals"]["shaft"], out_n["integrals"]["shaft"][i], rtol=1e-3)
 
     # a variant that fails (here a NaN displacement) is marked, and the others keep their results
     bad, _ = broadcast_batch(ps.tree(), {"pump.displacement": np.array([disp[0], np.nan, disp[2]]),
                                          "charge_pump.displacement": charge})
-    out_f = run(arch, mech, bad, cyc, opts, batched=True)
+    out_f = run(arch, mech, bad, cyc, opts, batched=True)  # landing: the others bitwise as before
     assert list(map(bool, out_f["finite"])) == [True, False, True]
+    out_fn = run(arch, mech, bad, cyc, sweep, batched=True)  # and a sweep's default
+    assert list(map(bool, out_fn["finite"])) == [True, False, True]
     for i in (0, 2):
         for k, v in out_b["integrals"].items():
             np.testing.assert_allclose(out_f["integrals"][k][i], v[i], rtol=1e-12, atol=1e-9, err_msg=k)
+            np.testing.assert_allclose(out_fn["integrals"][k][i], out_n["integrals"][k][i], rtol=1e-12, atol=1e-9,
+                                       err_msg=k)
 
 
 def test_grad_of_shaft_energy_wrt_displacement_is_finite(dc_pump):
