@@ -76,8 +76,8 @@ steps (the landings on the samples re-align them).
 The branch point of dc_pump short_loading (measured in session 8): near 8.03 s the
 pilot-operated check valve A nearly closes (lift 2.5 -> 0.8 mm in the tight solve); an error of
 the tolerance's order before it makes valve B open instead, and the run comes out 0.66-0.68 %
-high in shaft energy (the energy balance still closes: it is another solution of the same
-equations, not a leak). Landing on the samples, rtol = atol = 7e-4, 8e-4, 9e-4, 1.2e-3, 1.5e-3
+high in shaft energy (the energy balance still closes, 1.2e-4 of the shaft energy at rtol 1.2e-3
+against 1.9e-6 on the other branch at 1e-3: another solution of the same equations, not a leak). Landing on the samples, rtol = atol = 7e-4, 8e-4, 9e-4, 1.2e-3, 1.5e-3
 and 2e-3 took that branch and 1e-3, 5e-4, 3e-4 did not; rows only with the 20 ms cap, 1.2e-3 and
 2e-3 took it and 1e-4 to 1e-3 and 1.5e-3 did not. Session 7 measured rows only without the cap
 on that branch at 1e-3: its steps were as long (the rows are 20 ms apart) and differed from the
