@@ -10,7 +10,9 @@ the default before session 7 and still an option, too, on static_loading):
   0.5 % of itself; the smaller ones (a fraction of a percent of the shaft energy, where 0.5 % of
   the category is below what any balance resolves): within 0.5 % of the shaft energy, absolute;
 * shaft energy and actuator work: within 0.5 % of themselves;
-* articulation angle within 0.1 deg at every decimated sample time of the run.
+* articulation angle within 0.1 deg at every decimated sample time of the run;
+* a sweep's settings (``SolverOptions(record=False)``: steps on the cycle rows only, at most
+  20 ms, no time series): the same energy requirement (the angle has no samples to compare).
 
 Whole cycles, not truncated windows: measured here (2 cores shared with other work), the Radau
 rtol = 1e-8 reference takes 22-32 s on static_loading (10.6 s, 288 pieces) and 30-39 s on
@@ -56,6 +58,9 @@ def _solve(cycle_name, t_end=None, rtols=(1e-8,), also=None):
     samples = np.asarray(out["series"]["time_s"])
     refs = {rtol: reference_solve(arch, mech, p, cycle, rtol=rtol, sample_times=samples) for rtol in rtols}
     case = {"cycle": cycle, "out": out, "run_wall_s": run_wall, "refs": refs, "ref": refs[rtols[0]]}
+    t0 = time.perf_counter()
+    case["out_sweep"] = run(arch, mech, p, cycle, SolverOptions(record=False))
+    case["run_wall_sweep_s"] = time.perf_counter() - t0
     if also is not None:  # the same sample times (every adaptive run lands on each output sample)
         t0 = time.perf_counter()
         case["out_also"] = run(arch, mech, p, cycle, also)
@@ -132,8 +137,12 @@ def _articulation(case):
     return float(abs(diff[k])), float(t[k]), int(over.sum()), first, t.size
 
 
-def _check(case):
+def _check(case, angle=True):
     table, bad = _table(case)
+    if not angle:
+        print(table)
+        assert not bad, "effcompare run vs reference:\n  " + "\n  ".join(bad) + "\n" + table
+        return
     worst, at, n_over, first, n = _articulation(case)
     table += (
         f"\narticulation: max |diff| {worst:.4g} deg at t = {at:.2f} s; {n_over} of {n} samples over {ANGLE_DEG} deg"
@@ -153,6 +162,13 @@ def test_static_loading_matches_reference(static_loading):
 @pytest.mark.slow
 def test_ros2_option_matches_reference(static_loading):
     _check({**static_loading, "out": static_loading["out_also"], "run_wall_s": static_loading["run_wall_also_s"]})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("which", ["static_loading", "lane_change"])
+def test_sweep_settings_match_reference(which, request):
+    case = request.getfixturevalue(which)
+    _check({**case, "out": case["out_sweep"], "run_wall_s": case["run_wall_sweep_s"]}, angle=False)
 
 
 @pytest.mark.slow
