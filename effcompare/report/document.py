@@ -247,13 +247,16 @@ def _isnum(v) -> bool:
 
 
 def fmt(v, decimals: int = 3, scale: float = 1.0) -> str:
-    """Fixed decimals; '–' for missing; 3 significant digits when the fixed form would read 0."""
+    """Fixed decimals; '–' for missing; 3 significant digits when the fixed form would read 0 and
+    the value is within three decades of the last digit shown (a 0.04 J loss in a kJ column reads
+    4e-05); below that, 0 (the smooth valve laws leave losses like 1.8e-55 kJ where a valve never
+    opens: rounding, not energy)."""
     if not _isnum(v):
         return "–"
     x = float(v) * scale
     s = f"{x:.{decimals}f}"
     if x != 0 and float(s) == 0:
-        s = f"{x:.3g}"
+        s = f"{x:.3g}" if abs(x) >= 10.0 ** -(decimals + 3) else f"{0.0:.{decimals}f}"
     return s
 
 

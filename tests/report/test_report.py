@@ -307,3 +307,17 @@ def test_unusable_mix_is_named_and_the_report_still_built(tmp_path):
     md = build_report(run)["report_md"].read_text()
     assert "Weighted working hour" not in md
     assert "mix.csv could not be used" in md and "bogus" in md
+
+
+def test_fmt_small_values():
+    """A value the fixed form rounds to 0 shows 3 significant digits within three decades of the
+    last digit shown; below that (rounding residue of the smooth valve laws, 1.8e-55 kJ) it reads 0."""
+    from effcompare.report.document import fmt, kj
+
+    assert fmt(12.34567) == "12.346"
+    assert fmt(4e-5) == "4e-05"  # 0.04 J in a kJ column: small but real
+    assert fmt(1e-6) == "1e-06"
+    assert fmt(9e-7) == "0.000"
+    assert kj(1.83e-52) == "0.000" and kj(-2.3e-9) == "0.000"  # no "-0.000"
+    assert fmt(0.0) == "0.000" and fmt(None) == "–" and fmt(float("nan")) == "–"
+    assert fmt(0.0004, decimals=4) == "0.0004"
