@@ -1095,9 +1095,10 @@ def main(argv=None):
                                 "not only on the cycle rows (more steps: a natural step between 10 and 20 ms "
                                 "became 10 ms, one of 7 ms two steps, 7 and 3 ms)"),
             "no_max_step": ({"solver": {"max_step": 1e9}},
-                            "no 20 ms cap on the step (landing on the cycle rows only; measured in session 7: "
-                            "RODAS4 then steps over a 40 ms check-valve event of dc_pump short_loading, 0.66 % "
-                            "off: not safe)"),
+                            "no 20 ms cap on the step (landing on the cycle rows only, which are 20 ms apart on "
+                            "most cycles; static_loading holds rows up to 1.5 s apart). Session 7 measured this "
+                            "0.66 % off on dc_pump short_loading: the branch point of simulate.py's docstring, "
+                            "which the cap does not remove either (rtol 1.2e-3 takes it with the cap)"),
             "ros2": ({"solver": {"scheme": "ros2"}},
                      "ROS2 (order 2, trapezoidal rule for the integrals), the default before session 7, at the "
                      "same rtol = atol = 1e-3: 2.4x the attempts, ten times the energy error on most cycles "

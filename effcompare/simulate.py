@@ -77,9 +77,10 @@ The branch point of dc_pump short_loading (measured in session 8): near 8.03 s t
 pilot-operated check valve A nearly closes (lift 2.5 -> 0.8 mm in the tight solve); an error of
 the tolerance's order before it makes valve B open instead, and the run comes out 0.66-0.68 %
 high in shaft energy (the energy balance still closes, 1.2e-4 of the shaft energy at rtol 1.2e-3
-against 1.9e-6 on the other branch at 1e-3: another solution of the same equations, not a leak). Landing on the samples, rtol = atol = 7e-4, 8e-4, 9e-4, 1.2e-3, 1.5e-3
-and 2e-3 took that branch and 1e-3, 5e-4, 3e-4 did not; rows only with the 20 ms cap, 1.2e-3 and
-2e-3 took it and 1e-4 to 1e-3 and 1.5e-3 did not. Session 7 measured rows only without the cap
+against 1.9e-6 on the other branch at 1e-3: another solution of the same equations, not a leak).
+Landing on the samples, rtol = atol = 7e-4, 8e-4, 9e-4, 1.2e-3, 1.5e-3 and 2e-3 took that branch
+and 1e-3, 5e-4, 3e-4 did not; rows only with the 20 ms cap, 1.2e-3 and 2e-3 took it and 1e-4 to
+1e-3 and 1.5e-3 did not. Session 7 measured rows only without the cap
 on that branch at 1e-3: its steps were as long (the rows are 20 ms apart) and differed from the
 capped run's at rounding level only, so the cap is not what keeps the run off the branch, the
 tolerance is; 5e-4 and tighter kept both ways of landing off it. A design near such a point can
@@ -641,10 +642,10 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             """No time series: one while loop over the whole cycle, the same attempts as ``sample``'s.
 
             Each variant keeps its own sample index k (and, with ``land_on_samples``, lands on the
-            same samples, so that a sweep takes exactly the steps of a recorded run), but the variants of a batch no longer wait
-            for each other at every sample: the loop runs as many attempts as the busiest variant
-            needs over the cycle, not the sum over the samples of the busiest in each (dc_pump
-            static_loading, N = 256: 4,420 against 5,324)."""
+            same samples, so that a sweep takes exactly the steps of a recorded run), but the
+            variants of a batch no longer wait for each other at every sample: the loop runs as
+            many attempts as the busiest variant needs over the cycle, not the sum over the samples
+            of the busiest in each (dc_pump static_loading, N = 256: 4,420 against 5,324)."""
 
             def body(c):
                 k = c[-1]
