@@ -68,10 +68,13 @@ rtol = atol = 1e-6 (dc_pump, valve_hydrostatic and electric on static_loading, s
 lane_change_20kmh, steady_turn_16kmh and load_and_carry: 15 cases): rows only with the cap took
 1.1-1.8x fewer attempts (dc_pump static_loading 1,157 against 1,755) at errors of 0.0004-0.04 %
 (landing on the samples: 0.001-0.03 %; the largest, valve_hydrostatic load_and_carry, 0.038 %
-against 0.009 %). A sweep's row then differs from a recorded run of the same design at the
-error-control level (~1e-5 to 1e-4), and a batch's variant from the same variant run alone too:
-a rounding difference that flips one accept decision sends the rest of the cycle along other
-steps (the landings on the samples re-align them).
+against 0.009 %). 13 more cases (dc_pump on lock_to_lock_idle, lock_to_lock_rated and both
+steady_cornering cycles; valve_hydrostatic, valve_hydrostatic_ls.toml and electric_24v.toml on
+lock_to_lock_rated, steady_cornering_20kmh and short_loading): 0.0005-0.012 % off. A sweep's
+row then differs from a recorded run of the same design at the error-control level (~1e-5 to
+1e-4), and a batch's variant from the same variant run alone too: a rounding difference that
+flips one accept decision sends the rest of the cycle along other steps (the landings on the
+samples re-align them).
 
 The branch point of dc_pump short_loading (measured in session 8): near 8.03 s the
 pilot-operated check valve A nearly closes (lift 2.5 -> 0.8 mm in the tight solve); an error of
