@@ -91,6 +91,20 @@ def test_vmap_equals_loop(dc_pump):
                                        err_msg=k)
 
 
+def test_max_step_caps_the_adaptive_step(dc_pump):
+    """The 20 ms default cap cannot bind on the ramp's ~20 ms rows, so a tighter cap is checked:
+    no accepted step above it, and at least duration / cap steps."""
+    arch, ps = dc_pump
+    cyc = _short_static()
+    opts = SolverOptions(record=False, max_step=4e-3)
+    out = run(arch, MODELS[cyc.mechanics], ps.tree(), cyc, opts)
+    assert float(out["solver"]["max_step"]) <= 4e-3 * (1 + 1e-12)
+    assert int(out["solver"]["steps"]) >= cyc.duration / 4e-3
+    assert bool(out["finite"])
+    with pytest.raises(ValueError, match="max_step"):
+        SolverOptions(max_step=0.0)
+
+
 def test_grad_of_shaft_energy_wrt_displacement_is_finite(dc_pump):
     """Reverse mode through the fixed-step solver (the one ``size --refine`` differentiates: its
     result is a smooth function of the parameters; the adaptive one's step sequence is not, and
