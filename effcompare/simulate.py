@@ -83,11 +83,12 @@ high in shaft energy (the energy balance still closes, 1.2e-4 of the shaft energ
 against 1.9e-6 on the other branch at 1e-3: another solution of the same equations, not a leak).
 Landing on the samples, rtol = atol = 7e-4, 8e-4, 9e-4, 1.2e-3, 1.5e-3 and 2e-3 took that branch
 and 1e-3, 5e-4, 3e-4 did not; rows only with the 20 ms cap, 1.2e-3 and 2e-3 took it and 1e-4 to
-1e-3 and 1.5e-3 did not. Session 7 measured rows only without the cap
-on that branch at 1e-3: its steps were as long (the rows are 20 ms apart) and differed from the
-capped run's at rounding level only, so the cap is not what keeps the run off the branch, the
-tolerance is; 5e-4 and tighter kept both ways of landing off it. A design near such a point can
-take either branch in a sweep: a step in a sweep's energy curve of that size is a sign of it.
+1e-3 and 1.5e-3 did not. Rows only without the cap (session 7's run, repeated: +0.66 % at 1e-3)
+took steps as long as the capped run's (the rows are 20 ms apart; its longest step was 20 ms plus
+3e-15 s) and differed from it at rounding level only: neither the cap nor the landings keep a run
+off the branch; 5e-4 and tighter kept it off in every run tried (both ways of landing). A design
+near such a point can take either branch in a sweep: a step of that size in a sweep's energy
+curve is a sign of it.
 
 Under vmap each variant keeps its own step in a while loop per output interval (with time
 series), or in one while loop over the whole cycle (without: a sweep's variants need not wait
