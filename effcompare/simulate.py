@@ -162,10 +162,11 @@ class SolverOptions:
     """Solver settings (static under jit).
 
     ``method="adaptive"`` (default): RODAS4 (``scheme``) with its embedded third-order solution
-    as the error estimate and step-size control on the scaled state (``rtol``, ``atol``), every step landing on
-    each output sample and on each cycle row (where the inputs' slopes jump), as the reference
-    solve restarts there. ``method="fixed"``: ROS2 at the fixed step ``dt`` (a smooth function of
-    the parameters: the gradient-based refinement uses it).
+    as the error estimate and step-size control on the scaled state (``rtol``, ``atol``), steps at
+    most ``max_step`` long landing on each cycle row (where the inputs' slopes jump, as the
+    reference solve restarts there) and, with time series or ``land_on_samples``, on each output
+    sample. ``method="fixed"``: ROS2 at the fixed step ``dt`` (a smooth function of the
+    parameters: the gradient-based refinement uses it).
     """
 
     dt: float = 5e-4  # [s] fixed: the step; adaptive: the first step
