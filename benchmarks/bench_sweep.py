@@ -24,10 +24,11 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
   ``effcompare size --workers auto`` does); its ratio is the headline.
 * linearity in cycle length (N = 256, quick 16, on the first half of static_loading, run in the
   same process by the whole cycle's compiled program: padded, it holds its end state), and the
-  speed knobs at N = 64 (full run only), each against the default (adaptive RODAS4 landing on
-  every cycle row, steps at most 20 ms, one vmapped call): the earlier defaults (landing on every
-  output sample too, session 7; ROS2 adaptive; ROS2 at a fixed 0.5 ms step), no step cap, the
-  RODAS3 scheme, two host threads
+  speed knobs at N = 64 (full run only), each against the default (adaptive RODAS4 crossing the
+  cycle rows under error control, steps at most 0.1 s, one vmapped call): the earlier defaults
+  (session 8's staircase command rate with steps on every row and at most 20 ms; landing on the
+  rows; the 20 ms cap; landing on every output sample too, session 7; ROS2 adaptive; ROS2 at a
+  fixed 0.5 ms step), no step cap, the RODAS3 scheme, two host threads
   (experimental), a looser and a tighter tolerance (with the
   shaft-energy change they cost), float32 (experimental, with the shaft-energy change it costs),
   XLA CPU single-threading flags, and the default once more after them (the drift over the knobs).
@@ -362,6 +363,8 @@ def child_main(spec: dict) -> None:
         jax.config.update("jax_enable_x64", False)
         warnings.filterwarnings("ignore", message="Explicitly requested dtype")
     arch, ps = resolve_architecture(ARCH)
+    if spec.get("set"):  # a knob's parameter overrides (SI values)
+        ps = ps.with_overrides(spec["set"], where="si")
     mech = MODELS[make_cycle().mechanics]
     t_import = time.perf_counter() - t0
     rss_import = _rss_mb("VmRSS")
@@ -467,7 +470,7 @@ class ScipyLoop:
 
         from effcompare.params import ParamTree
         from effcompare.simulate import CycleArrays, _system, inputs_at
-        from tests.reference import _default_integral_scales, _piece
+        from tests.reference import _default_integral_scales, _piece, pieces
 
         self.np, self.jnp = np, jnp
         self._scales_fn = _default_integral_scales
@@ -493,8 +496,12 @@ class ScipyLoop:
             xa0 = arch.initial_state(p, inp0, inp0.articulation_cmd)
             return jnp.concatenate([xa0, xm0])
 
-        # the cycle as the right-hand side sees it inside piece k: tests/reference.py's _piece
-        self.pieces = [_piece(cyc, k) for k in range(self.tgrid.size - 1)]
+        # tests/reference.py's pieces (between the cycle rows and, with a command-rate window, the
+        # rows + the window) and the cycle as the right-hand side sees it inside each
+        window = ps.value("control.rate_window") if "control.rate_window" in ps.params else None
+        self.split = pieces(cyc, window)
+        segs = {k: _piece(cyc, k) for k in sorted({k for _, _, k in self.split})}
+        self.pieces = [segs[k] for _, _, k in self.split]
         pv0 = self.pvec(ps)
         y0 = jax.eval_shape(init, pv0)
         self.n = n = y0.shape[0]
@@ -548,25 +555,21 @@ class ScipyLoop:
         atol = atol_scale * np.concatenate([state_scale, [scales[k] for k in self.keys]])
         z = np.concatenate([y0, np.zeros(len(self.keys))])
         nfev = njev = nlu = 0
-        tg = self.tgrid
-        pieces = self.pieces
+        bounds, pieces = [(a, b) for a, b, _ in self.split], self.pieces
         if whole:
-            tg = self.np.asarray([tg[0], tg[-1]])
-            pieces = [self.cyc]
-        for k in range(tg.size - 1):
-            pc = pieces[k]
+            bounds, pieces = [(float(self.tgrid[0]), self.duration)], [self.cyc]
+        for k, ((ta, tb), pc) in enumerate(zip(bounds, pieces)):
             def fun(t, zz, pc=pc):
                 if max_wall is not None and time.perf_counter() - started > max_wall:
                     raise RuntimeError(f"{method} rtol {rtol:g}: stopped after {max_wall:.0f} s (time cap)")
                 return np.asarray(self.rhs_j(zz, t, pc, pv))
 
             jac = lambda t, zz, pc=pc: np.asarray(self.jac_j(zz, t, pc, pv))  # noqa: E731
-            kw = {"first_step": min(first_step, tg[k + 1] - tg[k])} if first_step else {}
+            kw = {"first_step": min(first_step, tb - ta)} if first_step else {}
             with warnings.catch_warnings():
                 warnings.simplefilter("error")  # a solver warning is a failure at this tolerance
-                sol = solve_ivp(fun, (tg[k], tg[k + 1]), z, method=method, rtol=rtol, atol=atol, jac=jac,
-                                t_eval=[tg[k + 1]], **kw)
-            if not sol.success or sol.t[-1] != tg[k + 1]:
+                sol = solve_ivp(fun, (ta, tb), z, method=method, rtol=rtol, atol=atol, jac=jac, t_eval=[tb], **kw)
+            if not sol.success or sol.t[-1] != tb:
                 raise RuntimeError(f"{method} rtol {rtol:g} failed in piece {k}: {sol.message}")
             z = sol.y[:, -1]
             nfev, njev, nlu = nfev + sol.nfev, njev + sol.njev, nlu + sol.nlu
@@ -1090,15 +1093,24 @@ def main(argv=None):
 
         # what each change bought: the previous defaults one at a time, and the accuracy knob
         variants = {
+            "staircase_rate_session8": ({"set": {"control.rate_window": 0.0},
+                                         "solver": {"land_on_rows": True, "max_step": 0.02}},
+                                        "session 8's model and default: the controller's command rate is the "
+                                        "table's slope (control.rate_window = 0: a staircase that jumps at every "
+                                        "row), steps land on every cycle row, at most 20 ms long (a model change "
+                                        "as well as a solver one: the shaft change is the model's)"),
+            "land_on_rows": ({"solver": {"land_on_rows": True}},
+                             "steps land on every cycle row (the continuous command rate kinks there and at the "
+                             "rows + 20 ms)"),
+            "max_step_20ms": ({"solver": {"max_step": 0.02}}, "steps at most 20 ms long (session 8's cap)"),
             "land_on_samples": ({"solver": {"land_on_samples": True}},
                                 "the default before session 8: steps land on every 10 ms output sample too, "
                                 "not only on the cycle rows (more steps: a natural step between 10 and 20 ms "
                                 "became 10 ms, one of 7 ms two steps, 7 and 3 ms)"),
             "no_max_step": ({"solver": {"max_step": 1e9}},
-                            "no 20 ms cap on the step (landing on the cycle rows only, which are 20 ms apart on "
-                            "most cycles; static_loading holds rows up to 1.5 s apart). Session 7 measured this "
-                            "0.66 % off on dc_pump short_loading: the branch point of simulate.py's docstring, "
-                            "which the cap does not remove either (rtol 1.2e-3 takes it with the cap)"),
+                            "no cap on the step (default 0.1 s); one variant at a time on dc_pump short_loading "
+                            "0.033 % off a rtol 1e-7 solve where the cap gives 0.005 %, valve_hydrostatic "
+                            "load_and_carry 0.37 % against 0.08 % (session 9)"),
             "ros2": ({"solver": {"scheme": "ros2"}},
                      "ROS2 (order 2, trapezoidal rule for the integrals), the default before session 7, at the "
                      "same rtol = atol = 1e-3: 2.4x the attempts, ten times the energy error on most cycles "

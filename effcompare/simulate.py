@@ -18,8 +18,8 @@ valve_hydrostatic lane_change_20kmh 0.21 %). An attempt costs ~2.3x ROS2's, so a
 every output sample runs at ROS2's speed (dc_pump static_loading, N = 256: 1,733 attempts against
 4,078 in the same time) with ten times smaller errors, and a comparison's single runs are faster
 (dc_pump short_loading 0.66 s against 0.98 s) for ~0.7 s more compile per program. dc_pump
-short_loading has a branch point near 8.03 s (below, "Step size") where an error at the
-tolerance's level sends the run 0.66 % off in shaft energy, whichever way the steps land.
+short_loading had a branch point near 8.03 s (below, "Step size") where an error at the
+tolerance's level sent the run 0.66 % off in shaft energy, whichever way the steps landed.
 
 ROS2 (``scheme="ros2"``, the default before session 7, and always the fixed step): the
 two-stage, second-order, L-stable linearly implicit Rosenbrock (W-)method of Verwer, Spee, Blom
@@ -56,49 +56,61 @@ there) made it erratic: steady_turn_16kmh 0.50 % off at 1e-3 and 0.01 % at 3e-3.
 
 Step size: the step is accepted when the RMS norm of the error estimate, weighted by
 atol + rtol |z| on the scaled state z, is at most 1, and the next step follows from it. Steps
-land on every cycle row (the command's slope jumps there, as the reference solve restarts there)
-and are at most ``max_step`` = 20 ms long. With time series they land on every output sample
-too (the series are the states at the samples; a cubic Hermite interpolant between 20 ms steps
-misses the 80 Hz servovalve spool: tried on dc_pump short_loading, the interpolated spool
-position jumped from sample to sample, up to a fifth of its value off the tight solve's). A sweep
-(no time series) lands on the rows only (``land_on_samples=False``, the default since session
-8): landing on the 10 ms samples cut a natural step of 10-20 ms to 10 ms and one of 7 ms into
-two (7 and 3 ms). Measured in session 8, one variant each, shaft energy against a solve at
-rtol = atol = 1e-6 (dc_pump, valve_hydrostatic and electric on static_loading, short_loading,
-lane_change_20kmh, steady_turn_16kmh and load_and_carry: 15 cases): rows only with the cap took
-1.1-1.8x fewer attempts (dc_pump static_loading 1,157 against 1,755) at errors of 0.0004-0.04 %
-(landing on the samples: 0.001-0.03 %; the largest, valve_hydrostatic load_and_carry, 0.038 %
-against 0.009 %). 13 more cases (dc_pump on lock_to_lock_idle, lock_to_lock_rated and both
-steady_cornering cycles; valve_hydrostatic, valve_hydrostatic_ls.toml and electric_24v.toml on
-lock_to_lock_rated, steady_cornering_20kmh and short_loading): 0.0005-0.012 % off. A sweep's
-row then differs from a recorded run of the same design at the error-control level (~1e-5 to
-1e-4), and a batch's variant from the same variant run alone too: a rounding difference that
-flips one accept decision sends the rest of the cycle along other steps (the landings on the
-samples re-align them).
+are at most ``max_step`` = 50 ms long. With time series they land on every output sample (the
+series are the states at the samples; a cubic Hermite interpolant between longer steps misses the
+80 Hz servovalve spool: tried on dc_pump short_loading in session 8, the interpolated spool
+position jumped from sample to sample, up to a fifth of its value off the tight solve's); a
+sweep (no time series) lands on none (``land_on_samples=False``). The cycle rows
+(``land_on_rows``): where the architecture's command rate is continuous (``command_rate`` over
+``control.rate_window``: dc_pump, electric) the steps cross them under error control; where it is
+the table's staircase slope (valve_hydrostatic's operator) they land on every row.
 
-The branch point of dc_pump short_loading (measured in session 8): near 8.03 s the
-pilot-operated check valve A nearly closes (lift 2.5 -> 0.8 mm in the tight solve); an error of
-the tolerance's order before it makes valve B open instead, and the run comes out 0.66-0.68 %
-high in shaft energy (the energy balance still closes, 1.2e-4 of the shaft energy at rtol 1.2e-3
-against 1.9e-6 on the other branch at 1e-3: another solution of the same equations, not a leak).
-Landing on the samples, rtol = atol = 7e-4, 8e-4, 9e-4, 1.2e-3, 1.5e-3 and 2e-3 took that branch
-and 1e-3, 5e-4, 3e-4 did not; rows only with the 20 ms cap, 1.2e-3 and 2e-3 took it and 1e-4 to
-1e-3 and 1.5e-3 did not. Rows only without the cap (session 7's run, repeated: +0.66 % at 1e-3)
-took steps as long as the capped run's (the rows are 20 ms apart; its longest step was 20 ms plus
-3e-15 s) and differed from it at rounding level only: neither the cap nor the landings keep a run
-off the branch; 5e-4 and tighter kept it off in every run tried (both ways of landing). A design
-near such a point can take either branch in a sweep: a step of that size in a sweep's energy
-curve is a sign of it.
+Why, measured in session 9. Until then the controllers' feedforward used the slope of the
+table's linear interpolation, which jumps at every row: in static_loading's rounded corners
+(40 deg/s^2 sampled every 19.84 ms) by 0.8 deg/s each row, passed on to the servovalve 50 times a
+second. Every such row cost dc_pump a rejected step and a short landing step (the 14 cm^3/rev
+pump 4-5 attempts per row, 26 cm^3/rev 2), and the holds and straight ramps one step per 20 ms
+(row or cap). With the command differentiated over its last 20 ms and the rows crossed, dc_pump
+static_loading (one variant) takes 364 attempts instead of 1,157, and the busiest variant of a
+N = 256 sweep about 400 instead of 1,335. Shaft energy against a rtol = atol = 1e-7 solve of the
+same model, one variant each at the sweep default: dc_pump on static_loading, short_loading,
+lane_change_20kmh, steady_turn_16kmh and load_and_carry 0.001-0.011 % off (364, 1,951, 876, 568
+and 2,804 attempts), electric on the same five 0.005-0.020 %, valve_hydrostatic (landing on its
+rows) 0.005-0.031 % (session 8's 20 ms cap: 0.006-0.038 %). Caps measured on dc_pump and
+electric: 20 ms 0.0001-0.009 % at 1.2-2.6x the attempts of a 0.1 s cap (0.0001-0.009 %),
+uncapped up to 0.033 % (dc_pump short_loading). The lane change's small net actuator work
+(-31 J of 6,356 J shaft) set the 50 ms: at 0.1 s the sweep settings were 1.1 % off it (0.36 J)
+and the throttling loss 0.56 % (tests/integration/test_reference_solve.py), at 50 ms 0.17 % and
+0.08 %; static_loading takes 364 attempts against 349. valve_hydrostatic crossing its staircase
+rows (0.1 s cap) took no fewer attempts (static_loading 3,331 against 2,614) at 0.004-0.07 %
+(0.37 % uncapped, load_and_carry), so it keeps the landings. A sweep's row then differs from a
+recorded run of the same design at the error-control level (~1e-5 to 1e-4), and a batch's
+variant from the same variant run alone too: a rounding difference that flips one accept
+decision sends the rest of the cycle along other steps. The model change itself (the continuous
+command rate) moved dc_pump's sweep of static_loading by about -0.085 % in mean shaft energy
+(N = 256 grid).
+
+The branch point of dc_pump short_loading (measured in session 8, on the staircase command rate;
+not searched for again on session 9's model, whose default sweep and tight solve agree to
+0.005 %): near 8.03 s the pilot-operated check valve A nearly closes (lift 2.5 -> 0.8 mm in the
+tight solve); an error of the tolerance's order before it made valve B open instead, and the run
+came out 0.66-0.68 % high in shaft energy (the energy balance still closes, 1.2e-4 of the shaft
+energy at rtol 1.2e-3 against 1.9e-6 on the other branch at 1e-3: another solution of the same
+equations, not a leak). Landing on the samples, rtol = atol = 7e-4, 8e-4, 9e-4, 1.2e-3, 1.5e-3 and
+2e-3 took that branch and 1e-3, 5e-4, 3e-4 did not; rows only with the 20 ms cap, 1.2e-3 and 2e-3
+took it; 5e-4 and tighter kept it off in every run tried. A design near such a point can take
+either branch in a sweep: a step of that size in a sweep's energy curve is a sign of it.
 
 Under vmap each variant keeps its own step in a while loop per output interval (with time
 series), or in one while loop over the whole cycle (without: a sweep's variants need not wait
 for each other at every sample, 1.2x faster at N = 256, paired measurement); a variant whose
 state becomes non-finite, or that needs more than ``max_steps_per_sample`` steps in one
 interval, stops and is marked (``finite`` false, and ``solver.stalled``), and the others go on.
-On static_loading RODAS4 takes about 1,160 attempts in a sweep (1,750 landing on the samples),
-ROS2 about 4,100 landing on the samples, the fixed 0.5 ms step 22,400 at ROS2's accuracy
-(benchmarks/). ``method="fixed"`` keeps ROS2 at a fixed step: its result is a smooth function of
-the parameters (``size --refine`` differentiates it) and reverse-mode differentiation passes it.
+On static_loading RODAS4 takes about 364 attempts in a sweep (session 8's staircase rate and
+row landings: 1,157; landing on the samples as well, session 7: 1,750), ROS2 about 4,100 landing
+on the samples (session 7), the fixed 0.5 ms step 22,400 at ROS2's accuracy (benchmarks/).
+``method="fixed"`` keeps ROS2 at a fixed step: its result is a smooth function of the parameters
+(``size --refine`` differentiates it) and reverse-mode differentiation passes it.
 
 Energy: every power the architecture returns (and the fuel rates) is integrated inside the step
 (RODAS4, RODAS3: Simpson's rule with the midpoint from the cubic Hermite interpolant; ROS2: the
@@ -163,9 +175,9 @@ class SolverOptions:
 
     ``method="adaptive"`` (default): RODAS4 (``scheme``) with its embedded third-order solution
     as the error estimate and step-size control on the scaled state (``rtol``, ``atol``), steps at
-    most ``max_step`` long landing on each cycle row (where the inputs' slopes jump, as the
-    reference solve restarts there) and, with time series or ``land_on_samples``, on each output
-    sample. ``method="fixed"``: ROS2 at the fixed step ``dt`` (a smooth function of the
+    most ``max_step`` long, landing on each cycle row where the command rate jumps there
+    (``land_on_rows``) and, with time series or ``land_on_samples``, on each output sample.
+    ``method="fixed"``: ROS2 at the fixed step ``dt`` (a smooth function of the
     parameters: the gradient-based refinement uses it).
     """
 
@@ -187,20 +199,26 @@ class SolverOptions:
     # through 0.5-1 % energy errors: static_loading's first second; short_loading 0.7 %). Module
     # docstring. The fixed step is always ROS2.
     scheme: str = "rodas4"
-    # adaptive: the longest step [s] (module docstring, "Step size"): ten steps per period of the
-    # 5 Hz oil-column mode, the cycle files' row spacing (a cap that is not a divisor of the 20 ms
-    # rows cost a remainder step at nearly every row: dc_pump short_loading 4,000 attempts at
-    # 19.9 ms against 3,070 at 20 ms)
-    max_step: float = 0.02
-    # adaptive without time series (sweeps): steps land on the cycle rows only, at most
-    # ``max_step`` long (1.1-1.8x fewer attempts than landing on every 10 ms output sample as well,
-    # at the same accuracy: module docstring). A sweep's row then differs from a recorded run of
-    # the same design (which lands on its samples) at the error-control level, ~1e-5 to 1e-4, and
-    # a batch's variant from the same variant run alone too: a rounding difference that flips one
-    # accept decision sends the rest of the cycle along other steps. True (the default before
-    # session 8): steps land on every output sample too, as a recorded run's do, so a sweep's row
-    # is what ``compare`` gives for that design to rounding
+    # adaptive: the longest step [s] (module docstring, "Step size"). 50 ms since session 9 (20 ms
+    # before): the steps no longer land on the rows of dc_pump's and electric's cycles, and in the
+    # holds and straight ramps they grow to the cap (dc_pump static_loading 364 attempts, 646 with
+    # a 20 ms cap; at 0.1 s 349, but the lane change's small net actuator work 1.1 % off). It also
+    # bounds what a step can pass over unseen: RODAS4's stages sit at 0, 0.21, 0.39, 0.63 and 1 of
+    # the step, so a cycle feature much shorter than a third of ``max_step`` (a 15 ms pulse) in an
+    # otherwise quiet stretch of a cycle whose rows are crossed can fall between them
+    max_step: float = 0.05
+    # adaptive: steps land on every output sample too, as a recorded run's do (the default before
+    # session 8 for sweeps; always with time series). False (sweeps): a sweep's row differs from a
+    # recorded run of the same design at the error-control level, ~1e-5 to 1e-4, and a batch's
+    # variant from the same variant run alone too: a rounding difference that flips one accept
+    # decision sends the rest of the cycle along other steps
     land_on_samples: bool = False
+    # adaptive: steps land on every cycle row (True), cross them under error control like any
+    # other point (False), or None (auto): land where the architecture's command rate is the
+    # table's staircase slope, which jumps at every row (no ``control.rate_window``:
+    # valve_hydrostatic), cross them where it is continuous (dc_pump, electric; since session 9:
+    # 3.2x fewer attempts on dc_pump static_loading at the same accuracy, module docstring)
+    land_on_rows: bool | None = None
 
     def __post_init__(self):
         if self.method not in ("adaptive", "fixed"):
@@ -211,6 +229,12 @@ class SolverOptions:
             raise ValueError(f"solver scheme must be 'ros2', 'rodas3' or 'rodas4', not {self.scheme!r}")
         if not self.max_step > 0.0:
             raise ValueError(f"solver max_step must be positive, not {self.max_step!r}")
+
+    def lands_on_rows(self, params) -> bool:
+        """Whether adaptive steps land on the cycle rows for these parameters (``land_on_rows``)."""
+        if self.land_on_rows is not None:
+            return bool(self.land_on_rows)
+        return "control.rate_window" not in params
 
     def for_batch(self, n: int) -> "SolverOptions":
         """These options with ``linear_solver="auto"`` resolved for a batch of ``n`` variants."""
@@ -237,8 +261,11 @@ class SolverOptions:
                     "ros2": "ROS2 (2-stage L-stable linearly implicit Rosenbrock method), adaptive step: error "
                             "estimate against the embedded first-order solution",
                 }[self.scheme] + (
-                    ", steps land on every output sample and cycle row" if self.record or self.land_on_samples
-                    else ", steps land on every cycle row (no time series: not on output samples)"),
+                    ", steps land on every output sample" if self.record or self.land_on_samples
+                    else ", steps land on no output sample (no time series)") + (
+                    {True: " and on every cycle row", False: ", cycle rows crossed under error control",
+                     None: ", on the cycle rows where the command rate jumps there (no control.rate_window), "
+                           "crossing them under error control where it is continuous"}[self.land_on_rows]),
                 "max_step_s": self.max_step,
                 "rtol": self.rtol,
                 "atol_scaled_state": self.atol,
@@ -326,9 +353,32 @@ def _slope(tgrid, values, t):
     return (values[seg + 1] - values[seg]) / (tgrid[seg + 1] - tgrid[seg])
 
 
+def command_rate(cyc: CycleArrays, t, window):
+    """The articulation command's rate as the controller sees it [rad/s].
+
+    ``window`` [s] (the architecture's ``control.rate_window``): the command's change over the
+    last ``window`` seconds, (cmd(t) - cmd(t - window)) / window, as a digital controller
+    differentiates its set-point (before the cycle's first row the command is that row's). On a
+    straight stretch of the table it is the slope; across a row it ramps from one segment's
+    slope to the next within ``window`` (continuous, piecewise linear), where the slope of the
+    linear interpolation (``window`` None or 0, the rate before session 9) is a staircase that
+    jumps at every row: in static_loading's rounded corners (a 40 deg/s^2 parabola sampled every
+    19.84 ms) a jump of 0.8 deg/s every row, which the feedforward passed on to the servovalve 50
+    times a second. With 0, pass ``SolverOptions(land_on_rows=True)`` for session 8's steps (the
+    automatic choice goes by the parameter's presence, not its value).
+    """
+    slope = _slope(cyc.time, cyc.cmd, t)
+    if window is None:
+        return slope
+    w = jnp.where(window > 0.0, window, 1.0)
+    windowed = (jnp.interp(t, cyc.time, cyc.cmd) - jnp.interp(t - w, cyc.time, cyc.cmd)) / w
+    return jnp.where(window > 0.0, windowed, slope)  # 0: the table's slope (before session 9)
+
+
 def inputs_at(cyc: CycleArrays, t, p, mechanics: Mechanics) -> Inputs:
     tg = cyc.time
     interp = functools.partial(jnp.interp, t, tg)
+    window = p["control.rate_window"] if "control.rate_window" in p else None
     default_mu = mechanics.default_friction(p, interp(cyc.speed), cyc.mechanics)
     # substitute the default before interpolating: a NaN table would poison reverse-mode
     # gradients through the time state even where jnp.where discards it
@@ -336,7 +386,7 @@ def inputs_at(cyc: CycleArrays, t, p, mechanics: Mechanics) -> Inputs:
     return Inputs(
         t=t,
         articulation_cmd=interp(cyc.cmd),
-        articulation_cmd_rate=_slope(tg, cyc.cmd, t),
+        articulation_cmd_rate=command_rate(cyc, t, window),
         speed=interp(cyc.speed),
         acceleration=_slope(tg, cyc.speed, t),
         engine_speed=interp(cyc.engine_speed),
@@ -573,14 +623,15 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         interval = duration / n_own
         tgrid = cyc.time
         land = options.record or options.land_on_samples  # time series: steps land on every sample
+        land_rows = options.lands_on_rows(p)
 
         def attempt(c, t_target):
             z, acc, ext, h, pend, alive, st, iters = c
             t = z[-1]
-            # the next cycle row after t: the inputs' slopes jump there
-            row = jnp.clip(jnp.searchsorted(tgrid, t + _T_EPS, side="right"), 0, tgrid.shape[0] - 1)
-            t_land = t_target if land else duration
-            t_stop = jnp.minimum(t_land, jnp.where(tgrid[row] > t, tgrid[row], t_land))
+            t_stop = t_target if land else duration
+            if land_rows:  # the next cycle row after t: the inputs' slopes jump there
+                row = jnp.clip(jnp.searchsorted(tgrid, t + _T_EPS, side="right"), 0, tgrid.shape[0] - 1)
+                t_stop = jnp.minimum(t_stop, jnp.where(tgrid[row] > t, tgrid[row], t_stop))
             hh = jnp.minimum(jnp.minimum(h, t_stop - t), options.max_step)
             clipped = hh < h
             z_new, err, aux0, solved, aux_mid = rstep(z, hh)

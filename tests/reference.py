@@ -7,13 +7,15 @@ tolerance, so the fixed-step ROS2 result can be checked against it. Differences 
 * adaptive, error-controlled steps (Radau by default, with the exact ``jax.jacfwd`` Jacobian);
 * every entry of ``aux["rates"]`` is a quadrature state of the ODE, so the energy integrals come
   out of the solver under the same error control as the state (no trapezoid on a fixed grid);
-* the cycle's kinks are honoured: the interval is split at every cycle row (``cycle.time``) and
-  the solver restarts at each. Inside piece k the right-hand side sees a two-row cycle
-  (rows k, k+1), so the piecewise-constant rates of the command (``articulation_cmd_rate``,
-  ``acceleration``) keep segment k's value up to and including the right end of the piece
-  (``inputs_at`` alone would switch to segment k+1 exactly at t_{k+1}, where Radau's last stage
-  sits). Values inside the piece are the same linear interpolation as ``jnp.interp`` on the
-  full cycle, so the problem is identical, piece by piece.
+* the cycle's kinks are honoured: the interval is split at every cycle row (``cycle.time``) and,
+  where the architecture differentiates its command over ``control.rate_window`` w
+  (``simulate.command_rate``), at every row + w as well (the command rate's kinks), and the
+  solver restarts at each (``pieces``). Inside a piece that lies in segment k the right-hand side
+  sees the cycle with its rows after k+1 moved onto segment k's lines, so the piecewise-constant
+  rates (``acceleration``; the command rate without a window) keep segment k's value up to and
+  including the right end of the piece (the full cycle would switch to segment k+1 exactly at
+  t_{k+1}, where Radau's last stage sits). Up to the piece's end every input is the full cycle's
+  (the command rate looks back, never ahead), so the problem is identical, piece by piece.
 
 Also here: ``truncate_cycle`` (the first part of a cycle, as a Cycle both solvers can run).
 """
@@ -66,8 +68,44 @@ def truncate_cycle(cycle, t_end: float):
 
 
 def _piece(cyc: CycleArrays, k: int) -> CycleArrays:
-    """Rows k and k+1 of ``cyc``: the cycle as the right-hand side sees it inside piece k."""
-    return jax.tree_util.tree_map(lambda a: a[k : k + 2] if a.ndim else a, cyc)
+    """``cyc`` with its rows after k+1 moved onto segment k's lines: the cycle as the right-hand
+    side sees it inside segment k (the same shape for every k: one compiled program)."""
+    t = np.asarray(cyc.time)
+    if k + 2 >= t.size:
+        return cyc
+    dt = t[k + 2:] - t[k + 1]
+
+    def extend(leaf):
+        if np.ndim(leaf) != 1 or np.shape(leaf) != t.shape or leaf is cyc.time:
+            return leaf
+        a = np.asarray(leaf)
+        slope = (a[k + 1] - a[k]) / (t[k + 1] - t[k])
+        return jnp.asarray(np.concatenate([a[: k + 2], a[k + 1] + slope * dt]))
+
+    return jax.tree_util.tree_map(extend, cyc)
+
+
+def rate_window(params) -> float | None:
+    """The architecture's command-rate window [s] (``control.rate_window``), or None."""
+    return float(params["control.rate_window"]) if "control.rate_window" in params else None
+
+
+def pieces(cyc: CycleArrays, window: float | None = None, merge: float = 1e-9) -> list[tuple[float, float, int]]:
+    """(start, end, segment) of every piece between the inputs' kinks: the cycle rows and, with a
+    command-rate ``window``, every row + ``window`` (a point within ``merge`` of a row is the row)."""
+    t = np.asarray(cyc.time, dtype=float)
+    duration = float(cyc.duration)
+    pts = t[t <= duration + merge]
+    if window:
+        extra = pts + window
+        extra = extra[(extra < duration - merge)]
+        extra = extra[np.min(np.abs(extra[:, None] - pts[None, :]), axis=1) > merge] if extra.size else extra
+        pts = np.unique(np.concatenate([pts, extra]))
+    out = []
+    for a, b in zip(pts[:-1], pts[1:]):
+        k = int(np.clip(np.searchsorted(t, 0.5 * (a + b), side="right") - 1, 0, t.size - 2))
+        out.append((float(a), float(b), k))
+    return out
 
 
 def _default_integral_scales(keys, rates0: Mapping[str, float], duration: float) -> dict:
@@ -166,35 +204,37 @@ def reference_solve(
     if samples.size and (samples.min() < -1e-9 or samples.max() > duration + 1e-9):
         raise ValueError("sample_times must lie within the (truncated) cycle")
     samples = np.clip(samples, 0.0, duration)
-    # sample s belongs to piece k with t_k <= s < t_k+1 (the last piece also takes s = T)
-    owner = np.clip(np.searchsorted(tgrid, samples, side="right") - 1, 0, tgrid.size - 2)
+    split = pieces(cyc, rate_window(params))
+    starts = np.asarray([a for a, _, _ in split])
+    # sample s belongs to the piece j with start_j <= s < start_j+1 (the last piece also takes s = T)
+    owner = np.clip(np.searchsorted(starts, samples, side="right") - 1, 0, len(split) - 1)
     phi_samples = np.full(samples.shape, np.nan)
 
     implicit = method in ("Radau", "BDF", "LSODA")
     z = np.concatenate([y0, np.zeros(m)])
     nfev = njev = nlu = 0
-    for k in range(tgrid.size - 1):
-        pc = _piece(cyc, k)
+    pc, seg = None, None
+    for j, (ta, tb, k) in enumerate(split):
+        if k != seg:
+            pc, seg = _piece(cyc, k), k
         fun = lambda t, zz, pc=pc: np.asarray(rhs_j(zz, t, pc))  # noqa: E731
         kw = {}
         if implicit:
             kw["jac"] = lambda t, zz, pc=pc: np.asarray(jac_j(zz, t, pc))
         if first_step is not None:
-            kw["first_step"] = min(first_step, tgrid[k + 1] - tgrid[k])
-        idx = np.nonzero(owner == k)[0]
+            kw["first_step"] = min(first_step, tb - ta)
+        idx = np.nonzero(owner == j)[0]
         # the piece's end is always the last output point: it is the next piece's start
-        t_eval = np.unique(np.append(np.clip(samples[idx], tgrid[k], tgrid[k + 1]), tgrid[k + 1]))
+        t_eval = np.unique(np.append(np.clip(samples[idx], ta, tb), tb))
         with warnings.catch_warnings():
             # a warning from the solver must fail the test that uses it, not pass silently
             warnings.simplefilter("error")
-            sol = solve_ivp(
-                fun, (tgrid[k], tgrid[k + 1]), z, method=method, rtol=rtol, atol=atol, t_eval=t_eval, **kw
-            )
+            sol = solve_ivp(fun, (ta, tb), z, method=method, rtol=rtol, atol=atol, t_eval=t_eval, **kw)
         if not sol.success:
-            raise RuntimeError(f"{method} failed in piece {k} [{tgrid[k]}, {tgrid[k + 1]}] s: {sol.message}")
-        if sol.t[-1] != tgrid[k + 1]:
-            raise RuntimeError(f"{method} stopped at t = {sol.t[-1]} s in piece {k} (end {tgrid[k + 1]} s)")
-        phi_samples[idx] = sol.y[na, np.searchsorted(t_eval, np.clip(samples[idx], tgrid[k], tgrid[k + 1]))]
+            raise RuntimeError(f"{method} failed in piece {j} [{ta}, {tb}] s: {sol.message}")
+        if sol.t[-1] != tb:
+            raise RuntimeError(f"{method} stopped at t = {sol.t[-1]} s in piece {j} (end {tb} s)")
+        phi_samples[idx] = sol.y[na, np.searchsorted(t_eval, np.clip(samples[idx], ta, tb))]
         z = sol.y[:, -1]
         nfev += sol.nfev
         njev += sol.njev
@@ -214,7 +254,7 @@ def reference_solve(
         "stats": {
             "method": method,
             "rtol": rtol,
-            "pieces": int(tgrid.size - 1),
+            "pieces": len(split),
             "nfev": int(nfev),
             "njev": int(njev),
             "nlu": int(nlu),

@@ -69,8 +69,9 @@ kinetic 0.5 J omega_m^2 and spring 0.5 k delta^2. Closure, exact at every instan
 
 Controller: the same requirement as the other architectures, followed by a torque-controlled
 drive. A joint-torque command from the articulation error and the rate error (the command
-rate is the feedforward; the articulation rate is measured at the motor, L omega_m / (ds/dphi),
-i.e. collocated with the actuator, which damps the rotor-on-compliance mode as well)
+rate is the feedforward, the command's change over the last ``control.rate_window`` as in dc_pump;
+the articulation rate is measured at the motor, L omega_m / (ds/dphi), i.e. collocated with the
+actuator, which damps the rotor-on-compliance mode as well)
 
     T_joint_cmd = K_p (phi_cmd - phi) + K_d (ff phi_cmd' - L omega_m / (ds/dphi))
 

@@ -85,7 +85,12 @@ def test_truncate_cycle_is_the_same_cycle():
 
 @pytest.fixture(scope="module")
 def static_loading():
-    return _solve("static_loading", also=SolverOptions(scheme="ros2"))
+    # ROS2 at rtol = atol = 3e-4: at the default 1e-3 its first-order error estimate lets 1.2 % through
+    # in the pump's volumetric loss (2,046 J against 2,023; 6 % of the shaft energy) since session 9,
+    # when the command rate became continuous and the steps stopped landing on the rows (1,981
+    # attempts; landing on the rows 2,034 J, 0.55 %); the rows of the staircase rate had kept its
+    # steps short (4,232 attempts). 3e-4: 2,027 J (+0.21 %), 3,307 attempts; RODAS4 at 1e-3 2,022.65
+    return _solve("static_loading", also=SolverOptions(scheme="ros2", rtol=3e-4, atol=3e-4))
 
 
 @pytest.fixture(scope="module")
