@@ -1,0 +1,96 @@
+"""The controllers' command rate (``simulate.command_rate``) and the pieces of the reference solve.
+
+The command itself is the cycle table's linear interpolation (results contract); the rate a
+controller with ``control.rate_window`` w sees is the command's change over its last w seconds,
+which is continuous across the rows, where the table's slope jumps.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from effcompare.architectures.registry import resolve_architecture
+from effcompare.cycles import resolve_cycle
+from effcompare.simulate import CycleArrays, SolverOptions, command_rate
+from tests.reference import _piece, pieces, rate_window
+
+
+def _ramp_table():
+    """Hold, a 20 ms-row corner, a straight ramp, a hold: slopes 0, 10, 20, 20, 20, 20, 0 deg/s."""
+    t = np.array([0.0, 1.0, 1.02, 1.04, 1.06, 1.08, 1.5, 2.5])
+    cmd = np.radians(np.array([0.0, 0.0, 0.2, 0.6, 1.0, 1.4, 9.8, 9.8]))
+    z = np.zeros_like(t)
+    return CycleArrays(jnp.asarray(t), jnp.asarray(cmd), jnp.asarray(z), jnp.asarray(z + 150.0),
+                       jnp.asarray(z), jnp.asarray(z + np.nan), jnp.asarray(2.5))
+
+
+def _rate(cyc, t, w):
+    return np.degrees(np.asarray([command_rate(cyc, jnp.asarray(x), w) for x in np.atleast_1d(t)]))
+
+
+def test_window_rate_is_the_slope_on_straight_stretches_and_continuous_across_rows():
+    cyc, w = _ramp_table(), 0.02
+    # on a straight stretch at least w past its first row: the table's slope
+    np.testing.assert_allclose(_rate(cyc, [0.5, 1.2, 1.4, 2.0], w), [0.0, 20.0, 20.0, 0.0], atol=1e-9)
+    # the window is the command's change over the last w: (cmd(t) - cmd(t - w)) / w
+    t = 1.03
+    expect = np.degrees((np.interp(t, cyc.time, cyc.cmd) - np.interp(t - w, cyc.time, cyc.cmd)) / w)
+    np.testing.assert_allclose(_rate(cyc, t, w), expect, rtol=1e-12)
+    # continuous at every row where the slope jumps (by 10 deg/s at 1.0 and 1.02, by 20 at 1.5)
+    for row in (1.0, 1.02, 1.5):
+        lo, hi = _rate(cyc, [row - 1e-9, row + 1e-9], w)
+        assert abs(hi - lo) < 1e-4, (row, lo, hi)
+        lo_s, hi_s = _rate(cyc, [row - 1e-9, row + 1e-9], None)
+        assert abs(hi_s - lo_s) > 9.0, (row, lo_s, hi_s)  # the table's slope: a staircase
+    # across the hold -> ramp row it ramps within w, never past the neighbouring slopes
+    r = _rate(cyc, np.linspace(0.9, 1.6, 701), w)
+    assert r.min() >= -1e-9 and r.max() <= 20.0 + 1e-9
+
+
+def test_window_zero_is_the_tables_slope():
+    cyc = _ramp_table()
+    t = np.linspace(0.0, 2.5, 251)
+    np.testing.assert_array_equal(_rate(cyc, t, jnp.asarray(0.0)), _rate(cyc, t, None))
+
+
+def test_architectures_with_a_rate_window_cross_the_rows_the_others_land():
+    opts = SolverOptions()
+    for name, window in (("dc_pump", 0.02), ("electric", 0.02), ("valve_hydrostatic", None)):
+        _, ps = resolve_architecture(name)
+        p = ps.tree()
+        assert rate_window(p) == (None if window is None else pytest.approx(window)), name
+        assert opts.lands_on_rows(p) is (window is None), name
+        assert SolverOptions(land_on_rows=True).lands_on_rows(p) is True
+        assert SolverOptions(land_on_rows=False).lands_on_rows(p) is False
+
+
+def test_reference_pieces_split_at_rows_and_rows_plus_window():
+    cyc = CycleArrays.from_cycle(resolve_cycle("static_loading"))
+    t = np.asarray(cyc.time)
+    split = pieces(cyc, 0.02)
+    starts = np.array([a for a, _, _ in split] + [split[-1][1]])
+    assert np.all(np.diff(starts) > 0) and starts[0] == 0.0 and starts[-1] == pytest.approx(float(cyc.duration))
+    # every row and every row + w inside the cycle is a break (within the merge distance)
+    for x in np.concatenate([t, t[t + 0.02 < float(cyc.duration)] + 0.02]):
+        assert np.min(np.abs(starts - x)) <= 1e-9, x
+    # each piece's segment holds the piece
+    for a, b, k in split:
+        assert t[k] - 1e-9 <= a and b <= t[k + 1] + 1e-9
+    # rows only without a window
+    assert len(pieces(cyc, None)) == t.size - 1
+
+
+def test_reference_piece_is_the_cycle_up_to_its_segment_end_and_continues_its_line():
+    cyc = CycleArrays.from_cycle(resolve_cycle("static_loading"))
+    t = np.asarray(cyc.time)
+    k = 30
+    pc = _piece(cyc, k)
+    np.testing.assert_array_equal(np.asarray(pc.time), t)
+    np.testing.assert_array_equal(np.asarray(pc.cmd)[: k + 2], np.asarray(cyc.cmd)[: k + 2])
+    slope = (cyc.cmd[k + 1] - cyc.cmd[k]) / (t[k + 1] - t[k])
+    np.testing.assert_allclose(np.diff(np.asarray(pc.cmd)[k:]) / np.diff(t[k:]), float(slope), rtol=1e-9, atol=1e-12)
+    # the windowed rate inside the segment is the full cycle's (it looks back, never ahead)
+    for x in np.linspace(t[k], t[k + 1], 7):
+        assert float(command_rate(pc, jnp.asarray(x), 0.02)) == pytest.approx(float(command_rate(cyc, jnp.asarray(x), 0.02)), abs=1e-12)
