@@ -25,7 +25,7 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
 * linearity in cycle length (N = 256, quick 16, on the first half of static_loading, run in the
   same process by the whole cycle's compiled program: padded, it holds its end state), and the
   speed knobs at N = 64 (full run only), each against the default (adaptive RODAS4 crossing the
-  cycle rows under error control, steps at most 0.1 s, one vmapped call): the earlier defaults
+  cycle rows under error control, steps at most 50 ms, one vmapped call): the earlier defaults
   (session 8's staircase command rate with steps on every row and at most 20 ms; landing on the
   rows; the 20 ms cap; landing on every output sample too, session 7; ROS2 adaptive; ROS2 at a
   fixed 0.5 ms step), no step cap, the RODAS3 scheme, two host threads
@@ -1108,9 +1108,8 @@ def main(argv=None):
                                 "not only on the cycle rows (more steps: a natural step between 10 and 20 ms "
                                 "became 10 ms, one of 7 ms two steps, 7 and 3 ms)"),
             "no_max_step": ({"solver": {"max_step": 1e9}},
-                            "no cap on the step (default 0.1 s); one variant at a time on dc_pump short_loading "
-                            "0.033 % off a rtol 1e-7 solve where the cap gives 0.005 %, valve_hydrostatic "
-                            "load_and_carry 0.37 % against 0.08 % (session 9)"),
+                            "no cap on the step (default 50 ms); one variant at a time on dc_pump short_loading "
+                            "0.033 % off a rtol 1e-7 solve where the 50 ms cap gives 0.0035 % (session 9)"),
             "ros2": ({"solver": {"scheme": "ros2"}},
                      "ROS2 (order 2, trapezoidal rule for the integrals), the default before session 7, at the "
                      "same rtol = atol = 1e-3: 2.4x the attempts, ten times the energy error on most cycles "

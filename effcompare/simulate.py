@@ -82,13 +82,12 @@ uncapped up to 0.033 % (dc_pump short_loading). The lane change's small net actu
 (-31 J of 6,356 J shaft) set the 50 ms: at 0.1 s the sweep settings were 1.1 % off it (0.36 J)
 and the throttling loss 0.56 % (tests/integration/test_reference_solve.py), at 50 ms 0.17 % and
 0.08 %; static_loading takes 364 attempts against 349. valve_hydrostatic crossing its staircase
-rows (0.1 s cap) took no fewer attempts (static_loading 3,331 against 2,614) at 0.004-0.07 %
-(0.37 % uncapped, load_and_carry), so it keeps the landings. A sweep's row then differs from a
-recorded run of the same design at the error-control level (~1e-5 to 1e-4), and a batch's
-variant from the same variant run alone too: a rounding difference that flips one accept
-decision sends the rest of the cycle along other steps. The model change itself (the continuous
-command rate) moved dc_pump's sweep of static_loading by about -0.085 % in mean shaft energy
-(N = 256 grid).
+rows (0.1 s cap) took no fewer attempts (static_loading 3,331 against 2,614) at 0.004-0.07 %,
+so it keeps the landings. A sweep's row then differs from a recorded run of the same design at
+the error-control level (~1e-5 to 1e-4), and a batch's variant from the same variant run alone
+too: a rounding difference that flips one accept decision sends the rest of the cycle along
+other steps. The model change itself (the continuous command rate) moved dc_pump's sweep of
+static_loading by about -0.085 % in mean shaft energy (N = 256 grid).
 
 The branch point of dc_pump short_loading (measured in session 8, on the staircase command rate;
 not searched for again on session 9's model, whose default sweep and tight solve agree to
