@@ -72,7 +72,7 @@ second. Every such row cost dc_pump a rejected step and a short landing step (th
 pump 4-5 attempts per row, 26 cm^3/rev 2), and the holds and straight ramps one step per 20 ms
 (row or cap). With the command differentiated over its last 20 ms and the rows crossed, dc_pump
 static_loading (one variant) takes 364 attempts instead of 1,157, and the busiest variant of a
-N = 256 sweep about 400 instead of 1,335. Shaft energy against a rtol = atol = 1e-7 solve of the
+N = 256 sweep 416 instead of 1,335. Shaft energy against a rtol = atol = 1e-7 solve of the
 same model, one variant each at the sweep default: dc_pump on static_loading, short_loading,
 lane_change_20kmh, steady_turn_16kmh and load_and_carry 0.001-0.011 % off (364, 1,951, 876, 568
 and 2,804 attempts), electric on the same five 0.005-0.020 %, valve_hydrostatic (landing on its
@@ -87,7 +87,7 @@ so it keeps the landings. A sweep's row then differs from a recorded run of the 
 the error-control level (~1e-5 to 1e-4), and a batch's variant from the same variant run alone
 too: a rounding difference that flips one accept decision sends the rest of the cycle along
 other steps. The model change itself (the continuous command rate) moved dc_pump's sweep of
-static_loading by about -0.085 % in mean shaft energy (N = 256 grid).
+static_loading by about -0.08 % in mean shaft energy (N = 256 grid).
 
 The branch point of dc_pump short_loading (measured in session 8, on the staircase command rate;
 not searched for again on session 9's model, whose default sweep and tight solve agree to
