@@ -470,7 +470,7 @@ class ScipyLoop:
 
         from effcompare.params import ParamTree
         from effcompare.simulate import CycleArrays, _system, inputs_at
-        from tests.reference import _default_integral_scales, _piece, pieces
+        from tests.reference import _default_integral_scales, _piece, pieces, rate_window
 
         self.np, self.jnp = np, jnp
         self._scales_fn = _default_integral_scales
@@ -498,8 +498,7 @@ class ScipyLoop:
 
         # tests/reference.py's pieces (between the cycle rows and, with a command-rate window, the
         # rows + the window) and the cycle as the right-hand side sees it inside each
-        window = ps.value("control.rate_window") if "control.rate_window" in ps.params else None
-        self.split = pieces(cyc, window)
+        self.split = pieces(cyc, rate_window(ps.tree()))
         segs = {k: _piece(cyc, k) for k in sorted({k for _, _, k in self.split})}
         self.pieces = [segs[k] for _, _, k in self.split]
         pv0 = self.pvec(ps)

@@ -214,8 +214,8 @@ class SolverOptions:
     land_on_samples: bool = False
     # adaptive: steps land on every cycle row (True), cross them under error control like any
     # other point (False), or None (auto): land where the architecture's command rate is the
-    # table's staircase slope, which jumps at every row (no ``control.rate_window``:
-    # valve_hydrostatic), cross them where it is continuous (dc_pump, electric; since session 9:
+    # table's staircase slope, which jumps at every row (no ``control.rate_window``, as
+    # valve_hydrostatic, or a window of 0: decided per variant), cross them where it is continuous (dc_pump, electric; since session 9:
     # 3.2x fewer attempts on dc_pump static_loading at the same accuracy, module docstring)
     land_on_rows: bool | None = None
 
@@ -229,11 +229,20 @@ class SolverOptions:
         if not self.max_step > 0.0:
             raise ValueError(f"solver max_step must be positive, not {self.max_step!r}")
 
-    def lands_on_rows(self, params) -> bool:
-        """Whether adaptive steps land on the cycle rows for these parameters (``land_on_rows``)."""
+    def lands_on_rows(self, params):
+        """Whether adaptive steps land on the cycle rows for these parameters (``land_on_rows``).
+
+        Automatic (None): where the command rate is the table's staircase slope, i.e. without a
+        ``control.rate_window`` or with a window of 0. A bool, except for a traced window (inside
+        a jitted run), where it is that variant's traced boolean."""
         if self.land_on_rows is not None:
             return bool(self.land_on_rows)
-        return "control.rate_window" not in params
+        if "control.rate_window" not in params:
+            return True
+        window = params["control.rate_window"]
+        if isinstance(window, jax.core.Tracer):
+            return jnp.logical_not(window > 0.0)
+        return bool(np.all(np.asarray(window) <= 0.0))
 
     def for_batch(self, n: int) -> "SolverOptions":
         """These options with ``linear_solver="auto"`` resolved for a batch of ``n`` variants."""
@@ -263,8 +272,8 @@ class SolverOptions:
                     ", steps land on every output sample" if self.record or self.land_on_samples
                     else ", steps land on no output sample (no time series)") + (
                     {True: " and on every cycle row", False: ", cycle rows crossed under error control",
-                     None: ", on the cycle rows where the command rate jumps there (no control.rate_window), "
-                           "crossing them under error control where it is continuous"}[self.land_on_rows]),
+                     None: ", on the cycle rows where the command rate jumps there (no control.rate_window, "
+                           "or a window of 0), crossing them under error control where it is continuous"}[self.land_on_rows]),
                 "max_step_s": self.max_step,
                 "rtol": self.rtol,
                 "atol_scaled_state": self.atol,
@@ -363,8 +372,8 @@ def command_rate(cyc: CycleArrays, t, window):
     linear interpolation (``window`` None or 0, the rate before session 9) is a staircase that
     jumps at every row: in static_loading's rounded corners (a 40 deg/s^2 parabola sampled every
     19.84 ms) a jump of 0.8 deg/s every row, which the feedforward passed on to the servovalve 50
-    times a second. With 0, pass ``SolverOptions(land_on_rows=True)`` for session 8's steps (the
-    automatic choice goes by the parameter's presence, not its value).
+    times a second. With 0 the automatic ``SolverOptions.land_on_rows`` lands the steps on the
+    rows again, as in session 8.
     """
     slope = _slope(cyc.time, cyc.cmd, t)
     if window is None:
@@ -628,9 +637,10 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             z, acc, ext, h, pend, alive, st, iters = c
             t = z[-1]
             t_stop = t_target if land else duration
-            if land_rows:  # the next cycle row after t: the inputs' slopes jump there
+            if land_rows is not False:  # the next cycle row after t: the inputs' slopes jump there
                 row = jnp.clip(jnp.searchsorted(tgrid, t + _T_EPS, side="right"), 0, tgrid.shape[0] - 1)
-                t_stop = jnp.minimum(t_stop, jnp.where(tgrid[row] > t, tgrid[row], t_stop))
+                t_row = jnp.minimum(t_stop, jnp.where(tgrid[row] > t, tgrid[row], t_stop))
+                t_stop = t_row if land_rows is True else jnp.where(land_rows, t_row, t_stop)
             hh = jnp.minimum(jnp.minimum(h, t_stop - t), options.max_step)
             clipped = hh < h
             z_new, err, aux0, solved, aux_mid = rstep(z, hh)

@@ -94,3 +94,35 @@ def test_reference_piece_is_the_cycle_up_to_its_segment_end_and_continues_its_li
     # the windowed rate inside the segment is the full cycle's (it looks back, never ahead)
     for x in np.linspace(t[k], t[k + 1], 7):
         assert float(command_rate(pc, jnp.asarray(x), 0.02)) == pytest.approx(float(command_rate(cyc, jnp.asarray(x), 0.02)), abs=1e-12)
+
+
+def test_window_zero_lands_on_the_rows_again():
+    """The automatic row landing goes by the window's value: rate_window = 0 (the staircase) lands
+    the steps on the rows, as land_on_rows=True does, where the default window crosses them."""
+    from effcompare.mechanics import MODELS
+    from effcompare.simulate import run
+    from tests.reference import truncate_cycle
+
+    arch, ps = resolve_architecture("dc_pump")
+    cycle = truncate_cycle(resolve_cycle("static_loading"), 1.5)  # the first ramp's rounded corner
+    mech = MODELS[cycle.mechanics]
+    p0 = ps.with_overrides({"control.rate_window": 0.0}, where="si").tree()
+    assert SolverOptions().lands_on_rows(p0) is True
+    auto = run(arch, mech, p0, cycle, SolverOptions(record=False))
+    rows = run(arch, mech, p0, cycle, SolverOptions(record=False, land_on_rows=True))
+    cross = run(arch, mech, p0, cycle, SolverOptions(record=False, land_on_rows=False))
+    for k in ("steps", "rejected"):
+        assert int(auto["solver"][k]) == int(rows["solver"][k]), k
+    np.testing.assert_allclose(float(auto["integrals"]["shaft"]), float(rows["integrals"]["shaft"]), rtol=1e-12)
+    assert int(cross["solver"]["steps"]) != int(rows["solver"]["steps"])
+    # batched (the window traced, decided per variant): the 0 variant steps as with land_on_rows=True,
+    # the 20 ms one as with land_on_rows=False (the same batch; a batch's variant and the variant
+    # alone differ at rounding level, which can flip an accept decision)
+    from effcompare.params import broadcast_batch
+
+    batch, _ = broadcast_batch(ps.tree(), {"control.rate_window": np.array([0.0, 0.02])})
+    runs = {k: run(arch, mech, batch, cycle, SolverOptions(record=False, land_on_rows=k), batched=True)
+            for k in (None, True, False)}
+    steps = {k: np.asarray(r["solver"]["steps"]) for k, r in runs.items()}
+    assert steps[None][0] == steps[True][0] and steps[None][1] == steps[False][1], steps
+    assert steps[True][0] != steps[False][0] and steps[True][1] != steps[False][1], steps
