@@ -632,6 +632,17 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         tgrid = cyc.time
         land = options.record or options.land_on_samples  # time series: steps land on every sample
         land_rows = options.lands_on_rows(p)
+        # the running integrals and extrema as one vector each (keys in a fixed order) in the
+        # loop: one fused update per attempt instead of a kernel per rate and per extremum
+        # (session 10: ~3 % of a sweep's run time; the same sums, the same results)
+        rkeys, ekeys = list(acc0), list(ext0)
+
+        def rvec(rates):
+            return jnp.stack([rates[k] for k in rkeys])
+
+        def evec(signals):
+            e = _extrema(signals)
+            return jnp.stack([e[k] for k in ekeys])
 
         def attempt(c, t_target):
             z, acc, ext, h, pend, alive, st, iters = c
@@ -645,10 +656,9 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             clipped = hh < h
             z_new, err, aux0, solved, aux_mid = rstep(z, hh)
             # trapezoid weight left over from the previous accepted step, at this step's start
-            rates0 = aux0["rates"]
-            acc = {k: acc[k] + pend * rates0[k] for k in acc}
-            e0 = _extrema(aux0["signals"])
-            ext = {k: jnp.fmax(ext[k], e0[k]) for k in ext}
+            rates0 = rvec(aux0["rates"])
+            acc = acc + pend * rates0
+            ext = jnp.fmax(ext, evec(aux0["signals"]))
             sc = atol + rtol * jnp.maximum(jnp.abs(z), jnp.abs(z_new))
             en = jnp.sqrt(jnp.sum(weights * jnp.square(err[:-1] / sc[:-1])) / jnp.sum(weights))
             finite = jnp.all(jnp.isfinite(z_new)) & jnp.isfinite(en)
@@ -672,14 +682,13 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             z_acc = z_new.at[-1].set(t_new)
             z = jnp.where(accept, z_acc, z)
             if aux_mid is None:  # trapezoid on the step's end points
-                acc = {k: acc[k] + jnp.where(accept, 0.5 * hh, 0.0) * rates0[k] for k in acc}
+                acc = acc + jnp.where(accept, 0.5 * hh, 0.0) * rates0
                 pend = jnp.where(accept, 0.5 * hh, 0.0)
             else:  # Simpson: h/6 (r0 + 4 r_mid + r1)
                 w6 = jnp.where(accept, hh / 6.0, 0.0)
-                acc = {k: acc[k] + w6 * (rates0[k] + 4.0 * aux_mid["rates"][k]) for k in acc}
+                acc = acc + w6 * (rates0 + 4.0 * rvec(aux_mid["rates"]))
                 pend = w6
-                e_mid = _extrema(aux_mid["signals"])
-                ext = {k: jnp.where(accept, jnp.fmax(ext[k], e_mid[k]), ext[k]) for k in ext}
+                ext = jnp.where(accept, jnp.fmax(ext, evec(aux_mid["signals"])), ext)
             st = {
                 "steps": st["steps"] + accept.astype(st["steps"].dtype),
                 "rejected": st["rejected"] + (~accept).astype(st["rejected"].dtype),
@@ -729,11 +738,14 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         st0 = {"steps": jnp.asarray(0), "rejected": jnp.asarray(0), "min_step": jnp.asarray(jnp.inf),
                "max_step": jnp.asarray(0.0), "stalled_at": jnp.asarray(jnp.nan), "lu_rejections": jnp.asarray(0)}
         h0 = jnp.asarray(float(options.dt))
-        carry0 = (z0, acc0, ext0, h0, jnp.asarray(0.0), jnp.asarray(True), st0)
+        carry0 = (z0, rvec(acc0), jnp.stack([ext0[k] for k in ekeys]), h0, jnp.asarray(0.0), jnp.asarray(True), st0)
+        # (acc, ext: vectors in the loop, dicts again after it)
         if options.record:
             (z_end, acc, ext, _, pend, alive, stats), series = jax.lax.scan(sample, carry0, jnp.arange(n_out))
         else:
             z_end, acc, ext, _, pend, alive, stats = whole(carry0)
+        acc = {k: acc[i] for i, k in enumerate(rkeys)}
+        ext = {k: ext[i] for i, k in enumerate(ekeys)}
         _, (_, aux_end) = g(z_end)
         integrals = {k: acc[k] + pend * aux_end["rates"][k] for k in acc}
         h = duration / jnp.maximum(stats["steps"], 1)
