@@ -99,6 +99,13 @@ class _Skipped(Exception):
     pass
 
 
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 def load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
@@ -229,7 +236,8 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     import numpy as np
 
     from effcompare.params import broadcast_batch
-    from effcompare.simulate import CycleArrays, SolverOptions, _compiled, call_batched, host_threads, split_batch
+    from effcompare.simulate import (CycleArrays, SolverOptions, _compiled, batch_devices, call_batched, host_threads,
+                                     pad_batch, split_batch)
 
     cyc = make_cycle(fraction)
     full = make_cycle()
@@ -244,18 +252,22 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
         i, k = part
         m = n // k
         pump, charge = pump[i * m:(i + 1) * m], charge[i * m:(i + 1) * m]
-    opts = opts.for_batch(-(-len(pump) // threads))  # what simulate.run does ("auto" linear solver)
+    # what simulate.run does: the batch split over the devices (one per core, EFFCOMPARE_DEVICES)
+    # unless host threads split it, and the "auto" linear solver for each device's share
+    devices = batch_devices(-(-len(pump) // threads)) if threads == 1 else 1
+    opts = opts.for_batch(-(-len(pump) // (threads * devices)))
     batch, nb = broadcast_batch(
         ps.tree(), {"pump.displacement": cm3rev_to_si(pump), "charge_pump.displacement": cm3rev_to_si(charge)}
     )
     ca = CycleArrays.from_cycle(cyc, full.time.size if opts.method == "adaptive" else None)
     jax.block_until_ready((batch, ca))
-    fn = _compiled(arch, mech, opts, n_out, per, True)
+    fn = _compiled(arch, mech, opts, n_out, per, True, devices=devices)
     ld0 = load()
     c0 = _cpu_s()
     t0 = time.perf_counter()
     parts, _ = split_batch(batch, threads)  # what effcompare's batched run does (simulate.call_batched)
-    key = (int(np.shape(jax.tree_util.tree_leaves(parts[0])[0])[0]), n_out, per, int(ca.time.shape[0]), opts)
+    parts = [pad_batch(q, devices) for q in parts]
+    key = (int(np.shape(jax.tree_util.tree_leaves(parts[0])[0])[0]), n_out, per, int(ca.time.shape[0]), opts, devices)
     reused = key in _PROGRAMS
     if reused:  # compiled by an earlier sweep of this process
         compiled = _PROGRAMS[key]
@@ -284,7 +296,7 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     for _ in range(repeat):
         c = _cpu_s()
         t = time.perf_counter()
-        out = call_batched(fn, batch, ca, threads, compiled=compiled)
+        out = call_batched(fn, batch, ca, threads, compiled=compiled, devices=devices)
         runs.append(time.perf_counter() - t)
         cpus.append(_cpu_s() - c)
     hwm_run = _rss_mb("VmHWM")
@@ -297,6 +309,8 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
         "duration_s": cyc.duration,
         "solver": opts.describe(),
         "threads": len(parts),
+        "devices": devices,
+        "jax_devices_available": len(jax.devices()),
         "variants_per_thread": int(np.shape(jax.tree_util.tree_leaves(parts[0])[0])[0]),
         "steps": float(np.mean(out["solver"]["steps"][:nb])),
         "attempts": float(np.max(out["solver"]["steps"][:nb] + out["solver"]["rejected"][:nb])),
@@ -409,6 +423,8 @@ def run_parts(n: int, parts: int, timeout: float = 1200) -> dict:
 
     env = {k: v for k, v in os.environ.items() if k not in _CACHE_ENV}
     env.pop("XLA_FLAGS", None)
+    # the cores shared out among the processes, as effcompare's worker pool does (sizing.spawn_pool)
+    env["EFFCOMPARE_DEVICES"] = str(max(1, _cores() // parts))
     with tempfile.TemporaryDirectory() as barrier:
         procs = []
         for i in range(parts):
@@ -1118,6 +1134,10 @@ def main(argv=None):
                        "steps, but less accurate on small states (simulate.py's docstring)"),
             "fixed_step_0.5ms": ({"solver": {"method": "fixed"}},
                                  "the default before session 2: ROS2 at a fixed 0.5 ms step (same LU, same single call)"),
+            "one_device": ({"env": {"EFFCOMPARE_DEVICES": "1"}},
+                           "one CPU device: the whole batch in one vmapped loop on one device, the default "
+                           "before session 10 (now the batch is split over one device per core, each share "
+                           "in its own loop at the same time: jax.shard_map, simulate._compiled)"),
             "host_threads_2_experimental": ({"threads": 2},
                                             "EFFCOMPARE_THREADS=2: the batch in two parts on two host threads "
                                             "(deadlocks now and then: a 150 s timeout records it)"),
@@ -1134,14 +1154,15 @@ def main(argv=None):
                 continue
             log(f"knob {name} at N = {knob_n}  load {load()}")
             try:
-                r = run_child({"n": knob_n, "return_shaft": True, **extra},
+                spec = {k: v for k, v in extra.items() if k != "env"}
+                r = run_child({"n": knob_n, "return_shaft": True, **spec}, env_extra=extra.get("env"),
                               timeout=min(150, max(60, left())) if "threads" in extra else max(60, left()))["main"]
             except (RuntimeError, subprocess.TimeoutExpired) as exc:
                 knobs[name] = {"error": str(exc)[-500:]}
                 continue
             rel = [a / b - 1.0 for a, b in zip(r["shaft_J"], shaft0)]
             knobs[name] = {
-                "what": what, "spec": extra, "solver": r["solver"], "threads": r["threads"],
+                "what": what, "spec": extra, "solver": r["solver"], "threads": r["threads"], "devices": r.get("devices"),
                 "steps_accepted_mean": r["steps_accepted_mean"], "steps_rejected_mean": r["steps_rejected_mean"],
                 "run_s": r["run_s"], "compile_s": r["compile_s"],
                 "default_over_this_run_time": r["run_s"] / base["run_s"],

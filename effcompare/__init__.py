@@ -1,8 +1,40 @@
 """effcompare: energy-efficiency comparison of wheel-loader steering architectures."""
 
+import os as _os
+
 import jax as _jax
 
 # Pressures in Pa next to volumes in m^3 and a stiff implicit step: float64 throughout.
 _jax.config.update("jax_enable_x64", True)
+
+
+def _cpu_devices() -> int:
+    """CPU devices for JAX's CPU backend: ``EFFCOMPARE_DEVICES`` (a whole number >= 1), default one
+    per core this process may run on. A batch of design variants is split over them, each part
+    running its own adaptive loop at the same time (``simulate.batch_devices``): on 2 cores 1.4x
+    faster than one device (dc_pump static_loading, N = 1024; benchmarks/README.md)."""
+    env = _os.environ.get("EFFCOMPARE_DEVICES", "").strip()
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise ValueError(f"EFFCOMPARE_DEVICES={env!r} is not a whole number of devices") from None
+    try:
+        return max(1, len(_os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, _os.cpu_count() or 1)
+
+
+def set_cpu_devices(n: int) -> bool:
+    """Ask JAX for ``n`` CPU devices; False (and nothing changed) once JAX's backend has started,
+    where the count is fixed."""
+    try:
+        _jax.config.update("jax_num_cpu_devices", int(n))
+    except RuntimeError:  # the backend is up: its device count stays
+        return False
+    return True
+
+
+set_cpu_devices(_cpu_devices())
 
 __version__ = "0.1.0"

@@ -771,13 +771,35 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
 
 
 @functools.lru_cache(maxsize=16)  # each compiled program maps ~1,000 memory regions (vm.max_map_count)
-def _compiled(arch, mech, options, n_out, per, batched, over_cycles=False):
+def _compiled(arch, mech, options, n_out, per, batched, over_cycles=False, devices=1):
+    """The jitted simulation. ``batched``: vmapped over the variants (params' leading axis); with
+    ``devices`` > 1 the variants are split over that many devices (``jax.shard_map``): each device
+    runs the vmapped program on its share, its own adaptive loop, at the same time as the others
+    (no communication: a device's loop ends when its own variants are done). The batch must be a
+    multiple of ``devices`` (``call_batched`` pads it)."""
     fn = functools.partial(simulate, arch, mech, options, n_out, per)
     if batched:
         fn = jax.vmap(fn, in_axes=(0, None))
+        if devices > 1:
+            from jax.sharding import Mesh, PartitionSpec
+
+            mesh = Mesh(np.array(jax.devices()[:devices]), ("variants",))
+            # check_vma=False: the loop's carries start as constants and become per-variant
+            # values, which the replication checker would have to be told about one by one
+            fn = jax.shard_map(fn, mesh=mesh, in_specs=(PartitionSpec("variants"), PartitionSpec()),
+                               out_specs=PartitionSpec("variants"), check_vma=False)
     if over_cycles:
         fn = jax.vmap(fn, in_axes=(None, 0))
     return jit(fn)
+
+
+def batch_devices(n: int) -> int:
+    """Devices a batch of ``n`` variants is split over: every device of JAX's default backend (on
+    the CPU one per core, ``effcompare.set_cpu_devices``; ``EFFCOMPARE_DEVICES`` sets the count),
+    at most ``n``; 1 when host threads (``EFFCOMPARE_THREADS`` > 1) split the batch instead."""
+    if host_threads() > 1:
+        return 1
+    return max(1, min(len(jax.devices()), n))
 
 
 def jit(fn, **kw):
@@ -797,7 +819,8 @@ def host_threads() -> int:
     releases the GIL, so two parts on two threads ran 1.8x faster on 2 cores (N = 256,
     benchmarks/README.md); but the same runs deadlocked now and then (a 256-variant sweep stopped
     at 0 % CPU in 2 of about 8 tries, and every try under XLA's single-thread flags), so one
-    thread is the default and the flags force it.
+    thread is the default and the flags force it. Since session 10 a batch is split over the CPU
+    devices instead (``batch_devices``), which host threads above 1 turn off.
     """
     flags = os.environ.get("XLA_FLAGS", "")
     if "intra_op_parallelism_threads=1" in flags or "xla_cpu_multi_thread_eigen=false" in flags:
@@ -848,37 +871,54 @@ def split_batch(params, threads: int):
     return [part(i) for i in range(t)], n
 
 
-def call_batched(jitted, params, cyc, threads: int | None = None, compiled=None):
+def call_batched(jitted, params, cyc, threads: int | None = None, compiled=None, devices: int = 1):
     """Run a vmapped, jitted simulation over the variants of ``params`` on ``threads`` host threads.
 
     With one thread (the default, see ``host_threads``) it is one call on the whole batch.
-    Returns numpy arrays, variants in order.
+    ``devices``: the device count ``jitted`` splits a part over (``_compiled``); each part is padded
+    to a multiple of it by repeating its last variant. Returns numpy arrays, variants in order.
     ``compiled``: an executable of ``jitted`` for one part (``benchmarks/`` times its compile apart).
     """
     parts, n = split_batch(params, host_threads() if threads is None else threads)
+    if devices > 1:
+        parts = [pad_batch(q, devices) for q in parts]
     ex = compiled if compiled is not None else executable(jitted, parts[0], cyc)
     if len(parts) == 1:
         outs = [ex(parts[0], cyc)]
     else:
         with ThreadPoolExecutor(len(parts)) as pool:
             outs = list(pool.map(lambda q: jax.block_until_ready(ex(q, cyc)), parts))
-    outs = [jax.tree_util.tree_map(np.asarray, o) for o in outs]
+    m = -(-n // len(parts))  # variants per part before the padding to the devices
+    outs = [jax.tree_util.tree_map(lambda a: np.asarray(a)[:m], o) for o in outs]
     return jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:n], *outs)
+
+
+def pad_batch(params, multiple: int):
+    """``params`` (leading axis: the variants) padded to a multiple of ``multiple`` variants by
+    repeating the last one."""
+    n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0])
+    m = -(-n // multiple) * multiple
+    if m == n:
+        return params
+    idx = np.minimum(np.arange(m), n - 1)
+    return jax.tree_util.tree_map(lambda a: np.asarray(a)[idx], params)
 
 
 def run(arch, mech, params, cycle, options: SolverOptions = SolverOptions(), *, batched=False, threads=None):
     """Run one variant (``batched=False``) or a batch whose params leaves lead with the variant axis.
 
-    A batch runs on ``threads`` host threads (default: ``host_threads()``). Returns numpy arrays
-    (a nested dict).
+    A batch is split over ``batch_devices`` devices (on the CPU, one per core), or runs on
+    ``threads`` host threads (default: ``host_threads()``, one). Returns numpy arrays (a nested
+    dict).
     """
     cyc = CycleArrays.from_cycle(cycle)
     n_out, per, _ = options.grid(cycle.duration)
     n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0]) if batched else 1
-    fn = _compiled(arch, mech, options.for_batch(-(-n // max(1, host_threads() if threads is None else threads))),
-                   n_out, per, batched)
+    t = max(1, host_threads() if threads is None else threads)
+    d = batch_devices(-(-n // t)) if batched and t == 1 else 1
+    fn = _compiled(arch, mech, options.for_batch(-(-n // (t * d))), n_out, per, batched, devices=d)
     if batched:
-        return call_batched(fn, params, cyc, threads)
+        return call_batched(fn, params, cyc, threads, devices=d)
     out = fn(params, cyc)
     return jax.tree_util.tree_map(np.asarray, out)
 

@@ -402,10 +402,14 @@ def workers(args, chunks: int) -> int:
     return max(1, min(n, chunks))
 
 
-def _worker_init():
-    """A chunk worker: the command line's compilation cache, one host thread (the process is the unit)."""
+def _worker_init(devices: int = 1):
+    """A chunk worker: the command line's compilation cache, one host thread (the process is the
+    unit), ``devices`` CPU devices (the cores shared out among the workers)."""
     os.environ["EFFCOMPARE_THREADS"] = "1"
+    from . import set_cpu_devices
     from .cli import enable_compilation_cache
+
+    set_cpu_devices(devices)  # before the worker's first JAX operation
 
     enable_compilation_cache()
 
@@ -416,7 +420,9 @@ def spawn_pool(n_workers: int):
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    return ProcessPoolExecutor(n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init)
+    devices = max(1, available_cores() // max(1, n_workers))
+    return ProcessPoolExecutor(n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init,
+                               initargs=(devices,))
 
 
 def _execute_local_processes(args, sets, todo, chunk, n_workers, save, bar):
@@ -424,6 +430,7 @@ def _execute_local_processes(args, sets, todo, chunk, n_workers, save, bar):
 
     Why processes and not threads: two XLA calls on two host threads of one process ran 1.8x
     faster but deadlocked now and then (simulate.host_threads); separate processes share nothing.
+    Each worker gets cores / workers CPU devices (``spawn_pool``) to split its chunks over.
     Each worker compiles the chunk program once (in parallel, or read from the compilation cache).
     Returns the tasks left undone if the pool itself broke (a worker could not start, e.g. a
     calling script without an ``if __name__ == "__main__"`` guard): they run in this process.

@@ -128,3 +128,29 @@ def test_grad_of_shaft_energy_wrt_displacement_is_finite(dc_pump):
     h = 1e-3 * float(d0)
     fd = (float(jax.jit(shaft_energy)(d0 + h)) - float(jax.jit(shaft_energy)(d0 - h))) / (2 * h)
     assert float(g) == pytest.approx(fd, rel=2e-2)
+
+
+@pytest.mark.skipif(len(jax.devices()) < 2, reason="one device: nothing to split over (effcompare asks for one per core)")
+def test_a_batch_split_over_devices_equals_the_batch_on_one(dc_pump):
+    """simulate.run splits a batch over the devices (jax.shard_map, each share in its own loop),
+    padding an odd batch: the variants come back in order, with the results of one device's run
+    (landing on the samples, as in test_vmap_equals_loop, so that rounding cannot move a step)."""
+    from effcompare import simulate as sim
+
+    arch, ps = dc_pump
+    cyc = _short_static(1.0)
+    mech = MODELS[cyc.mechanics]
+    disp = np.array([14.0, 17.0, 20.0, 23.0, 26.0]) * 1e-6 / (2 * np.pi)
+    batch, n = broadcast_batch(ps.tree(), {"pump.displacement": disp})
+    opts = SolverOptions(record=False, land_on_samples=True)
+    assert sim.batch_devices(n) == min(len(jax.devices()), n) and sim.batch_devices(1) == 1
+    split = run(arch, mech, batch, cyc, opts, batched=True)
+    n_out, per, _ = opts.grid(cyc.duration)
+    one = sim.call_batched(sim._compiled(arch, mech, opts.for_batch(n), n_out, per, True), batch,
+                           CycleArrays.from_cycle(cyc), threads=1)
+    assert split["integrals"]["shaft"].shape == (n,)
+    for k in ("steps", "rejected"):
+        np.testing.assert_array_equal(split["solver"][k], one["solver"][k], err_msg=k)
+    for k, v in one["integrals"].items():
+        np.testing.assert_allclose(split["integrals"][k], v, rtol=1e-9, atol=1e-9 * np.max(np.abs(v)), err_msg=k)
+    assert np.all(np.diff(split["integrals"]["shaft"]) != 0.0)  # five different variants, not one repeated
