@@ -21,7 +21,10 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
   (variants are independent solves), so the loop time for N variants is N x the mean
   per-variant time on the sample.
 * the N = 1024 grid (quick: 16) on one process per core at once (``run_parts``: what
-  ``effcompare size --workers auto`` does); its ratio is the headline.
+  ``effcompare size --workers 2`` does on 2 cores, each process with cores / processes CPU
+  devices). The headline is the path ``size --workers auto`` takes: since session 10 one process,
+  its batch split over one CPU device per core (``simulate.batch_devices``); the processes'
+  ratio is kept beside it.
 * linearity in cycle length (N = 256, quick 16, on the first half of static_loading, run in the
   same process by the whole cycle's compiled program: padded, it holds its end state), and the
   speed knobs at N = 64 (full run only), each against the default (adaptive RODAS4 crossing the
@@ -49,8 +52,9 @@ size can be measured later and merged with ``--add-n 4096``.
 Writes ``benchmark.json`` and ``time_per_variant.png`` under ``--out`` (default
 benchmarks/results/). Last stdout line: ``speedup_vs_scipy=<ratio>``, the best scipy method's
 per-variant wall time over effcompare's per-variant run time (compile excluded: it is reported
-apart) at N = 1024 on one process per core (``--quick``: at the largest N measured, marked so
-in the JSON); the one-process ratio is printed and stored beside it.
+apart) at N = 1024 as ``size --workers auto`` runs it (one process, split over the devices;
+``--quick``: at the largest N measured, marked so in the JSON); the processes' ratio is printed
+and stored beside it.
 
 Nothing here is asserted: the targets are written next to the measured figures.
 """
@@ -1347,12 +1351,22 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     head = next(r for r in per_n if r["n"] == head_n)
     speedup_one = head.get(f"ratio_vs_{best_name}", float("nan")) if best_name else float("nan")
     par = report.get("processes") or {}
+    # the headline is what `effcompare size --workers auto` runs: one worker per core that the
+    # process's devices leave (sizing.workers): one process where its batch is split over a device
+    # per core (session 10), one process per core where it runs on one device
+    cores = _cores()
+    one_proc_devices = by_n[head_n].get("devices", 1)
+    auto_workers = max(1, cores // max(1, one_proc_devices))
     if par.get("per_variant_ms") and par["n"] == head_n and best_name:
         par["ratio_vs_best_scipy"] = 1e3 * best_t / par["per_variant_ms"]
         par["cpu_ratio_vs_best_scipy"] = 1e3 * ok[best_name]["per_variant_cpu_s_mean"] / par["per_variant_cpu_ms"]
+    if auto_workers > 1 and par.get("ratio_vs_best_scipy") is not None:
         speedup, headline_path = par["ratio_vs_best_scipy"], f"{par['processes']} processes (size --workers auto)"
+    elif auto_workers > 1:
+        speedup, headline_path = speedup_one, "one process (the processes were not measured)"
     else:
-        speedup, headline_path = speedup_one, "one process"
+        speedup, headline_path = speedup_one, (f"one process, the batch split over {one_proc_devices} devices "
+                                               "(size --workers auto)")
     compile_max = max(s["compile_s"] for s in sweeps)
     report["summary"] = {
         "per_n": per_n,
@@ -1366,8 +1380,10 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
         "speedup_path": headline_path,
         "speedup_vs_scipy_one_process": speedup_one,
         "speedup_definition": ("best scipy per-variant wall / effcompare per-variant run wall (compile excluded), "
-                               "effcompare as `effcompare size` runs a sweep on this machine by default (one "
-                               "worker process per core: `processes`); the one-process figure beside it. The "
+                               "effcompare as `effcompare size` runs a sweep on this machine by default "
+                               "(--workers auto: one process whose batch is split over one CPU device per core "
+                               "since session 10; before it one worker process per core, `processes`, which is "
+                               "still measured beside it with cores / processes devices each). The "
                                "scipy loop is the plain one-variant-after-another loop (one process)"),
         "speedup_cpu_time": head.get(f"cpu_ratio_vs_{best_name}") if best_name else None,
         "speedup_cpu_time_note": ("the same ratio on CPU seconds (user + system, all threads) instead of wall. "
@@ -1439,9 +1455,10 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     print(f"code: git {code['git_head']}" + (" + uncommitted model changes" if code["git_dirty"] else "")
           + f", model files {code['model_files_sha256']}"
           + ("" if report["summary"]["code_consistent"] else "  WARNING: the model changed during the run"))
-    if speedup_one != speedup:
-        print(f"one process: {speedup_one:.1f}x; {headline_path}: {speedup:.1f}x "
-              f"({par['per_variant_ms']:.2f} ms/variant, CPU ratio {par.get('cpu_ratio_vs_best_scipy', float('nan')):.1f}x)")
+    if par.get("ratio_vs_best_scipy") is not None:
+        print(f"one process: {speedup_one:.1f}x; {par['processes']} processes: {par['ratio_vs_best_scipy']:.1f}x "
+              f"({par['per_variant_ms']:.2f} ms/variant, CPU ratio {par.get('cpu_ratio_vs_best_scipy', float('nan')):.1f}x); "
+              f"headline: {headline_path}")
     pr = report.get("paired") or {}
     if "ratio_median" in pr:
         print(f"paired (one process, N = {pr['n']}, {len(pr['pairs'])} pairs in turns with scipy "

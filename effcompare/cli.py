@@ -252,8 +252,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers",
         default="auto",
         metavar="N|auto",
-        help="local worker processes that run chunks side by side (default auto: one per available core, "
-        "at most one per chunk; 1 runs in this process)",
+        help="local worker processes that run chunks side by side (default auto: one per available core "
+        "that the CPU devices leave, at most one per chunk; each chunk is split over the process's devices, "
+        "one per core by default, so auto is one process; 1 runs in this process)",
     )
     p.add_argument("--refine", action="store_true", help="refine the best grid point by gradients through the simulation")
     common(p)

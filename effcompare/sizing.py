@@ -270,7 +270,7 @@ def run_size(args) -> int:
                 "axes": {k: {"values_si": v.tolist(), "unit": ps.params[k].unit} for k, v in axes.items()},
                 "variants": n,
                 "chunk": chunk,
-                "workers": "dask: " + str(args.scheduler) if args.scheduler else workers(args, -(-n // chunk) * len(names)),
+                "workers": "dask: " + str(args.scheduler) if args.scheduler else workers(args, -(-n // chunk) * len(names), True),
                 "weights": weights,
                 "energy_basis": "per cycle" if len(names) == 1 else "per working hour of the weighted cycle mix",
                 "thresholds": {k: {"value": p.value, "unit": p.unit} for k, p in ps.params.items() if k.startswith("requirement.")},
@@ -366,8 +366,8 @@ def _execute(args, sets, todo, chunk):
         finally:
             client.close()
     else:
-        if workers(args, len(todo)) > 1:  # what a broken pool left undone runs in this process
-            todo = _execute_local_processes(args, sets, todo, chunk, workers(args, len(todo)), save, bar)
+        if workers(args, len(todo), True) > 1:  # what a broken pool left undone runs in this process
+            todo = _execute_local_processes(args, sets, todo, chunk, workers(args, len(todo), True), save, bar)
         for task in todo:
             try:
                 rows = run_chunk(args.architecture, sets, task[1], task[3], _solver_kw(args), chunk)
@@ -387,11 +387,21 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def workers(args, chunks: int) -> int:
-    """Local worker processes for ``chunks`` chunks: ``--workers`` (a count, or auto: one per core)."""
+def workers(args, chunks: int, split_batches: bool = False) -> int:
+    """Local worker processes for ``chunks`` chunks: ``--workers`` (a count, or auto: one per core).
+
+    ``split_batches`` (``size``, whose chunks are batches of variants): auto counts the cores this
+    process's devices leave over, as a batch is already split over its devices
+    (``simulate.batch_devices``: one per core, so auto is one process). Measured on 2 cores,
+    dc_pump static_loading N = 1024: one process on 2 devices 1.95 ms per variant, two processes
+    on one device each 2.23 ms (benchmarks/results/benchmark.json, session 10)."""
     value = str(getattr(args, "workers", None) or "auto").strip()
     if value == "auto":
         n = available_cores()
+        if split_batches:
+            import jax
+
+            n = max(1, n // len(jax.devices()))
     else:
         try:
             n = int(value)
