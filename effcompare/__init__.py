@@ -17,8 +17,11 @@ def _cpu_devices() -> int:
     if env:
         try:
             return max(1, int(env))
-        except ValueError:
-            raise ValueError(f"EFFCOMPARE_DEVICES={env!r} is not a whole number of devices") from None
+        except ValueError:  # at import: a warning and the default, not a traceback
+            import warnings
+
+            warnings.warn(f"EFFCOMPARE_DEVICES={env!r} is not a whole number of devices: "
+                          "using one per core", stacklevel=2)
     try:
         return max(1, len(_os.sched_getaffinity(0)))
     except (AttributeError, OSError):
