@@ -969,7 +969,7 @@ def main(argv=None):
     probe("after_sweeps")
 
     # ---- the headline size on one process per core (effcompare size --workers auto) ----
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cores = _cores()
     if quick:
         report["processes"] = {"skipped": "--quick: one process only (the processes' own compiles would double its "
                                           "time); the full run measures N = 1024 on one process per core"}

@@ -855,20 +855,11 @@ def executable(jitted, *args):
 def split_batch(params, threads: int):
     """(parts, n): the leading (variant) axis cut into ``threads`` equal parts, the last padded
     by repeating the last variant so that every part has the same shape (one compile)."""
-    leaves = jax.tree_util.tree_leaves(params)
-    n = int(np.shape(leaves[0])[0])
+    n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0])
     t = max(1, min(threads, n))
     m = -(-n // t)
-
-    def part(i):
-        def cut(a):
-            a = np.asarray(a)
-            idx = np.minimum(np.arange(i * m, (i + 1) * m), n - 1)
-            return a[idx]
-
-        return jax.tree_util.tree_map(cut, params)
-
-    return [part(i) for i in range(t)], n
+    padded = pad_batch(params, t)  # t * m variants
+    return [jax.tree_util.tree_map(lambda a, i=i: np.asarray(a)[i * m:(i + 1) * m], padded) for i in range(t)], n
 
 
 def call_batched(jitted, params, cyc, threads: int | None = None, compiled=None, devices: int = 1):
