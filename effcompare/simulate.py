@@ -136,7 +136,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
-from . import linalg
+from . import linalg, sparsity
 from .engine import engine_model
 from .mechanics import Inputs, Mechanics
 
@@ -218,6 +218,11 @@ class SolverOptions:
     # valve_hydrostatic, or a window of 0: decided per variant), cross them where it is continuous (dc_pump, electric; since session 9:
     # 3.2x fewer attempts on dc_pump static_loading at the same accuracy, module docstring)
     land_on_rows: bool | None = None
+    # the Jacobian by forward mode with one tangent per colour of its structural pattern
+    # (effcompare/sparsity.py: columns that share no row share a tangent; dc_pump 10 tangents
+    # of 12, valve_hydrostatic 7, electric 5 of 6) or, False, one per column (``jax.jacfwd``, before
+    # session 11). The same Jacobian to rounding
+    sparse_jacobian: bool = True
 
     def __post_init__(self):
         if self.method not in ("adaptive", "fixed"):
@@ -279,11 +284,14 @@ class SolverOptions:
                 "atol_scaled_state": self.atol,
                 "first_step_s": self.dt,
                 "min_step_s": self.dt_min,
+                "jacobian": "exact, forward mode, " + (
+                    "one tangent per colour of its structural sparsity pattern" if self.sparse_jacobian
+                    else "one tangent per state and one for time"),
                 "output_interval_s": self.output_interval,
                 "linear_solver": {
-                    "auto": f"auto: elimination vectorised over the batch (residual-checked) from {LANES_MIN_BATCH} "
+                    "auto": f"auto: elimination vectorised over the batch (backward-error-checked) from {LANES_MIN_BATCH} "
                     "variants, LAPACK's pivoted LU below",
-                    "lanes": "elimination vectorised over the batch, residual-checked (effcompare/linalg.py)",
+                    "lanes": "elimination vectorised over the batch, backward-error-checked (effcompare/linalg.py)",
                     "lapack": "LAPACK's partially pivoted LU (jax.scipy.linalg)",
                 }[self.linear_solver],
             }
@@ -324,6 +332,10 @@ class CycleArrays:
     ``duration`` is the simulated length; rows after it (padding, so that cycles of different
     row counts stack) are never reached. ``mechanics`` selects the model of a ``Union``
     mechanics (mechanics/union.py) for this cycle; 0 and unused otherwise.
+
+    ``bins`` and ``bin_rate`` are the row lookup of ``row_index`` (``row_lookup``): an index of
+    the rows over equal time bins, built by ``from_cycle``; None (a table built by hand, or one
+    whose rows bunch too closely) falls back to a binary search.
     """
 
     time: Any
@@ -334,9 +346,15 @@ class CycleArrays:
     friction: Any
     duration: Any
     mechanics: Any = 0
+    bins: Any = None
+    bin_rate: Any = None
 
     @classmethod
-    def from_cycle(cls, cycle, rows: int | None = None, mechanics: int = 0) -> "CycleArrays":
+    def from_cycle(cls, cycle, rows: int | None = None, mechanics: int = 0,
+                   bins: int | None = 0) -> "CycleArrays":
+        """``rows``: pad to that many rows; ``bins``: the row lookup's bins, at least that many
+        (cycles run by one compiled program share its shape: ``stack``); None: no row lookup
+        (the binary search)."""
         t = np.asarray(cycle.time - cycle.time[0], dtype=float)
         cols = [cycle.articulation_cmd, cycle.speed, cycle.engine_speed, cycle.base_torque, cycle.tire_friction]
         cols = [np.asarray(c, dtype=float) for c in cols]
@@ -344,24 +362,115 @@ class CycleArrays:
         if pad > 0:  # hold the last row, at times after the end
             t = np.concatenate([t, t[-1] + 1.0 + np.arange(pad)])
             cols = [np.concatenate([c, np.repeat(c[-1:], pad)]) for c in cols]
+        index, rate = (None, None) if bins is None else row_lookup(t, bins)
         f = jnp.asarray
-        return cls(f(t), *(f(c) for c in cols), f(float(cycle.duration)), jnp.asarray(int(mechanics), dtype=jnp.int32))
+        return cls(f(t), *(f(c) for c in cols), f(float(cycle.duration)), jnp.asarray(int(mechanics), dtype=jnp.int32),
+                   None if index is None else jnp.asarray(index, dtype=jnp.int32), None if index is None else f(rate))
+
+    @classmethod
+    def stack(cls, cycles, mechanics=None) -> "CycleArrays":
+        """Several cycles as one CycleArrays with a leading cycle axis (padded to the most rows, the
+        row lookups to the largest shapes), for a call vmapped over cycles."""
+        rows = max(c.time.size for c in cycles)
+        mechanics = mechanics or [0] * len(cycles)
+        own = [cls.from_cycle(c, rows, k) for c, k in zip(cycles, mechanics)]
+        # one that falls back to the binary search: all do (one program)
+        bins = None if any(a.bins is None for a in own) else max(a.bins.shape[0] for a in own)
+        arrays = [cls.from_cycle(c, rows, k, bins) for c, k in zip(cycles, mechanics)]
+        return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *arrays)
 
     def tree_flatten(self):
         return (self.time, self.cmd, self.speed, self.engine_speed, self.base_torque, self.friction, self.duration,
-                self.mechanics), None
+                self.mechanics, self.bins, self.bin_rate), None
 
     @classmethod
     def tree_unflatten(cls, aux, children):
         return cls(*children)
 
 
-def _slope(tgrid, values, t):
-    seg = jnp.clip(jnp.searchsorted(tgrid, t, side="right") - 1, 0, tgrid.shape[0] - 2)
-    return (values[seg + 1] - values[seg]) / (tgrid[seg + 1] - tgrid[seg])
+ROW_LOOKUP_CORRECTIONS = 3  # rows a bin of the row lookup holds at most (row_index's steps)
+ROW_LOOKUP_MAX_BINS = 1 << 16  # 256 kB of int32; a table that needs more falls back to the binary search
 
 
-def command_rate(cyc: CycleArrays, t, window):
+def row_lookup(t, min_bins: int = 0):
+    """The row lookup of the sorted row times ``t`` (from 0): (bins, bins per second), or
+    (None, None) for the binary search.
+
+    The span [0, t[-1]] is cut into M equal bins, M the smallest that puts at most
+    ``ROW_LOOKUP_CORRECTIONS`` rows in any bin (from the smallest t[i + 3] - t[i]), at least
+    ``min_bins`` (cycles stacked for one call share the shape). ``bins[j]`` is the count of rows
+    at or before bin j's start, taken a hair (1e-7 of a bin) early because the bin index is
+    computed in floating point at run time; ``row_index`` starts there and steps over at most
+    ``ROW_LOOKUP_CORRECTIONS`` rows, so that it returns exactly ``searchsorted(t, x,
+    side="right")``. Checked here by counting the rows in every bin (a hair wider on both ends):
+    a table whose rows bunch closer than that within ``ROW_LOOKUP_MAX_BINS`` bins (or repeat
+    one time four times) gets (None, None).
+    """
+    t = np.asarray(t, dtype=float)
+    k = ROW_LOOKUP_CORRECTIONS
+    span = float(t[-1])
+    if t.size < 2 or not span > 0.0 or not np.all(np.diff(t) >= 0.0):
+        return None, None
+    gap = float(np.min(t[k:] - t[:-k])) if t.size > k else span
+    if not gap > 0.0:
+        return None, None
+    m = max(int(min_bins), math.ceil(span * (1.0 + 1e-6) / gap))
+    if m > ROW_LOOKUP_MAX_BINS:
+        return None, None
+    width = span / m
+    j = np.arange(m)
+    hair = 1e-7 * width
+    starts = np.searchsorted(t, j * width - hair, side="right")
+    ends = np.searchsorted(t, (j + 1) * width + hair, side="right")
+    ends[-1] = t.size  # the last bin takes every time after it
+    if int(np.max(ends - starts)) > k:
+        return None, None
+    return starts.astype(np.int32), m / span
+
+
+def row_index(cyc: CycleArrays, x):
+    """``searchsorted(cyc.time, x, side="right")`` (0 .. rows): the count of rows at or before x.
+
+    Through the row lookup (``row_lookup``): a bin index, one gather and
+    ``ROW_LOOKUP_CORRECTIONS`` steps over the next rows, where ``jnp.searchsorted``'s binary search is a while loop of
+    log2(rows) gathers (session 11: 13 % of a dc_pump sweep's kernel time went to the two
+    searches of each evaluation of f on an AMD EPYC VM). The same index, so the same results.
+    """
+    tg = cyc.time
+    rows = tg.shape[0]
+    if cyc.bins is None:
+        return jnp.searchsorted(tg, x, side="right")
+    m = cyc.bins.shape[0]
+    j = jnp.clip(jnp.floor(x * cyc.bin_rate), 0, m - 1).astype(jnp.int32)
+    k = cyc.bins[j]
+    for _ in range(ROW_LOOKUP_CORRECTIONS):
+        k = k + ((k < rows) & (tg[jnp.minimum(k, rows - 1)] <= x)).astype(k.dtype)
+    return k
+
+
+def _interp_at(i, x, xp, fp):
+    """``jnp.interp(x, xp, fp)`` with its row index ``i`` = clip(searchsorted(xp, x, 'right'), 1,
+    rows - 1) given: jax's own formula, operation for operation (the same results)."""
+    df = fp[i] - fp[i - 1]
+    dx = xp[i] - xp[i - 1]
+    delta = x - xp[i - 1]
+    epsilon = np.spacing(np.finfo(xp.dtype).eps)
+    dx0 = jnp.abs(dx) <= epsilon
+    f = jnp.where(dx0, fp[i - 1], fp[i - 1] + (delta / jnp.where(dx0, 1, dx)) * df)
+    f = jnp.where(x < xp[0], fp[0], f)
+    return jnp.where(x > xp[-1], fp[-1], f)
+
+
+def _interp_index(cyc: CycleArrays, x):
+    return jnp.clip(row_index(cyc, x), 1, cyc.time.shape[0] - 1)
+
+
+def _slope_at(i, tgrid, values):
+    """The slope of segment i - 1 (``_interp_at``'s index): the table's slope at that time."""
+    return (values[i] - values[i - 1]) / (tgrid[i] - tgrid[i - 1])
+
+
+def command_rate(cyc: CycleArrays, t, window, i=None):
     """The articulation command's rate as the controller sees it [rad/s].
 
     ``window`` [s] (the architecture's ``control.rate_window``): the command's change over the
@@ -373,19 +482,21 @@ def command_rate(cyc: CycleArrays, t, window):
     jumps at every row: in static_loading's rounded corners (a 40 deg/s^2 parabola sampled every
     19.84 ms) a jump of 0.8 deg/s every row, which the feedforward passed on to the servovalve 50
     times a second. With 0 the automatic ``SolverOptions.land_on_rows`` lands the steps on the
-    rows again, as in session 8.
+    rows again, as in session 8. ``i``: t's row index (``_interp_index``), when the caller has it.
     """
-    slope = _slope(cyc.time, cyc.cmd, t)
+    i = _interp_index(cyc, t) if i is None else i
+    slope = _slope_at(i, cyc.time, cyc.cmd)
     if window is None:
         return slope
     w = jnp.where(window > 0.0, window, 1.0)
-    windowed = (jnp.interp(t, cyc.time, cyc.cmd) - jnp.interp(t - w, cyc.time, cyc.cmd)) / w
+    windowed = (_interp_at(i, t, cyc.time, cyc.cmd) - _interp_at(_interp_index(cyc, t - w), t - w, cyc.time, cyc.cmd)) / w
     return jnp.where(window > 0.0, windowed, slope)  # 0: the table's slope (before session 9)
 
 
 def inputs_at(cyc: CycleArrays, t, p, mechanics: Mechanics) -> Inputs:
     tg = cyc.time
-    interp = functools.partial(jnp.interp, t, tg)
+    i = _interp_index(cyc, t)  # one row lookup for every column (jnp.interp searched per column)
+    interp = functools.partial(_interp_at, i, t, tg)
     window = p["control.rate_window"] if "control.rate_window" in p else None
     default_mu = mechanics.default_friction(p, interp(cyc.speed), cyc.mechanics)
     # substitute the default before interpolating: a NaN table would poison reverse-mode
@@ -394,9 +505,9 @@ def inputs_at(cyc: CycleArrays, t, p, mechanics: Mechanics) -> Inputs:
     return Inputs(
         t=t,
         articulation_cmd=interp(cyc.cmd),
-        articulation_cmd_rate=command_rate(cyc, t, window),
+        articulation_cmd_rate=command_rate(cyc, t, window, i),
         speed=interp(cyc.speed),
-        acceleration=_slope(tg, cyc.speed, t),
+        acceleration=_slope_at(i, tg, cyc.speed),
         engine_speed=interp(cyc.engine_speed),
         base_torque=interp(cyc.base_torque),
         tire_friction=mu,
@@ -449,7 +560,7 @@ def _system(arch, mech: Mechanics, p, cyc: CycleArrays):
     return f
 
 
-def rodas3_step(g, factorize, z, h):
+def rodas3_step(g, factorize, z, h, jac=None):
     """One RODAS3 step of z' = f(z) (module docstring), ``g(z) -> (f(z), (f(z), aux))``,
     ``factorize(J, gamma h) -> solve``, ``solve(r) -> (u, ok)`` with (I - gamma h J) u = r.
 
@@ -457,8 +568,9 @@ def rodas3_step(g, factorize, z, h):
     second-order solution. Coefficients: KPP's Rodas3 (a21 = 0, a31 = 2, a32 = 0, a41 = 2, a42 = 0,
     a43 = 1; c21 = 4, c31 = 1, c32 = -1, c41 = 1, c42 = -1, c43 = -8/3; m = (2, 0, 1, 1),
     e = (0, 0, 0, 1), gamma = 1/2), checked by tests/test_integrator.py (orders 3 and 2, stiff decay).
+    ``jac(z) -> (J, (f(z), aux))``: the Jacobian (default ``jax.jacfwd(g, has_aux=True)``).
     """
-    jac, (f0, aux0) = jax.jacfwd(g, has_aux=True)(z)
+    jac, (f0, aux0) = (jac or jax.jacfwd(g, has_aux=True))(z)
     gh = 0.5 * h  # gamma h, gamma = 1/2
     solve = factorize(jac, gh)  # (1/(gamma h) - J) K = r  <=>  K = gamma h (I - gamma h J)^-1 r
     u1, ok1 = solve(f0)
@@ -475,8 +587,8 @@ def rodas3_step(g, factorize, z, h):
     return z4 + k4, k4, aux0, ok1 & ok2 & ok3 & ok4, f0, f4
 
 
-def rodas4_step(g, factorize, z, h):
-    """One RODAS4 step of z' = f(z) (module docstring), with ``g`` and ``factorize`` as for
+def rodas4_step(g, factorize, z, h, jac=None):
+    """One RODAS4 step of z' = f(z) (module docstring), with ``g``, ``factorize`` and ``jac`` as for
     ``rodas3_step``. Stages 2-6 run in a ``lax.scan`` over the rows of A and C, so the program
     holds one copy of the model for them (unrolled, the six evaluations made valve_hydrostatic's
     compile 1.4x longer: 15.4 s against 10.9 s; the same steps and results).
@@ -487,7 +599,7 @@ def rodas4_step(g, factorize, z, h):
     """
     a_rows, c_rows = jnp.asarray(RODAS4_A, z.dtype), jnp.asarray(RODAS4_C, z.dtype)
     s = a_rows.shape[0]
-    jac, (f0, aux0) = jax.jacfwd(g, has_aux=True)(z)
+    jac, (f0, aux0) = (jac or jax.jacfwd(g, has_aux=True))(z)
     gh = RODAS4_GAMMA * h
     solve = factorize(jac, gh)  # (1/(gamma h) - J) K = r  <=>  K = gamma h (I - gamma h J)^-1 r
     u1, ok1 = solve(f0)
@@ -545,6 +657,15 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
     # each call re-ran the model's Python (valve_hydrostatic's compare program: tracing 6.4 ->
     # 3.7 s). XLA inlines the call: the same program, bitwise the same results
     g = jax.jit(g)
+    z0 = jnp.concatenate([y0 / scale[:-1], jnp.zeros(1)])
+    if options.sparse_jacobian:  # one tangent per colour of the structural pattern (sparsity.py)
+        def rhs(z, p, cyc):
+            dy, _ = _system(arch, mech, p, cyc)(z[:-1] * scale[:-1], z[-1])
+            return jnp.concatenate([dy / scale[:-1], jnp.ones(1)])
+
+        jacobian = sparsity.jacfwd(g, sparsity.jacobian_pattern(rhs, z0, p, cyc))
+    else:
+        jacobian = jax.jacfwd(g, has_aux=True)
 
     def factorize(jac, gh):
         """solve(r) -> (u, ok) with (I - gh J) u = r. The time row of J is zero (dt/dt = 1), so
@@ -556,7 +677,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             lu = jsl.lu_factor(w)
             solve_x = lambda r: (jsl.lu_solve(lu, r), jnp.asarray(True))
         else:
-            lu = linalg.factor(w)  # batch-vectorised elimination, residual-checked (effcompare/linalg.py)
+            lu = linalg.factor(w)  # batch-vectorised elimination, backward-error-checked (effcompare/linalg.py)
             solve_x = lambda r: linalg.solve(lu, r)
 
         def solve(r):
@@ -568,7 +689,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
     def ros2(z, h):
         """One ROS2 step from z: (z_new, error estimate, aux at z, linear solves passed their check, None:
         no midpoint, the integrals take the trapezoid)."""
-        jac, (f0, aux0) = jax.jacfwd(g, has_aux=True)(z)
+        jac, (f0, aux0) = jacobian(z)
         solve = factorize(jac, GAMMA * h)
         k1, ok1 = solve(f0)
         f1, _ = g(z + h * k1)
@@ -580,7 +701,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         aux at z, solves passed, aux at the step's midpoint), as ``ros2`` does with None there."""
 
         def one(z, h):
-            z_new, err, aux0, ok, f0, f_emb = step(g, factorize, z, h)
+            z_new, err, aux0, ok, f0, f_emb = step(g, factorize, z, h, jacobian)
             # the step's midpoint on the cubic Hermite interpolant (f_emb, f at the embedded solution,
             # stands in for f at z_new: RODAS3 O(h^3), RODAS4 O(h^4) apart, so the midpoint is
             # O(h^4)), for Simpson's rule on the rates. At RODAS3's longer steps the trapezoid was
@@ -594,7 +715,6 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
     rodas3, rodas4 = with_simpson(rodas3_step), with_simpson(rodas4_step)
     rstep = {"rodas3": rodas3, "rodas4": rodas4}.get(options.scheme, ros2) if options.method == "adaptive" else ros2
 
-    z0 = jnp.concatenate([y0 / scale[:-1], jnp.zeros(1)])
     _, (_, aux_start) = g(z0)
     acc0 = {k: jnp.zeros_like(v) for k, v in aux_start["rates"].items()}
     ext0 = {k: jnp.full_like(v, -jnp.inf) for k, v in _extrema(aux_start["signals"]).items()}
@@ -649,7 +769,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             t = z[-1]
             t_stop = t_target if land else duration
             if land_rows is not False:  # the next cycle row after t: the inputs' slopes jump there
-                row = jnp.clip(jnp.searchsorted(tgrid, t + _T_EPS, side="right"), 0, tgrid.shape[0] - 1)
+                row = jnp.clip(row_index(cyc, t + _T_EPS), 0, tgrid.shape[0] - 1)
                 t_row = jnp.minimum(t_stop, jnp.where(tgrid[row] > t, tgrid[row], t_stop))
                 t_stop = t_row if land_rows is True else jnp.where(land_rows, t_row, t_stop)
             hh = jnp.minimum(jnp.minimum(h, t_stop - t), options.max_step)
@@ -663,7 +783,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             en = jnp.sqrt(jnp.sum(weights * jnp.square(err[:-1] / sc[:-1])) / jnp.sum(weights))
             finite = jnp.all(jnp.isfinite(z_new)) & jnp.isfinite(en)
             en = jnp.where(finite, en, jnp.inf)
-            # a linear solve that failed its residual check rejects the step (quartered below:
+            # a factorisation that failed its backward-error check rejects the step (quartered below:
             # W -> I as h -> 0, where the elimination without row exchanges is stable)
             lu_reject = finite & ~solved & (hh > options.dt_min)
             accept = ((en <= 1.0) | ((hh <= options.dt_min) & finite)) & ~lu_reject
@@ -928,14 +1048,11 @@ def run_cycles(arch, mech, params, cycles, options: SolverOptions = SolverOption
     """
     from .mechanics import MODELS, Union
 
-    rows = max(c.time.size for c in cycles)
     longest = max(c.duration for c in cycles)
     n_out, per, _ = options.grid(longest)
     union = isinstance(mech, Union)
     sel = [mech.index(c.mechanics) if union else 0 for c in cycles]
-    stacked = jax.tree_util.tree_map(
-        lambda *a: jnp.stack(a), *[CycleArrays.from_cycle(c, rows, k) for c, k in zip(cycles, sel)]
-    )
+    stacked = CycleArrays.stack(cycles, sel)
     fn = _compiled(arch, mech, options.for_batch(len(cycles)), n_out, per, False, True)
     out = jax.tree_util.tree_map(np.asarray, fn(params, stacked))
     results = []

@@ -76,7 +76,8 @@ def _piece(cyc: CycleArrays, k: int) -> CycleArrays:
     dt = t[k + 2:] - t[k + 1]
 
     def extend(leaf):
-        if np.ndim(leaf) != 1 or np.shape(leaf) != t.shape or leaf is cyc.time:
+        if (np.ndim(leaf) != 1 or np.shape(leaf) != t.shape or leaf is cyc.time
+                or not np.issubdtype(np.asarray(leaf).dtype, np.floating)):  # the row lookup's bins: times only
             return leaf
         a = np.asarray(leaf)
         slope = (a[k + 1] - a[k]) / (t[k + 1] - t[k])
