@@ -9,18 +9,25 @@ updates of the whole (n, n, variants) array, the substitutions n^2 vector multip
 (factor and four solves 2.1 us per variant at n = 12, N = 256; 3.9 us with the elimination as
 n^3/3 separate scalar operations, which XLA fused into many small loops). The factors stay that
 way: every entry of the LU and of W is its own vector over the variants, which the solves read in
-place, and the residual check's norms are chains of elementwise maxima (session 10: XLA's
+place, and the norms are chains of elementwise maxima (session 10: XLA's
 per-kernel profile of a dc_pump sweep at N = 1024 put the transposes and reductions of the
 earlier layout at 2.7 us of an attempt's ~10 us of thread time; 6-9 % off the sweep's run time).
 
 Elimination without row exchanges. W = I - gamma h J on the scaled state is close to the identity
 for small steps and dominated by its diagonal where the hydraulic nodes are stiff, but nothing
-guarantees that for every parameter set and step; so every solve is checked: the residual
-r = b - W x of each variant must satisfy ||r||_inf <= 1e-10 (||W||_inf ||x||_inf + ||b||_inf), a
-backward error that a partially pivoted LU also meets. A variant whose solve fails the check
-rejects the step and retries with a quarter of it (``simulate``): as h -> 0, W -> I, and for
-gamma h ||J|| < 1/2 W is diagonally dominant, where elimination without row exchanges is
-backward stable. The retries are counted per variant (``solver.lu_rejections``).
+guarantees that for every parameter set and step; so every factorisation is checked. The computed
+solution of L U x = b satisfies (W + dW) x = b with |dW| <= gamma_3n |L| |U| (Higham, Accuracy and
+Stability of Numerical Algorithms, 2nd ed., Theorem 9.4; gamma_k = k u / (1 - k u), u the unit
+roundoff), so ||dW||_inf <= gamma_3n || |L| |U| ||_inf for EVERY right-hand side, and
+|| |L| |U| ||_inf is the largest entry of |L| (|U| 1): two triangular products with the ones
+vector, n^2 multiply-adds once per factorisation. A variant whose bound exceeds
+``BACKWARD_ERROR_TOL`` ||W||_inf (1e-10: the growth || |L||U| || / ||W|| may reach ~2.7e4 at n = 11),
+or whose factors are not finite, rejects the step and retries with a quarter of it (``simulate``):
+as h -> 0, W -> I, and for gamma h ||J|| < 1/2 W is diagonally dominant, where elimination without
+row exchanges is backward stable. The retries are counted per variant (``solver.lu_rejections``).
+Until session 11 each of the six solves of a step checked its own residual (b - W x against the
+same 1e-10, n^2 more multiply-adds per solve): the check of a stage cost two thirds of the stage's
+evaluation of the model (dc_pump sweep profile, AMD EPYC VM).
 
 Not differentiable in reverse mode (``custom_vmap``); the fixed-step method, which
 ``size --refine`` differentiates, keeps ``jax.scipy.linalg``.
@@ -34,15 +41,21 @@ import jax
 import jax.numpy as jnp
 from jax.custom_batching import custom_vmap
 
-RESIDUAL_TOL = 1e-10  # relative backward error accepted from the elimination without row exchanges
+BACKWARD_ERROR_TOL = 1e-10  # the relative (normwise) backward error accepted from the elimination
 
 
-def _residual_tol(dtype) -> float:
-    """RESIDUAL_TOL in float64 (4.5e5 eps); 64 eps in a coarser precision (float32: 7.6e-6, the
-    experimental single-precision knob of benchmarks/bench_sweep.py), where 1e-10 is below eps."""
-    if jnp.dtype(dtype) == jnp.float64:
-        return RESIDUAL_TOL
-    return 64.0 * float(jnp.finfo(dtype).eps)
+def _growth_limit(dtype, n: int) -> float:
+    """The largest || |L| |U| ||_inf / ||W||_inf accepted: BACKWARD_ERROR_TOL / gamma_3n in float64
+    (2.7e4 at n = 11). In a coarser precision (float32: the experimental single-precision knob of
+    benchmarks/bench_sweep.py) 1e-10 is below the roundoff; there the tolerance is 2^-10
+    (1e-3, 8,000 float32 roundoffs, a growth of 450 at n = 12): the unpivoted growth of
+    well-conditioned matrices reaches ~100 (tests/test_linalg.py's random W = I + 0.3 N(0, 1):
+    up to 110), and 64 eps, the residual check's float32 tolerance before session 11, would
+    allow a growth of 4."""
+    u = float(jnp.finfo(dtype).eps) / 2.0
+    gamma = 3 * n * u / (1.0 - 3 * n * u)
+    tol = BACKWARD_ERROR_TOL if jnp.dtype(dtype) == jnp.float64 else 2.0**-10
+    return tol / gamma
 
 
 def _factor(w):
@@ -96,30 +109,31 @@ def _substitute(lu, b):
 
 
 def _factors(w):
-    """(LU entries, W entries, ||W||_inf) of w (n, n, *lanes): what ``solve`` needs, computed once
-    per matrix (the norm was recomputed by each of the six solves)."""
+    """(LU entries, ok) of w (n, n, *lanes): the factors ``solve`` reads, and whether every solve
+    with them is backward stable to BACKWARD_ERROR_TOL (module docstring): the largest entry of
+    |L| (|U| 1) against ||W||_inf, computed once per matrix."""
+    n = w.shape[0]
     we = _entries(w)
     w_norm = _max([sum(jnp.abs(x) for x in row) for row in we])
-    return _entries(_factor(w)), we, w_norm
+    lu = _entries(_factor(w))
+    u1 = [sum(jnp.abs(lu[i][j]) for j in range(i, n)) for i in range(n)]  # |U| 1
+    lu1 = [u1[i] + sum(jnp.abs(lu[i][j]) * u1[j] for j in range(i)) for i in range(n)]  # |L| |U| 1 (L unit lower)
+    bound = _max(lu1)
+    ok = jnp.isfinite(bound) & (bound <= _growth_limit(w.dtype, n) * w_norm)
+    return lu, ok
 
 
 def _solve_entries(factors, b):
     """x with W x = b, entry by entry (``b`` a list of n arrays over the lanes). Returns (x as a
-    list, ok): the residual r = b - W x of each lane checked against
-    tol (||W||_inf ||x||_inf + ||b||_inf)."""
-    lu, we, w_norm = factors
-    x = _substitute(lu, b)
-    n = len(b)
-    r = [b[i] - sum(we[i][j] * x[j] for j in range(n)) for i in range(n)]
-    xa, ba, ra = (_max([jnp.abs(v) for v in vs]) for vs in (x, b, r))
-    bound = _residual_tol(x[0].dtype) * (w_norm * xa + ba)
-    return x, ra <= bound
+    list, ok): the factorisation's check (``_factors``), which holds for every right-hand side."""
+    lu, ok = factors
+    return _substitute(lu, b), ok
 
 
 @custom_vmap
 def factor(w):
-    """Factors of the n x n matrix ``w`` for ``solve`` (a pytree: the LU's and ``w``'s entries, one
-    array each, and ``w``'s norm for the residual check)."""
+    """Factors of the n x n matrix ``w`` for ``solve`` (a pytree: the LU's entries, one array each,
+    and the factorisation's backward-error check)."""
     return _factors(w)
 
 
@@ -139,7 +153,8 @@ def _factor_vmap(axis_size, in_batched, w):
 
 @custom_vmap
 def solve(factors, b):
-    """(x, ok): x solves W x = b; ok is false where the residual check failed (or W, b not finite)."""
+    """(x, ok): x solves W x = b; ok is false where the factorisation failed its backward-error
+    check (or W is not finite)."""
     x, ok = _solve_entries(factors, [b[i] for i in range(b.shape[0])])
     return jnp.stack(x), ok
 

@@ -103,7 +103,7 @@ def test_failed_solves_reject_and_shrink_the_step(dc_pump, lapack_run, monkeypat
     arch, ps = dc_pump
     cyc, ref = lapack_run
     mech = MODELS[cyc.mechanics]
-    monkeypatch.setattr(linalg, "RESIDUAL_TOL", -1.0)
+    monkeypatch.setattr(linalg, "BACKWARD_ERROR_TOL", -1.0)
     simulate._compiled.cache_clear()
     try:
         opts = SolverOptions(record=False, linear_solver="lanes", dt_min=2e-4)
