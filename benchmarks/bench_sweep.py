@@ -83,6 +83,7 @@ ARCH = "dc_pump"
 CYCLE = "static_loading"
 PUMP_RANGE = (14.0, 26.0)  # cm^3/rev
 CHARGE_RANGE = (4.0, 10.0)  # cm^3/rev
+LINEARITY_FRACTION = 0.5  # the part of the cycle the cycle-length figure runs
 ENERGY_TOL = 5e-3  # scipy vs effcompare shaft energy, relative
 RTOL_LADDER = (3e-2, 1e-2, 3e-3, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
 SCIPY_METHODS = ("LSODA", "Radau", "LSODA_whole", "Radau_whole")
@@ -263,7 +264,11 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     batch, nb = broadcast_batch(
         ps.tree(), {"pump.displacement": cm3rev_to_si(pump), "charge_pump.displacement": cm3rev_to_si(charge)}
     )
-    ca = CycleArrays.from_cycle(cyc, full.time.size if opts.method == "adaptive" else None)
+    # the whole cycle and the part of it the cycle-length figure runs in the whole's program share
+    # the row lookup's shape too (CycleArrays' bins, session 11)
+    rows = full.time.size if opts.method == "adaptive" else None
+    bins = max(CycleArrays.from_cycle(make_cycle(f), rows).bins.shape[0] for f in (1.0, LINEARITY_FRACTION))
+    ca = CycleArrays.from_cycle(cyc, rows, bins=bins)
     jax.block_until_ready((batch, ca))
     fn = _compiled(arch, mech, opts, n_out, per, True, devices=devices)
     ld0 = load()
@@ -271,7 +276,8 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     t0 = time.perf_counter()
     parts, _ = split_batch(batch, threads)  # what effcompare's batched run does (simulate.call_batched)
     parts = [pad_batch(q, devices) for q in parts]
-    key = (int(np.shape(jax.tree_util.tree_leaves(parts[0])[0])[0]), n_out, per, int(ca.time.shape[0]), opts, devices)
+    key = (int(np.shape(jax.tree_util.tree_leaves(parts[0])[0])[0]), n_out, per, int(ca.time.shape[0]),
+           None if ca.bins is None else int(ca.bins.shape[0]), opts, devices)
     reused = key in _PROGRAMS
     if reused:  # compiled by an earlier sweep of this process
         compiled = _PROGRAMS[key]
@@ -964,7 +970,7 @@ def main(argv=None):
 
     # ---- effcompare sweeps, one fresh process per N (the largest N runs last, see below) ----
     for n in ns_first:
-        do_sweep(n, extras=[{"n": lin_n, "fraction": 0.5}] if n == lin_n else [])
+        do_sweep(n, extras=[{"n": lin_n, "fraction": LINEARITY_FRACTION}] if n == lin_n else [])
     by_n = {s["n"]: s for s in sweeps}
     probe("after_sweeps")
 

@@ -359,8 +359,11 @@ class CycleArrays:
         cols = [cycle.articulation_cmd, cycle.speed, cycle.engine_speed, cycle.base_torque, cycle.tire_friction]
         cols = [np.asarray(c, dtype=float) for c in cols]
         pad = 0 if rows is None else rows - t.size
-        if pad > 0:  # hold the last row, at times after the end
-            t = np.concatenate([t, t[-1] + 1.0 + np.arange(pad)])
+        if pad > 0:  # hold the last row, at times after the end, spaced as the rows are on average
+            # (1 s apart until session 11: a short cycle padded to a long one's rows then spanned
+            # thousands of seconds, and the row lookup's bins with it)
+            step = t[-1] / (t.size - 1) if t.size > 1 and t[-1] > 0.0 else 1.0
+            t = np.concatenate([t, t[-1] + step * (1.0 + np.arange(pad))])
             cols = [np.concatenate([c, np.repeat(c[-1:], pad)]) for c in cols]
         index, rate = (None, None) if bins is None else row_lookup(t, bins)
         f = jnp.asarray
