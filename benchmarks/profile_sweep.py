@@ -16,7 +16,9 @@ add up to more than the wall time (the ratio is printed). The trace itself slows
 ~10-30 %. ``--devices 1`` (default): one device, the whole batch in one loop, which is where the
 kernels of one loop are seen; effcompare's default splits a batch over one device per core.
 Session 10 used this (then as scratch scripts) to find the linear algebra's transposes and
-reductions (benchmarks/README.md, the top-level README's "Speed"). Nothing is asserted.
+reductions, session 11 the cycle table's binary searches, the Jacobian's tangents fused into a
+gather, and the per-solve residual checks (benchmarks/README.md, the top-level README's
+"Speed"). Nothing is asserted.
 """
 
 from __future__ import annotations
