@@ -241,8 +241,8 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     import numpy as np
 
     from effcompare.params import broadcast_batch
-    from effcompare.simulate import (CycleArrays, SolverOptions, _compiled, batch_devices, call_batched, host_threads,
-                                     pad_batch, split_batch)
+    from effcompare.simulate import (CycleArrays, SolverOptions, _compiled, batch_devices, call_batched, chunk_batch,
+                                     host_threads, lanes_per_device, pad_batch, split_batch)
 
     cyc = make_cycle(fraction)
     full = make_cycle()
@@ -260,7 +260,8 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     # what simulate.run does: the batch split over the devices (one per core, EFFCOMPARE_DEVICES)
     # unless host threads split it, and the "auto" linear solver for each device's share
     devices = batch_devices(-(-len(pump) // threads)) if threads == 1 else 1
-    opts = opts.for_batch(-(-len(pump) // (threads * devices)))
+    # ... in calls of at most MAX_LANES_PER_DEVICE variants per device (chunk_batch, session 11)
+    opts = opts.for_batch(lanes_per_device(len(pump), devices) if threads == 1 else -(-len(pump) // threads))
     batch, nb = broadcast_batch(
         ps.tree(), {"pump.displacement": cm3rev_to_si(pump), "charge_pump.displacement": cm3rev_to_si(charge)}
     )
@@ -274,8 +275,11 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     ld0 = load()
     c0 = _cpu_s()
     t0 = time.perf_counter()
-    parts, _ = split_batch(batch, threads)  # what effcompare's batched run does (simulate.call_batched)
-    parts = [pad_batch(q, devices) for q in parts]
+    if threads == 1:  # what effcompare's batched run does (simulate.call_batched)
+        parts, _ = chunk_batch(batch, devices)
+    else:
+        parts, _ = split_batch(batch, threads)
+        parts = [pad_batch(q, devices) for q in parts]
     key = (int(np.shape(jax.tree_util.tree_leaves(parts[0])[0])[0]), n_out, per, int(ca.time.shape[0]),
            None if ca.bins is None else int(ca.bins.shape[0]), opts, devices)
     reused = key in _PROGRAMS
@@ -318,10 +322,11 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
         "cycle_fraction": fraction,
         "duration_s": cyc.duration,
         "solver": opts.describe(),
-        "threads": len(parts),
+        "threads": threads if threads > 1 else 1,
+        "calls_in_sequence": len(parts) if threads == 1 else 1,  # chunk_batch's calls (session 11)
         "devices": devices,
         "jax_devices_available": len(jax.devices()),
-        "variants_per_thread": int(np.shape(jax.tree_util.tree_leaves(parts[0])[0])[0]),
+        "variants_per_thread": int(np.shape(jax.tree_util.tree_leaves(parts[0])[0])[0]),  # per call
         "steps": float(np.mean(out["solver"]["steps"][:nb])),
         "attempts": float(np.max(out["solver"]["steps"][:nb] + out["solver"]["rejected"][:nb])),
         "steps_accepted_mean": float(np.mean(out["solver"]["steps"][:nb])),
@@ -1299,8 +1304,12 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     # XLA's buffers, fitted within one linear-solve path (N < 128 run the smaller LAPACK program,
     # N >= 128 the batch-vectorised one: two programs, two lines); the path with more sizes is the
     # summary's, and needs at least two sizes (else the fit falls back to every size, said so)
+    # ... against the variants of one call: since session 11 a batch above MAX_LANES_PER_DEVICE x
+    # devices runs in sequential calls of one compiled program (simulate.chunk_batch), whose
+    # buffers are those of one call
+    per_call = [s.get("variants_per_thread", s["n"]) for s in sweeps]
     paths: dict = {}
-    for x, y, sw in zip(xs, xla_tot, sweeps):
+    for x, y, sw in zip(per_call, xla_tot, sweeps):
         paths.setdefault(sw["solver"].get("linear_solver", "?"), []).append((x, y))
     fits = {}
     for path, pts in paths.items():
@@ -1311,14 +1320,15 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     main_path = max(fits, key=lambda k: (len(fits[k]["n"]), max(fits[k]["n"]))) if fits else None
     if main_path is not None:
         a_x, b_x = fits[main_path]["intercept_bytes"], fits[main_path]["bytes_per_variant"]
-        fit_pts = list(zip(fits[main_path]["n"], [y for x, y in zip(xs, xla_tot) if x in fits[main_path]["n"]]))
+        fit_pts = [(x, y) for x, y, sw in zip(per_call, xla_tot, sweeps) if sw["solver"].get("linear_solver", "?") == main_path]
     else:
-        a_x, b_x = linfit(xs, xla_tot)
-        fit_pts = list(zip(xs, xla_tot))
+        a_x, b_x = linfit(per_call, xla_tot)
+        fit_pts = list(zip(per_call, xla_tot))
     a_i, b_i = linfit(xs, [s["run_rss_increment_MB"] for s in sweeps])
     a_p, b_p = linfit(xs, [s["peak_rss_process_MB"] for s in sweeps])
     report["memory_linearity"] = {
         "xla_buffers_bytes": dict(zip(map(str, xs), xla_tot)),
+        "variants_per_call": dict(zip(map(str, xs), per_call)),
         "xla_buffers_fit": {"intercept_bytes": a_x, "bytes_per_variant": b_x, "n": [x for x, _ in fit_pts],
                             "linear_solver": main_path or "every size (no path has two sizes)",
                             "max_rel_residual": max(abs(y - (a_x + b_x * x)) / y for x, y in fit_pts)},

@@ -985,23 +985,56 @@ def split_batch(params, threads: int):
     return [jax.tree_util.tree_map(lambda a, i=i: np.asarray(a)[i * m:(i + 1) * m], padded) for i in range(t)], n
 
 
+# A batch runs in sequential calls of at most this many variants per device (``chunk_batch``).
+# Session 11, dc_pump static_loading on 2 devices of an AMD EPYC VM: 1.8-2.1 ms per variant with
+# 128 and 242 variants per device, 3.1-3.5 ms with 512 (the largest arrays of a kernel, the
+# Jacobian's tangents and the LU, reach ~0.5 MB there: more than the core's cache holds); on the
+# Intel Xeon VM of session 10 one call of 512 per device had cost the same as 128.
+MAX_LANES_PER_DEVICE = 256
+
+
+def chunk_batch(params, devices: int = 1):
+    """(chunks, n): the variants of ``params`` in k equal chunks of at most
+    ``MAX_LANES_PER_DEVICE`` x ``devices`` variants, each a multiple of ``devices`` (the last padded
+    by repeating the last variant: one shape, one compile). One chunk when the batch fits."""
+    n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0])
+    cap = MAX_LANES_PER_DEVICE * devices
+    k = max(1, -(-n // cap))
+    m = -(-(-(-n // k)) // devices) * devices
+    idx = np.minimum(np.arange(k * m), n - 1)
+    padded = jax.tree_util.tree_map(lambda a: np.asarray(a)[idx], params) if k * m != n else params
+    return [jax.tree_util.tree_map(lambda a, i=i: np.asarray(a)[i * m:(i + 1) * m], padded) for i in range(k)], n
+
+
+def lanes_per_device(n: int, devices: int = 1) -> int:
+    """The variants per device of each call ``chunk_batch`` makes of n variants (what
+    ``SolverOptions.for_batch`` chooses the linear solver by)."""
+    k = max(1, -(-n // (MAX_LANES_PER_DEVICE * devices)))
+    return -(-(-(-n // k)) // devices)
+
+
 def call_batched(jitted, params, cyc, threads: int | None = None, compiled=None, devices: int = 1):
     """Run a vmapped, jitted simulation over the variants of ``params`` on ``threads`` host threads.
 
-    With one thread (the default, see ``host_threads``) it is one call on the whole batch.
-    ``devices``: the device count ``jitted`` splits a part over (``_compiled``); each part is padded
-    to a multiple of it by repeating its last variant. Returns numpy arrays, variants in order.
-    ``compiled``: an executable of ``jitted`` for one part (``benchmarks/`` times its compile apart).
+    With one thread (the default, see ``host_threads``) the batch runs in sequential calls of one
+    compiled program (``chunk_batch``: at most ``MAX_LANES_PER_DEVICE`` variants per device; one
+    call for most batches). ``devices``: the device count ``jitted`` splits a call over
+    (``_compiled``); each call is padded to a multiple of it by repeating its last variant. Returns
+    numpy arrays, variants in order. ``compiled``: an executable of ``jitted`` for one call
+    (``benchmarks/`` times its compile apart).
     """
-    parts, n = split_batch(params, host_threads() if threads is None else threads)
+    threads = host_threads() if threads is None else threads
+    if threads <= 1:
+        parts, n = chunk_batch(params, devices)
+        ex = compiled if compiled is not None else executable(jitted, parts[0], cyc)
+        outs = [jax.tree_util.tree_map(np.asarray, ex(q, cyc)) for q in parts]
+        return jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:n], *outs)
+    parts, n = split_batch(params, threads)
     if devices > 1:
         parts = [pad_batch(q, devices) for q in parts]
     ex = compiled if compiled is not None else executable(jitted, parts[0], cyc)
-    if len(parts) == 1:
-        outs = [ex(parts[0], cyc)]
-    else:
-        with ThreadPoolExecutor(len(parts)) as pool:
-            outs = list(pool.map(lambda q: jax.block_until_ready(ex(q, cyc)), parts))
+    with ThreadPoolExecutor(len(parts)) as pool:
+        outs = list(pool.map(lambda q: jax.block_until_ready(ex(q, cyc)), parts))
     m = -(-n // len(parts))  # variants per part before the padding to the devices
     outs = [jax.tree_util.tree_map(lambda a: np.asarray(a)[:m], o) for o in outs]
     return jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:n], *outs)
@@ -1021,16 +1054,17 @@ def pad_batch(params, multiple: int):
 def run(arch, mech, params, cycle, options: SolverOptions = SolverOptions(), *, batched=False, threads=None):
     """Run one variant (``batched=False``) or a batch whose params leaves lead with the variant axis.
 
-    A batch is split over ``batch_devices`` devices (on the CPU, one per core), or runs on
-    ``threads`` host threads (default: ``host_threads()``, one). Returns numpy arrays (a nested
-    dict).
+    A batch is split over ``batch_devices`` devices (on the CPU, one per core), in calls of at most
+    ``MAX_LANES_PER_DEVICE`` variants per device (``chunk_batch``), or runs on ``threads`` host
+    threads (default: ``host_threads()``, one). Returns numpy arrays (a nested dict).
     """
     cyc = CycleArrays.from_cycle(cycle)
     n_out, per, _ = options.grid(cycle.duration)
     n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0]) if batched else 1
     t = max(1, host_threads() if threads is None else threads)
     d = batch_devices(-(-n // t)) if batched and t == 1 else 1
-    fn = _compiled(arch, mech, options.for_batch(-(-n // (t * d))), n_out, per, batched, devices=d)
+    lanes = lanes_per_device(n, d) if t == 1 else -(-n // t)
+    fn = _compiled(arch, mech, options.for_batch(lanes), n_out, per, batched, devices=d)
     if batched:
         return call_batched(fn, params, cyc, threads, devices=d)
     out = fn(params, cyc)

@@ -154,3 +154,31 @@ def test_a_batch_split_over_devices_equals_the_batch_on_one(dc_pump):
     for k, v in one["integrals"].items():
         np.testing.assert_allclose(split["integrals"][k], v, rtol=1e-9, atol=1e-9 * np.max(np.abs(v)), err_msg=k)
     assert np.all(np.diff(split["integrals"]["shaft"]) != 0.0)  # five different variants, not one repeated
+
+
+def test_a_large_batch_runs_in_equal_chunks_with_the_results_of_one_call(dc_pump, monkeypatch):
+    """simulate.call_batched runs a batch above MAX_LANES_PER_DEVICE variants per device in
+    sequential calls of one program (chunk_batch: equal chunks, the last padded): the variants
+    come back in order with the results of one call (landing on the samples, as above)."""
+    from effcompare import simulate as sim
+
+    arch, ps = dc_pump
+    cyc = _short_static(1.0)
+    mech = MODELS[cyc.mechanics]
+    disp = np.linspace(14.0, 26.0, 7) * 1e-6 / (2 * np.pi)
+    batch, n = broadcast_batch(ps.tree(), {"pump.displacement": disp})
+    opts = SolverOptions(record=False, land_on_samples=True)
+    n_out, per, _ = opts.grid(cyc.duration)
+    whole = sim.call_batched(sim._compiled(arch, mech, opts.for_batch(n), n_out, per, True), batch,
+                             CycleArrays.from_cycle(cyc), threads=1)
+    monkeypatch.setattr(sim, "MAX_LANES_PER_DEVICE", 2)
+    chunks, m = sim.chunk_batch(batch, 1)
+    assert m == n and len(chunks) == 4 and {int(np.shape(c["pump.displacement"])[0]) for c in chunks} == {2}
+    assert sim.lanes_per_device(n, 1) == 2 and sim.lanes_per_device(4, 2) == 2
+    chunked = sim.call_batched(sim._compiled(arch, mech, opts.for_batch(2), n_out, per, True), batch,
+                               CycleArrays.from_cycle(cyc), threads=1)
+    for k in ("steps", "rejected"):
+        np.testing.assert_array_equal(chunked["solver"][k], whole["solver"][k], err_msg=k)
+    for k, v in whole["integrals"].items():
+        assert chunked["integrals"][k].shape == (n,)
+        np.testing.assert_allclose(chunked["integrals"][k], v, rtol=1e-9, atol=1e-9 * np.max(np.abs(v)), err_msg=k)
