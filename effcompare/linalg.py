@@ -8,7 +8,7 @@ every matrix entry is one vector over the variants: the elimination is n - 1 mas
 updates of the whole (n, n, variants) array, the substitutions n^2 vector multiply-adds
 (factor and four solves 2.1 us per variant at n = 12, N = 256; 3.9 us with the elimination as
 n^3/3 separate scalar operations, which XLA fused into many small loops). The factors stay that
-way: every entry of the LU and of W is its own vector over the variants, which the solves read in
+way: every entry of the LU is its own vector over the variants, which the solves read in
 place, and the norms are chains of elementwise maxima (session 10: XLA's
 per-kernel profile of a dc_pump sweep at N = 1024 put the transposes and reductions of the
 earlier layout at 2.7 us of an attempt's ~10 us of thread time; 6-9 % off the sweep's run time).

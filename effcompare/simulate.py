@@ -993,24 +993,24 @@ def split_batch(params, threads: int):
 MAX_LANES_PER_DEVICE = 256
 
 
+def lanes_per_device(n: int, devices: int = 1) -> int:
+    """The variants per device of each call ``chunk_batch`` makes of n variants (what
+    ``SolverOptions.for_batch`` chooses the linear solver by): n over the fewest calls of at most
+    ``MAX_LANES_PER_DEVICE`` per device, rounded up."""
+    calls = max(1, -(-n // (MAX_LANES_PER_DEVICE * devices)))
+    return -(-(-(-n // calls)) // devices)
+
+
 def chunk_batch(params, devices: int = 1):
     """(chunks, n): the variants of ``params`` in k equal chunks of at most
     ``MAX_LANES_PER_DEVICE`` x ``devices`` variants, each a multiple of ``devices`` (the last padded
     by repeating the last variant: one shape, one compile). One chunk when the batch fits."""
     n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0])
-    cap = MAX_LANES_PER_DEVICE * devices
-    k = max(1, -(-n // cap))
-    m = -(-(-(-n // k)) // devices) * devices
+    m = lanes_per_device(n, devices) * devices  # variants per call
+    k = -(-n // m)
     idx = np.minimum(np.arange(k * m), n - 1)
     padded = jax.tree_util.tree_map(lambda a: np.asarray(a)[idx], params) if k * m != n else params
     return [jax.tree_util.tree_map(lambda a, i=i: np.asarray(a)[i * m:(i + 1) * m], padded) for i in range(k)], n
-
-
-def lanes_per_device(n: int, devices: int = 1) -> int:
-    """The variants per device of each call ``chunk_batch`` makes of n variants (what
-    ``SolverOptions.for_batch`` chooses the linear solver by)."""
-    k = max(1, -(-n // (MAX_LANES_PER_DEVICE * devices)))
-    return -(-(-(-n // k)) // devices)
 
 
 def call_batched(jitted, params, cyc, threads: int | None = None, compiled=None, devices: int = 1):
