@@ -101,7 +101,10 @@ def _rule(eqn, ins, n):
             expanded[dst] = d.shape[src]
         return [np.broadcast_to(d.reshape(tuple(expanded) + (n,)), shp + (n,)).copy()]
     if name in ("reshape", "squeeze", "expand_dims"):
-        return [ins[0].reshape(shape_of(outvars[0]) + (n,))]
+        d = ins[0]
+        if name == "reshape" and params.get("dimensions") is not None:  # its transpose first
+            d = np.transpose(d, tuple(params["dimensions"]) + (d.ndim - 1,))
+        return [d.reshape(shape_of(outvars[0]) + (n,))]
     if name == "transpose":
         perm = tuple(params["permutation"])
         return [np.transpose(ins[0], perm + (len(perm),))]
@@ -144,9 +147,6 @@ def _rule(eqn, ins, n):
     if name in ("gather", "dynamic_slice"):
         # the indices carry no derivative: every output element may come from any operand element
         return _everything(ins[:1], outvars, n)
-    if name in ("dynamic_update_slice", "scatter", "scatter-add", "scatter_add"):
-        operand, updates = ins[0], ins[-1] if name == "dynamic_update_slice" else ins[2]
-        return _everything([operand, updates], outvars, n)
     if name in ("jit", "pjit", "closed_call", "core_call", "remat", "checkpoint"):
         for key in _SUBJAXPR:
             sub = params.get(key)

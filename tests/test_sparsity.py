@@ -48,6 +48,19 @@ def test_pattern_is_conservative_where_no_rule_is_known():
     assert _pattern_str(sparsity.jacobian_pattern(f, jnp.ones(5))) == ["xx...", "xx...", "..xx.", "..xx.", "....x"]
 
 
+def test_updates_and_scatters_at_traced_indices_keep_the_updates_dependencies():
+    def f(x):
+        i = jnp.clip(jnp.floor(x[2]).astype(jnp.int32), 0, 1)
+        a = jax.lax.dynamic_update_slice(jnp.zeros(2), x[0:1] * x[1], (i,))
+        b = jnp.zeros(2).at[i].add(x[3])
+        return jnp.concatenate([a, b])
+
+    x = jnp.array([2.0, 3.0, 0.0, 1.0])
+    pattern = sparsity.jacobian_pattern(f, x)
+    assert not np.any((np.asarray(jax.jacfwd(f)(x)) != 0.0) & ~pattern)
+    assert _pattern_str(pattern) == ["xx..", "xx..", "...x", "...x"]
+
+
 def test_colouring_shares_no_row_and_finds_the_fewest():
     rng = np.random.default_rng(3)
     for _ in range(30):
