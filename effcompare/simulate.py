@@ -636,45 +636,88 @@ def _extrema(sig):
     }
 
 
+# [J/s] power scale of the energy integrals' absolute tolerance: a step's energy error may be
+# ``atol`` x this x the step length even where almost no power flows (a steering system at rest)
+ENERGY_RATE_SCALE = 1e3
+# [kg/s] the same for the fuel integrals: 1 kW at a diesel's typical 250 g/kWh
+FUEL_RATE_SCALE = 1e3 * 0.25 / 3.6e6
+# the running integrals that are not under error control (a metric's integrand, not an energy)
+_UNCONTROLLED = ("tracking_sq",)
+
+
 def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int, p, cyc: CycleArrays):
-    """Simulate one variant (pure; jit with arch, mech, options, n_out, per static)."""
+    """Simulate one variant (pure; jit with arch, mech, options, n_out, per static).
+
+    The integrator's state is ``z = [x / scale, t, Q]``: the scaled model state, time (dt/dt = 1)
+    and the running integrals Q of every rate the model books (shaft and actuator power, each loss,
+    the fuel rates, the squared tracking error; dQ/dt = rate(x, t)). The quadratures are part of
+    the ODE the Rosenbrock method solves, with the exact Jacobian of the rates in its rows (their
+    columns are zero: nothing depends on Q), so an integral is computed to the method's order from
+    its stages and carries the embedded error estimate like any state. The step is accepted only
+    when the energies' errors are within tolerance too (``_energy_error``): a steep event (a relief
+    valve cracking, a check valve snapping) inside a long step sends the step back instead of being
+    mis-integrated, and the balance residual is held at the error control's level whatever the
+    valve laws' steepness.
+    """
     f = _system(arch, mech, p, cyc)
     inp0 = inputs_at(cyc, jnp.asarray(0.0), p, mech)
     xm0 = mech.initial(p, inp0)
     xa0 = arch.initial_state(p, inp0, inp0.articulation_cmd)
     y0 = jnp.concatenate([xa0, xm0])
-    scale = jnp.asarray(tuple(arch.state_scale) + tuple(mech.state_scale) + (1.0,))
-    n = y0.shape[0] + 1
+    scale = jnp.asarray(tuple(arch.state_scale) + tuple(mech.state_scale))
+    m = y0.shape[0]  # model states; z[m] is time, z[m + 1:] the integrals
     duration = cyc.duration
+    # the rates' names, in the order of the integrals in z (read off a trace: nothing is computed)
+    rate_shapes = jax.eval_shape(lambda: f(y0, jnp.asarray(0.0))[1]["rates"])
+    rkeys = list(rate_shapes)
+    nq = len(rkeys)
     # the states the error norm counts (a Union's selected model; all states otherwise), time excluded
     mw = mech.error_weights(inp0)
     weights = jnp.concatenate([jnp.ones(xa0.shape[0]), jnp.ones(xm0.shape[0]) if mw is None else mw])
-    eye = jnp.eye(n - 1)
+    eye = jnp.eye(m)
+
+    def rvec(rates):
+        return jnp.stack([rates[k] for k in rkeys])
+
+    def evec(signals):
+        e = _extrema(signals)
+        return jnp.stack([e[k] for k in ekeys])
+
+    def augmented(sys_f):
+        def rhs(z):
+            dy, aux = sys_f(z[:m] * scale, z[m])
+            return jnp.concatenate([dy / scale, jnp.ones(1), rvec(aux["rates"])]), aux
+
+        return rhs
+
+    rhs_aug = augmented(f)
 
     def g(z):
-        dy, aux = f(z[:-1] * scale[:-1], z[-1])
-        out = jnp.concatenate([dy / scale[:-1], jnp.ones(1)])
+        out, aux = rhs_aug(z)
         return out, (out, aux)
 
-    # traced once and reused as a jaxpr: the step calls g (and its jacfwd) in several places, and
-    # each call re-ran the model's Python (valve_hydrostatic's compare program: tracing 6.4 ->
-    # 3.7 s). XLA inlines the call: the same program, bitwise the same results
+    # traced once and reused as a jaxpr: the step calls g (and its Jacobian) in several places, and
+    # each call would re-run the model's Python (tracing time). XLA inlines the call: the same
+    # program, bitwise the same results
     g = jax.jit(g)
-    z0 = jnp.concatenate([y0 / scale[:-1], jnp.zeros(1)])
+    z0 = jnp.concatenate([y0 / scale, jnp.zeros(1 + nq)])
     if options.sparse_jacobian:  # one tangent per colour of the structural pattern (sparsity.py)
         def rhs(z, p, cyc):
-            dy, _ = _system(arch, mech, p, cyc)(z[:-1] * scale[:-1], z[-1])
-            return jnp.concatenate([dy / scale[:-1], jnp.ones(1)])
+            return augmented(_system(arch, mech, p, cyc))(z)[0]
 
         jacobian = sparsity.jacfwd(g, sparsity.jacobian_pattern(rhs, z0, p, cyc))
     else:
         jacobian = jax.jacfwd(g, has_aux=True)
 
     def factorize(jac, gh):
-        """solve(r) -> (u, ok) with (I - gh J) u = r. The time row of J is zero (dt/dt = 1), so
-        u_t = r_t and only the n - 1 state rows are factored: (I - gh J_xx) u_x = r_x + gh J_xt u_t."""
-        w = eye - gh * jac[:-1, :-1]
-        jt = gh * jac[:-1, -1]
+        """solve(r) -> (u, ok) with (I - gh J) u = r for z = [x, t, Q]. Time and the integrals
+        feed nothing (their columns of J are zero) and dt/dt = 1 (the time row is zero), so only
+        the state rows are factored:
+
+            u_t = r_t,   (I - gh J_xx) u_x = r_x + gh J_xt u_t,   u_Q = r_Q + gh (J_Qx u_x + J_Qt u_t)."""
+        w = eye - gh * jac[:m, :m]
+        jt = gh * jac[:m, m]
+        jq = gh * jac[m + 1:, :m + 1]
         if options.method == "fixed" or options.linear_solver != "lanes":  # LAPACK's pivoted LU
             # (the fixed step is differentiated by size --refine: custom_vmap has no reverse mode)
             lu = jsl.lu_factor(w)
@@ -684,64 +727,50 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             solve_x = lambda r: linalg.solve(lu, r)
 
         def solve(r):
-            ux, ok = solve_x(r[:-1] + jt * r[-1])
-            return jnp.concatenate([ux, r[-1:]]), ok
+            ux, ok = solve_x(r[:m] + jt * r[m])
+            uxt = jnp.concatenate([ux, r[m:m + 1]])
+            uq = r[m + 1:] + jnp.dot(jq, uxt, precision=jax.lax.Precision.HIGHEST)
+            return jnp.concatenate([uxt, uq]), ok
 
         return solve
 
     def ros2(z, h):
-        """One ROS2 step from z: (z_new, error estimate, aux at z, linear solves passed their check, None:
-        no midpoint, the integrals take the trapezoid)."""
+        """One ROS2 step from z: (z_new, error estimate, aux at z, linear solves passed their check)."""
         jac, (f0, aux0) = jacobian(z)
         solve = factorize(jac, GAMMA * h)
         k1, ok1 = solve(f0)
         f1, _ = g(z + h * k1)
         k2, ok2 = solve(f1 - 2.0 * k1)
-        return z + (1.5 * h) * k1 + (0.5 * h) * k2, (0.5 * h) * (k1 + k2), aux0, ok1 & ok2, None
+        return z + (1.5 * h) * k1 + (0.5 * h) * k2, (0.5 * h) * (k1 + k2), aux0, ok1 & ok2
 
-    def with_simpson(step):
-        """A stiffly accurate step (``rodas3_step``, ``rodas4_step``) returning (z_new, error estimate,
-        aux at z, solves passed, aux at the step's midpoint), as ``ros2`` does with None there."""
-
+    def stiffly_accurate(step):
         def one(z, h):
-            z_new, err, aux0, ok, f0, f_emb = step(g, factorize, z, h, jacobian)
-            # the step's midpoint on the cubic Hermite interpolant (f_emb, f at the embedded solution,
-            # stands in for f at z_new: RODAS3 O(h^3), RODAS4 O(h^4) apart, so the midpoint is
-            # O(h^4)), for Simpson's rule on the rates. At RODAS3's longer steps the trapezoid was
-            # too coarse: the lane change's net actuator work (-31 J) came out 1.3 % off with it,
-            # 0.3 % with Simpson (one more evaluation of f, 16 % slower)
-            _, (_, aux_mid) = g(0.5 * (z + z_new) + (0.125 * h) * (f0 - f_emb))
-            return z_new, err, aux0, ok, aux_mid
+            z_new, err, aux0, ok, _, _ = step(g, factorize, z, h, jacobian)
+            return z_new, err, aux0, ok
 
         return one
 
-    rodas3, rodas4 = with_simpson(rodas3_step), with_simpson(rodas4_step)
-    rstep = {"rodas3": rodas3, "rodas4": rodas4}.get(options.scheme, ros2) if options.method == "adaptive" else ros2
+    adaptive_steps = {"rodas3": stiffly_accurate(rodas3_step), "rodas4": stiffly_accurate(rodas4_step), "ros2": ros2}
+    rstep = adaptive_steps[options.scheme] if options.method == "adaptive" else ros2
 
     _, (_, aux_start) = g(z0)
-    acc0 = {k: jnp.zeros_like(v) for k, v in aux_start["rates"].items()}
     ext0 = {k: jnp.full_like(v, -jnp.inf) for k, v in _extrema(aux_start["signals"]).items()}
+    ekeys = list(ext0)
 
     if options.method == "fixed":
         h = duration / (n_out * per)
 
         def step(carry, _):
-            z, acc, ext = carry
-            z_new, _, aux0, _, _ = rstep(z, h)
-            acc = {k: acc[k] + h * aux0["rates"][k] for k in acc}
-            e0 = _extrema(aux0["signals"])
-            ext = {k: jnp.fmax(ext[k], e0[k]) for k in ext}
-            return (z_new, acc, ext), None
+            z, ext = carry
+            z_new, _, aux0, _ = rstep(z, h)
+            return (z_new, jnp.fmax(ext, evec(aux0["signals"]))), None
 
         def sample(carry, _):
             _, (_, aux) = g(carry[0])
             carry, _ = jax.lax.scan(step, carry, None, length=per)
             return carry, (aux["signals"] if options.record else None)
 
-        (z_end, acc, ext), series = jax.lax.scan(sample, (z0, acc0, ext0), None, length=n_out)
-        _, (_, aux_end) = g(z_end)
-        # trapezoid: sum h*P_n over n = 0..N-1, then + h/2 (P_N - P_0)
-        integrals = {k: acc[k] + 0.5 * h * (aux_end["rates"][k] - aux_start["rates"][k]) for k in acc}
+        (z_end, ext), series = jax.lax.scan(sample, (z0, jnp.stack([ext0[k] for k in ekeys])), None, length=n_out)
         stats = {"steps": jnp.asarray(n_out * per), "rejected": jnp.asarray(0), "min_step": h, "max_step": h,
                  "stalled_at": jnp.asarray(jnp.nan), "stalled": jnp.asarray(False), "lu_rejections": jnp.asarray(0)}
         alive = jnp.asarray(True)
@@ -755,21 +784,11 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         tgrid = cyc.time
         land = options.record or options.land_on_samples  # time series: steps land on every sample
         land_rows = options.lands_on_rows(p)
-        # the running integrals and extrema as one vector each (keys in a fixed order) in the
-        # loop: one fused update per attempt instead of a kernel per rate and per extremum
-        # (session 10: ~3 % of a sweep's run time; the same sums, the same results)
-        rkeys, ekeys = list(acc0), list(ext0)
-
-        def rvec(rates):
-            return jnp.stack([rates[k] for k in rkeys])
-
-        def evec(signals):
-            e = _extrema(signals)
-            return jnp.stack([e[k] for k in ekeys])
+        energy_error = _energy_error(rkeys, rtol, atol)
 
         def attempt(c, t_target):
-            z, acc, ext, h, pend, alive, st, iters = c
-            t = z[-1]
+            z, ext, h, alive, st, iters = c
+            t = z[m]
             t_stop = t_target if land else duration
             if land_rows is not False:  # the next cycle row after t: the inputs' slopes jump there
                 row = jnp.clip(row_index(cyc, t + _T_EPS), 0, tgrid.shape[0] - 1)
@@ -777,13 +796,11 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
                 t_stop = t_row if land_rows is True else jnp.where(land_rows, t_row, t_stop)
             hh = jnp.minimum(jnp.minimum(h, t_stop - t), options.max_step)
             clipped = hh < h
-            z_new, err, aux0, solved, aux_mid = rstep(z, hh)
-            # trapezoid weight left over from the previous accepted step, at this step's start
-            rates0 = rvec(aux0["rates"])
-            acc = acc + pend * rates0
-            ext = jnp.fmax(ext, evec(aux0["signals"]))
-            sc = atol + rtol * jnp.maximum(jnp.abs(z), jnp.abs(z_new))
-            en = jnp.sqrt(jnp.sum(weights * jnp.square(err[:-1] / sc[:-1])) / jnp.sum(weights))
+            z_new, err, aux0, solved = rstep(z, hh)
+            ext = jnp.fmax(ext, evec(aux0["signals"]))  # at z: an accepted point
+            sc = atol + rtol * jnp.maximum(jnp.abs(z[:m]), jnp.abs(z_new[:m]))
+            en_x = jnp.sqrt(jnp.sum(weights * jnp.square(err[:m] / sc)) / jnp.sum(weights))
+            en = jnp.maximum(en_x, energy_error(err[m + 1:], z_new[m + 1:] - z[m + 1:], hh))
             finite = jnp.all(jnp.isfinite(z_new)) & jnp.isfinite(en)
             en = jnp.where(finite, en, jnp.inf)
             # a factorisation that failed its backward-error check rejects the step (quartered below:
@@ -796,22 +813,13 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             # at a slope jump (valve switching, servo input step) the error falls one order slower
             # than in smooth flow, and the smooth-flow cut would be rejected again
             en_ = jnp.where(en > 0, en, 1e-10)
-            grow, cut = {rodas4: (0.25, 1.0 / 3.0), rodas3: (1.0 / 3.0, 0.5)}.get(rstep, (0.5, 1.0))
+            grow, cut = {"rodas4": (0.25, 1.0 / 3.0), "rodas3": (1.0 / 3.0, 0.5)}.get(options.scheme, (0.5, 1.0))
             fac = jnp.where(en_ <= 1.0, jnp.clip(0.9 * en_**-grow, 0.2, 2.0), jnp.clip(0.9 * en_**-cut, 0.1, 0.9))
             h_next = hh * jnp.where(lu_reject, 0.25, fac)
             h_next = jnp.where(accept & clipped, jnp.maximum(h_next, h), h_next)
             h_next = jnp.maximum(h_next, options.dt_min)
             t_new = jnp.where(hh >= t_stop - t, t_stop, t + hh)
-            z_acc = z_new.at[-1].set(t_new)
-            z = jnp.where(accept, z_acc, z)
-            if aux_mid is None:  # trapezoid on the step's end points
-                acc = acc + jnp.where(accept, 0.5 * hh, 0.0) * rates0
-                pend = jnp.where(accept, 0.5 * hh, 0.0)
-            else:  # Simpson: h/6 (r0 + 4 r_mid + r1)
-                w6 = jnp.where(accept, hh / 6.0, 0.0)
-                acc = acc + w6 * (rates0 + 4.0 * rvec(aux_mid["rates"]))
-                pend = w6
-                ext = jnp.where(accept, jnp.fmax(ext, evec(aux_mid["signals"])), ext)
+            z = jnp.where(accept, z_new.at[m].set(t_new), z)
             st = {
                 "steps": st["steps"] + accept.astype(st["steps"].dtype),
                 "rejected": st["rejected"] + (~accept).astype(st["rejected"].dtype),
@@ -822,16 +830,16 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             }
             iters = iters + 1
             within = iters < options.max_steps_per_sample
-            st["stalled_at"] = jnp.where(alive & ~within & jnp.all(jnp.isfinite(z)), z[-1], st["stalled_at"])
+            st["stalled_at"] = jnp.where(alive & ~within & jnp.all(jnp.isfinite(z)), z[m], st["stalled_at"])
             alive = alive & jnp.all(jnp.isfinite(z)) & within
-            return (z, acc, ext, h_next, pend, alive, st, iters)
+            return (z, ext, h_next, alive, st, iters)
 
         def sample(carry, k):
             _, (_, aux) = g(carry[0])
             t_target = jnp.where(k >= n_own - 1, duration, (k + 1) * interval)
             c = carry + (jnp.asarray(0),)
             c = jax.lax.while_loop(
-                lambda c: c[5] & (c[0][-1] < t_target - _T_EPS), lambda c: attempt(c, t_target), c
+                lambda c: c[3] & (c[0][m] < t_target - _T_EPS), lambda c: attempt(c, t_target), c
             )
             return c[:-1], (aux["signals"] if options.record else None)
 
@@ -840,49 +848,46 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
 
             Each variant keeps its own sample index k (and, with ``land_on_samples``, lands on the
             same samples, so that a sweep takes exactly the steps of a recorded run), but the
-            variants of a batch no longer wait for each other at every sample: the loop runs as
-            many attempts as the busiest variant needs over the cycle, not the sum over the samples
-            of the busiest in each (dc_pump static_loading, N = 256: 4,420 against 5,324)."""
+            variants of a batch do not wait for each other at every sample: the loop runs as many
+            attempts as the busiest variant needs over the cycle, not the sum over the samples of
+            the busiest in each."""
 
             def body(c):
                 k = c[-1]
                 t_target = jnp.where(k >= n_own - 1, duration, (k + 1) * interval)
                 c = attempt(c[:-1], t_target)
-                t = c[0][-1]
+                t = c[0][m]
                 reached = t >= t_target - _T_EPS
                 # without landing a step may pass several samples: k follows the time
                 k_new = k + 1 if land else jnp.minimum(jnp.floor((t + _T_EPS) / interval).astype(k.dtype), n_own - 1)
                 return c[:-1] + (jnp.where(reached, 0, c[-1]), jnp.where(reached, k_new, k))
 
-            c = jax.lax.while_loop(lambda c: c[5] & (c[0][-1] < duration - _T_EPS), body,
+            c = jax.lax.while_loop(lambda c: c[3] & (c[0][m] < duration - _T_EPS), body,
                                    c + (jnp.asarray(0), jnp.asarray(0)))
             return c[:-2]
 
         st0 = {"steps": jnp.asarray(0), "rejected": jnp.asarray(0), "min_step": jnp.asarray(jnp.inf),
                "max_step": jnp.asarray(0.0), "stalled_at": jnp.asarray(jnp.nan), "lu_rejections": jnp.asarray(0)}
         h0 = jnp.asarray(float(options.dt))
-        carry0 = (z0, rvec(acc0), jnp.stack([ext0[k] for k in ekeys]), h0, jnp.asarray(0.0), jnp.asarray(True), st0)
-        # (acc, ext: vectors in the loop, dicts again after it)
+        carry0 = (z0, jnp.stack([ext0[k] for k in ekeys]), h0, jnp.asarray(True), st0)
         if options.record:
-            (z_end, acc, ext, _, pend, alive, stats), series = jax.lax.scan(sample, carry0, jnp.arange(n_out))
+            (z_end, ext, _, alive, stats), series = jax.lax.scan(sample, carry0, jnp.arange(n_out))
         else:
-            z_end, acc, ext, _, pend, alive, stats = whole(carry0)
-        acc = {k: acc[i] for i, k in enumerate(rkeys)}
-        ext = {k: ext[i] for i, k in enumerate(ekeys)}
-        _, (_, aux_end) = g(z_end)
-        integrals = {k: acc[k] + pend * aux_end["rates"][k] for k in acc}
+            z_end, ext, _, alive, stats = whole(carry0)
         h = duration / jnp.maximum(stats["steps"], 1)
         stats["stalled"] = jnp.isfinite(stats["stalled_at"])
 
-    e_end = _extrema(aux_end["signals"])
-    ext = {k: jnp.fmax(ext[k], e_end[k]) for k in ext}
+    integrals = {k: z_end[m + 1 + i] for i, k in enumerate(rkeys)}
+    _, (_, aux_end) = g(z_end)
+    e_end = evec(aux_end["signals"])
+    ext = {k: jnp.fmax(ext[i], e_end[i]) for i, k in enumerate(ekeys)}
     out = {
         "integrals": integrals,
         "extrema": ext,
         "stored_start": aux_start["signals"]["stored_energy_J"],
         "stored_end": aux_end["signals"]["stored_energy_J"],
-        "final_state": z_end[:-1] * scale[:-1],
-        "finite": alive & jnp.all(jnp.isfinite(z_end)) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in integrals.values()])),
+        "final_state": z_end[:m] * scale,
+        "finite": alive & jnp.all(jnp.isfinite(z_end)),
         "duration": duration,
         "step": h,  # fixed: the step; adaptive: the mean accepted step
         "solver": stats,
@@ -891,6 +896,32 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         last = jax.tree_util.tree_map(lambda a: a[None], aux_end["signals"])
         out["series"] = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), series, last)
     return out
+
+
+def _energy_error(rkeys, rtol, atol):
+    """``norm(err, delta, h)``: the error of a step's integrals against their tolerance (<= 1 passes).
+
+    ``err``: the embedded error estimate of each integral, ``delta``: its increment over the step,
+    ``h``: the step. The energies (shaft, actuator and every loss) share one scale, the step's
+    energy throughput: ``rtol`` x the sum of their |increments| + ``atol`` x ``ENERGY_RATE_SCALE`` x h,
+    so that the errors of the steps add up to at most about ``rtol`` of the energy that flows over
+    the cycle, whichever category a steep event falls in. Each fuel integral is held to ``rtol`` of
+    its own increment (+ ``atol`` x ``FUEL_RATE_SCALE`` x h). The largest ratio counts."""
+    energy = np.array([k in ("shaft", "actuator") or k.startswith("loss_") for k in rkeys])
+    fuel = np.array([k.startswith("fuel_") for k in rkeys])
+    unknown = [k for k in rkeys if not (k in ("shaft", "actuator") or k.startswith("loss_") or k.startswith("fuel_")
+                                        or k in _UNCONTROLLED)]
+    if unknown:
+        raise ValueError(f"integrals with no error scale: {unknown}")
+
+    def norm(err, delta, h):
+        throughput = jnp.sum(jnp.where(energy, jnp.abs(delta), 0.0))
+        sc = jnp.where(energy, rtol * throughput + atol * ENERGY_RATE_SCALE * h,
+                       rtol * jnp.abs(delta) + atol * FUEL_RATE_SCALE * h)
+        ratio = jnp.where(energy | fuel, jnp.abs(err) / sc, 0.0)
+        return jnp.max(ratio)
+
+    return norm
 
 
 @functools.lru_cache(maxsize=16)  # each compiled program maps ~1,000 memory regions (vm.max_map_count)
