@@ -776,7 +776,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         alive = jnp.asarray(True)
     else:
         factor = float(getattr(arch, "tolerance_factor", 1.0))
-        rtol, atol = options.rtol * factor, options.atol * factor
+        rtol, atol = options.rtol * factor * float(getattr(arch, "rtol_factor", 1.0)), options.atol * factor
         # this cycle's own samples (a batch of cycles shares the longest one's count n_out; a
         # shorter cycle keeps its own output_interval and holds its end state for the rest)
         n_own = jnp.maximum(1, jnp.ceil(duration / options.output_interval - 1e-9)).astype(jnp.int32)
@@ -1085,12 +1085,14 @@ def pad_batch(params, multiple: int):
 def run(arch, mech, params, cycle, options: SolverOptions = SolverOptions(), *, batched=False, threads=None):
     """Run one variant (``batched=False``) or a batch whose params leaves lead with the variant axis.
 
+    ``cycle``: a Cycle, or CycleArrays already built (cycles padded to one shape share a program).
+
     A batch is split over ``batch_devices`` devices (on the CPU, one per core), in calls of at most
     ``MAX_LANES_PER_DEVICE`` variants per device (``chunk_batch``), or runs on ``threads`` host
     threads (default: ``host_threads()``, one). Returns numpy arrays (a nested dict).
     """
-    cyc = CycleArrays.from_cycle(cycle)
-    n_out, per, _ = options.grid(cycle.duration)
+    cyc = cycle if isinstance(cycle, CycleArrays) else CycleArrays.from_cycle(cycle)
+    n_out, per, _ = options.grid(float(cycle.duration))
     n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0]) if batched else 1
     t = max(1, host_threads() if threads is None else threads)
     d = batch_devices(-(-n // t)) if batched and t == 1 else 1

@@ -67,6 +67,9 @@ class Architecture(abc.ABC):
     # the adaptive solver's rtol and atol are multiplied by this (an architecture whose energies
     # are more sensitive to its states than their scales say tightens its own error control)
     tolerance_factor: float = 1.0
+    # and the rtol alone by this (an architecture whose energies follow a state steeply where it
+    # is large: a relief valve's flow against a pressure near its setting)
+    rtol_factor: float = 1.0
 
     def __init__(self, paramset: ParamSet):
         self.paramset = paramset

@@ -68,6 +68,12 @@ class DCPump(Architecture):
     state_names = ("p_A", "p_B", "p_LP", "spool", "spool_rate", "swash", "check_lift_A", "check_lift_B")
     state_scale = (1e7, 1e7, 1e6, 1.0, 500.0, 1.0, 1e-3, 1e-3)
     extra_columns = {"p_LP_bar": "p_LP_bar", "swash_frac": "swash_frac"}
+    # At the relief setting the relief flow follows the pressure at its gain (10 L/min per bar): the
+    # default rtol 1e-3 of 275 bar lets each step's pressure be 0.27 bar off, ~3 L/min of relief
+    # flow. On generated cycles that ride the relief, runs with steps up to max_step (sweeps) came
+    # out up to 0.35 % off a tight solve in shaft energy at rtol 1e-3 and 0.06 % at 3e-4, for
+    # 1.1-1.2x the attempts (static_loading 473 against 394)
+    rtol_factor = 0.3
 
     def __init__(self, paramset):
         super().__init__(paramset)
