@@ -28,7 +28,7 @@ CATEGORIES = (
 LOSS_COLUMNS = tuple(f"loss_{c}_J" for c in CATEGORIES)
 
 # A run whose residual exceeds this share of its shaft energy is not reported as ok.
-BALANCE_TOLERANCE = 0.005
+BALANCE_TOLERANCE = 0.001
 
 
 def balance_residual(shaft, actuator, losses, stored_change):

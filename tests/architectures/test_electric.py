@@ -233,7 +233,7 @@ def test_48v_meets_the_requirement_and_closes_the_balance(which, request):
 
     _, ps = resolve_architecture("electric")
     assert row["status"] == "ok", row["reason"]
-    assert abs(row["balance_residual_J"]) < 0.005 * row["shaft_energy_J"]
+    assert abs(row["balance_residual_J"]) < 0.001 * row["shaft_energy_J"]
     assert row["tracking_max_deg"] < math.degrees(ps.value("requirement.tracking_max"))
     assert row["peak_motor_current_A"] < CURRENT_SATURATED * ps.value("limits.motor_current")
     assert row["peak_bus_power_W"] < ps.value("limits.bus_power")
@@ -265,7 +265,7 @@ def test_48v_static_loading_scrubs_at_the_expected_force(static48):
 
 def test_24v_static_loading_is_infeasible_at_the_current_limit(static24):
     row, _, _ = static24
-    assert abs(row["balance_residual_J"]) < 0.005 * row["shaft_energy_J"]
+    assert abs(row["balance_residual_J"]) < 0.001 * row["shaft_energy_J"]
     assert row["status"] == "infeasible"
     assert "limits.motor_current" in row["reason"]
     assert row["peak_motor_current_A"] >= CURRENT_SATURATED * 400.0

@@ -142,3 +142,21 @@ def test_batch_row_equals_single_run(travelling):
             if b["status"] != s["status"]:
                 failures.append(f"status: batch {b['status']} ({b['reason']}), single {s['status']} ({s['reason']}): {where}")
     assert not failures, f"{len(failures)} mismatches (replay with EFFCOMPARE_PROPERTY_SEED={SEED}):\n" + "\n".join(failures)
+
+
+def test_stiff_tire_without_accumulator_closes_the_balance():
+    """static_loading with a stiff tire (0.3 deg wind-up) and no low-pressure accumulator: steep
+    relief and check-valve events. Run as a sweep runs it (no time series, steps up to 50 ms) and
+    as ``simulate`` runs it, the balance closes within 0.1 % of the shaft energy in both and the
+    two agree within CATEGORY_TOL per category. (With the energies integrated by Simpson's rule
+    at a Hermite midpoint outside the error control, this case left -1.8 % of the shaft energy as a sweep runs it.)"""
+    sets = {"tires.windup_angle": "0.3 deg", "low_pressure.accumulator_volume": "0 L"}
+    case = study.resolve_case("dc_pump", "static_loading", sets)
+    tree = case.paramset.tree()
+    rows = {tag: study.summarize(case, run(case.arch, case.mechanics, tree, case.cycle, opts))
+            for tag, opts in (("sweep", SolverOptions(record=False)), ("single", SolverOptions()))}
+    for tag, r in rows.items():
+        assert abs(r["balance_residual_J"]) < BALANCE_TOL * r["shaft_energy_J"], (tag, r["balance_residual_J"])
+    shaft = rows["single"]["shaft_energy_J"]
+    for col in ["shaft_energy_J", *CATEGORIES]:
+        assert abs(rows["sweep"][col] - rows["single"][col]) <= CATEGORY_TOL * shaft, (col, rows["sweep"][col], rows["single"][col])

@@ -109,8 +109,8 @@ def test_every_builtin_cycle_runs_on_every_architecture(library_runs, arch, name
     from effcompare.energy import CATEGORIES
 
     row, ts, _ = library_runs[(arch, name)]
-    # the energy balance closes within 0.5 % of the shaft energy; no loss is negative
-    assert abs(row["balance_residual_J"]) <= 0.005 * max(abs(row["shaft_energy_J"]), 1.0)
+    # the energy balance closes within 0.1 % of the shaft energy; no loss is negative
+    assert abs(row["balance_residual_J"]) <= 0.001 * max(abs(row["shaft_energy_J"]), 1.0)
     for c in CATEGORIES:
         assert row[f"loss_{c}_J"] >= -1e-9 * abs(row["shaft_energy_J"]), c
     known = KNOWN_PAIRS.get((arch, name))

@@ -102,7 +102,7 @@ def test_lane_change_slip_angles_and_tire_forces_follow_eq_34_37(lane, dc_pump):
 def test_energy_balance_closes_and_losses_nonnegative(which, request):
     row, ts, out = request.getfixturevalue(which)
     assert row["status"] == "ok", row["reason"]
-    assert abs(row["balance_residual_J"]) < 0.005 * row["shaft_energy_J"]
+    assert abs(row["balance_residual_J"]) < 0.001 * row["shaft_energy_J"]
     # the powers close exactly at each instant, so the residual is integration error: far below
     assert abs(row["balance_residual_J"]) < 1e-4 * row["shaft_energy_J"]
     for c in CATEGORIES:
