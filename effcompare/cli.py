@@ -155,7 +155,7 @@ def cmd_list(args):
     for n in names():
         if args.architecture and n not in args.architecture:
             continue
-        _, ps = resolve_architecture(n)
+        arch, ps = resolve_architecture(n)
         print(f"\nParameters of {n} (PATH  default unit  source):")
         for path, p in ps.params.items():
             print(f"  {path:40s} {p.value:>12g} {p.unit:14s} {p.source}")
@@ -163,6 +163,15 @@ def cmd_list(args):
             print(f"  {path:40s} {c.value:>12s} {'(' + '|'.join(c.options) + ')':14s} {c.source}")
         for path, f in ps.files.items():
             print(f"  {path:40s} {f.file.name:>12s} {'file':14s} {f.source}")
+        from .limits import describe
+
+        print(f"\nLimits of {n} (NAME  feasible when):")
+        for lim in describe(arch.all_limits, ps):
+            print(f"  {lim['name']:20s} {lim['text']}")
+        if arch.sizing_axes:
+            print(f"\nSizing axes of {n} (size's default grid, times the value above):")
+            for ax in arch.sizing_axes:
+                print(f"  {ax.path:40s} {ax.low:g}..{ax.high:g} x, {ax.num} points  {ax.note}")
     return 0
 
 
@@ -244,7 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("size", help="design sweep over a grid of parameters")
     p.add_argument("-a", "--architecture", required=True)
     p.add_argument("-c", "--cycle", action="append", required=True)
-    p.add_argument("--grid", action="append", required=True, metavar="PATH=START:STOP:NUM")
+    p.add_argument("--grid", action="append", metavar="PATH=START:STOP:NUM",
+                   help="a swept parameter (repeat for more axes); default: the architecture's sizing axes "
+                   "(as 'effcompare list' shows them) around its parameter file's values")
     p.add_argument("--weight", action="append", metavar="CYCLE=SHARE", help="share of a working hour per cycle")
     p.add_argument("--chunk", type=int, default=256, help="variants per vmapped batch")
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (default: in-process)")

@@ -629,6 +629,7 @@ def _extrema(sig):
         "min_low_pressure": -sig.get("low_pressure_Pa", jnp.nan),
         "peak_motor_current": jnp.abs(sig.get("motor_current_A", jnp.nan)),
         "peak_bus_power": sig.get("bus_power_W", jnp.nan),
+        "peak_motor_voltage": jnp.abs(sig.get("motor_voltage_V", jnp.nan)),
         # base + steering torque above the engine's full-load torque: largest excess, and the
         # first time it is positive (as -t, so that the running max keeps the earliest)
         "engine_overload": sig["engine_overload_Nm"],

@@ -6,7 +6,14 @@ The grid is the product of its axes. Variants run in chunks of ``--chunk`` throu
 jit-compiled call per chunk (the last chunk is padded to the same size, so one compilation
 serves the sweep); only scalars come back (no time series), so memory is bounded by the chunk.
 Each finished chunk is written to ``DIR/chunks/`` at once: an interrupted sweep, rerun with the
-same ``-o DIR`` and the same grid, resumes from its finished chunks. A variant that diverges is
+same ``-o DIR``, resumes from its finished chunks, but only from those whose inputs are all
+unchanged: the chunk's name carries a digest of every input's content (parameter files with
+their includes and data files, the cycle's content, its file and a log's mapping file), every
+option that changes its rows (the grid, ``--set``, the solver settings, the chunk size) and the
+code (effcompare's version and a hash of its sources, and the architecture class's source
+file); ``chunks/fingerprint.json`` holds the parts, so that a rerun says in one line what changed
+before it recomputes. The cycle weights are not part of it: chunks hold each cycle's own rows,
+and the weights are applied when they are combined, on every run. A variant that diverges is
 ``failed`` and every other row is kept. With ``--scheduler ADDRESS`` the chunks are tasks on a
 Dask distributed cluster (each task vmaps its chunk); without it, on ``--workers`` local
 processes (default: one per available core, at most one per chunk).
@@ -14,6 +21,12 @@ processes (default: one per available core, at most one per chunk).
 With several cycles a design must satisfy every one; energies and fuel are weighted by each
 cycle's share of a working hour (``--weight CYCLE=SHARE``; equal shares by default) and
 ``sweep.csv`` reports them per working hour of that mix (``duration_s`` = 3600).
+
+Feasibility, the ``margin`` and ``limit`` columns, the recommended design's margin and the
+constraint of ``--refine`` all come from the architecture's declared limits
+(``Architecture.all_limits``, see ``limits.py``); nothing here names an architecture's
+parameters. Without ``--grid`` the grid is the architecture's declared sizing axes
+(``Architecture.sizing_axes``) around its parameter file's values.
 """
 
 from __future__ import annotations
@@ -157,6 +170,7 @@ def _combine(per_cycle: dict[str, list[dict]], weights: dict[str, float], n: int
             vals = [r[k] for r in rows if not (isinstance(r[k], float) and math.isnan(r[k]))]
             row[k] = f(vals) if vals else float("nan")
         for k, f in (("peak_motor_current_A", max), ("peak_bus_power_W", max), ("engine_overload_Nm", max),
+                     ("peak_motor_voltage_V", max),
                      ("engine_torque_margin_Nm", min), ("solver_min_step_s", min)):
             vals = [r[k] for r in rows if k in r and not (isinstance(r[k], float) and math.isnan(r[k]))]
             row[k] = f(vals) if vals else float("nan")
@@ -171,21 +185,148 @@ def _combine(per_cycle: dict[str, list[dict]], weights: dict[str, float], n: int
     return out
 
 
-def margins(row: dict, ps) -> float:
-    """Smallest relative slack to the feasibility limits (> 0 inside the feasible region)."""
-    slack = [1.0 - row["tracking_max_deg"] / math.degrees(ps.value("requirement.tracking_max"))]
-    if "requirement.low_pressure_min" in ps.params and not math.isnan(row["min_low_pressure_bar"]):
-        lo = ps.value("requirement.low_pressure_min") / 1e5
-        slack.append(row["min_low_pressure_bar"] / lo - 1.0 if lo > 0 else 1.0)
-    if "relief.cracking" in ps.params and not math.isnan(row["peak_pressure_bar"]):
-        lim = (ps.value("relief.cracking") + ps.value("low_pressure.relief_cracking")) / 1e5
-        slack.append(1.0 - row["peak_pressure_bar"] / lim)
-    return min(slack)
+def margins(frame: pd.DataFrame, arch, ps, points: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Each variant's margin and the limit it is measured against (``limits.batch_margins`` over
+    the rows of ``frame``, thresholds moving with swept parameters; NaN and '' for failed rows)."""
+    from .limits import batch_margins, smallest
+
+    m, names = batch_margins(arch.all_limits, frame, ps, points)
+    best, label = smallest(m, names)
+    failed = (frame.status == "failed").to_numpy()
+    return np.where(failed, np.nan, best), np.where(failed, "", label)
+
+
+def default_grid(arch, ps) -> list[str]:
+    """``--grid`` items from the architecture's declared sizing axes, around the file's values."""
+    from .units import from_si
+
+    items = []
+    for ax in arch.sizing_axes:
+        p = ps.params[ax.path]
+        lo, hi = (from_si(p.value_si * f, p.unit) for f in (ax.low, ax.high))
+        items.append(f"{ax.path}={lo:.6g}:{hi:.6g}:{ax.num}")
+    return items
+
+
+def code_fingerprint() -> dict:
+    """effcompare's version and a sha256 over its source files (what a resumed chunk was made by)."""
+    global _CODE
+    if _CODE is None:
+        from . import __version__
+
+        root = Path(__file__).resolve().parent
+        h = hashlib.sha256()
+        for f in sorted(root.rglob("*.py")):
+            h.update(str(f.relative_to(root)).encode())
+            h.update(f.read_bytes())
+        _CODE = {"version": __version__, "sources_sha256": h.hexdigest()}
+    return dict(_CODE)
+
+
+_CODE = None
+
+
+def _file_sha(path) -> str:
+    from .params import sha256
+
+    try:
+        return sha256(Path(path))
+    except OSError:
+        return "missing"
+
+
+def architecture_fingerprint(arch_ref: str, arch, ps, sets: dict) -> dict:
+    """The architecture's inputs: its parameter files with their includes, the data files they
+    name, the ``--set`` overrides and the class's source file (a plug-in lives outside effcompare)."""
+    import inspect
+
+    files = {str(src): _file_sha(src) for src in ps.sources}
+    files.update({str(f.file): _file_sha(f.file) for f in ps.files.values()})
+    cls = type(arch)
+    try:
+        cls_file = inspect.getsourcefile(cls)
+    except TypeError:
+        cls_file = None
+    return {
+        "reference": arch_ref,
+        "class": f"{cls.__module__}.{cls.__qualname__}",
+        "class_source_sha256": _file_sha(cls_file) if cls_file else "",
+        "files": files,
+        "sets": dict(sets),
+    }
+
+
+def cycle_fingerprint(ref: str, cycle) -> dict:
+    """A cycle's inputs: the content the simulation sees (every column, the name, the mechanics,
+    the header), the file it came from and, for a log, its mapping file."""
+    h = hashlib.sha256()
+    for a in (cycle.time, cycle.articulation_cmd, cycle.speed, cycle.engine_speed, cycle.base_torque,
+              cycle.tire_friction):
+        h.update(np.ascontiguousarray(np.asarray(a, dtype=float)).tobytes())
+    h.update(json.dumps({"name": cycle.name, "mechanics": cycle.mechanics, "header": dict(cycle.header)},
+                        sort_keys=True, default=str).encode())
+    files = {}
+    if cycle.path is not None:
+        files[str(cycle.path)] = _file_sha(cycle.path)
+    if "::" in ref or ref.lower().endswith(".toml"):
+        mapping = Path(ref.rpartition("::")[2] if "::" in ref else ref).resolve()
+        files[str(mapping)] = _file_sha(mapping)
+    return {"reference": ref, "files": files, "content_sha256": h.hexdigest()}
+
+
+def _chunk_digest(fp: dict, cycle: str) -> str:
+    key = {k: fp[k] for k in ("code", "architecture", "options")}
+    key["cycle"] = fp["cycles"][cycle]
+    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _short(h: str) -> str:
+    return h[:12] if isinstance(h, str) else str(h)
+
+
+def what_changed(old: dict, new: dict) -> list[str]:
+    """The inputs that differ between two fingerprints, each in a few words."""
+    out = []
+    if old.get("code") != new.get("code"):
+        o, n = old.get("code") or {}, new.get("code") or {}
+        out.append(f"effcompare's code (version {o.get('version')} -> {n.get('version')}, sources sha256 "
+                   f"{_short(o.get('sources_sha256', '?'))} -> {_short(n.get('sources_sha256', '?'))})")
+    oa, na = old.get("architecture") or {}, new.get("architecture") or {}
+
+    def files(o, n, what):
+        for path in sorted(set(o) | set(n)):
+            if path not in o:
+                out.append(f"{what} {path} (new)")
+            elif path not in n:
+                out.append(f"{what} {path} (no longer used)")
+            elif o[path] != n[path]:
+                out.append(f"{what} {path} (sha256 {_short(o[path])} -> {_short(n[path])})")
+
+    if oa.get("reference") != na.get("reference") or oa.get("class") != na.get("class"):
+        out.append(f"the architecture ({oa.get('reference')} -> {na.get('reference')})")
+    elif oa.get("class_source_sha256") != na.get("class_source_sha256"):
+        out.append(f"the source of architecture class {na.get('class')}")
+    files(oa.get("files", {}), na.get("files", {}), "parameter or data file")
+    if oa.get("sets") != na.get("sets"):
+        out.append(f"--set ({oa.get('sets')} -> {na.get('sets')})")
+    oo, no = old.get("options") or {}, new.get("options") or {}
+    for k, label in (("grid", "--grid"), ("solver", "the solver settings"), ("chunk", "--chunk")):
+        if oo.get(k) != no.get(k):
+            out.append(label)
+    oc, nc = old.get("cycles") or {}, new.get("cycles") or {}
+    for name in nc:
+        if name in oc and oc[name] != nc[name]:
+            before = len(out)
+            files(oc[name].get("files", {}), nc[name].get("files", {}), f"cycle '{name}': file")
+            if len(out) == before:
+                out.append(f"cycle '{name}' (its content)")
+    return out
 
 
 def run_size(args) -> int:
     from . import study
-    from .architectures.registry import resolve_architecture
+    from .architectures.registry import build, resolve_architecture
+    from .limits import describe
 
     sets = {}
     for item in args.set or []:
@@ -193,10 +334,19 @@ def run_size(args) -> int:
             raise InputError(f"--set '{item}' is not of the form PATH=VALUE", key="--set")
         k, v = item.split("=", 1)
         sets[k.strip()] = v.strip()
-    _, ps = resolve_architecture(args.architecture)
+    arch, ps = resolve_architecture(args.architecture)
     if sets:
         ps = ps.with_overrides(sets)
-    axes = parse_grid(args.grid, ps)
+        arch = build(ps)
+    grid_items = list(args.grid or [])
+    if not grid_items:
+        grid_items = default_grid(arch, ps)
+        if not grid_items:
+            raise InputError(f"architecture '{ps.architecture}' declares no sizing axes: give --grid PATH=START:STOP:NUM",
+                             key="--grid")
+        print(f"effcompare: no --grid: the sizing axes of {ps.architecture}: {' '.join('--grid ' + g for g in grid_items)}",
+              file=sys.stderr)
+    axes = parse_grid(grid_items, ps)
     points = grid_points(axes)
     n = len(next(iter(points.values())))
     cycles = [study.resolve_cycle(c) for c in args.cycle]
@@ -223,19 +373,22 @@ def run_size(args) -> int:
     out_dir = Path(args.output) if args.output else study.new_output_dir("size")
     chunk_dir = out_dir / "chunks"
     chunk_dir.mkdir(parents=True, exist_ok=True)
-    key = json.dumps({"arch": args.architecture, "sets": sets, "grid": {k: v.tolist() for k, v in axes.items()},
-                      "cycles": names, "solver": _solver_kw(args), "chunk": chunk}, sort_keys=True)
-    digest = hashlib.sha256(key.encode()).hexdigest()[:16]
+    fingerprint = {
+        "code": code_fingerprint(),
+        "architecture": architecture_fingerprint(args.architecture, arch, ps, sets),
+        "options": {"grid": {k: v.tolist() for k, v in axes.items()}, "solver": _solver_kw(args), "chunk": chunk},
+        "cycles": {c.name: cycle_fingerprint(ref, c) for ref, c in zip(args.cycle, cycles)},
+    }
+    digests = {c: _chunk_digest(fingerprint, c) for c in names}
     started = study.now_utc()
     tasks = []
     for cref, cname in zip(args.cycle, names):
         for k0 in range(0, n, chunk):
-            f = chunk_dir / f"{digest}__{cname}__{k0 // chunk:05d}.json"
+            f = chunk_dir / f"{digests[cname]}__{cname}__{k0 // chunk:05d}.json"
             sub = {p: v[k0 : k0 + chunk] for p, v in points.items()}
             tasks.append((cname, cref, k0, sub, f))
+    _report_resume(chunk_dir, fingerprint, tasks)
     todo = [t for t in tasks if not t[4].exists()]
-    if len(todo) < len(tasks):
-        print(f"effcompare: resuming, {len(tasks) - len(todo)} of {len(tasks)} chunks already done", file=sys.stderr)
     t0 = time.time()
     _execute(args, sets, todo, chunk)
     elapsed = time.time() - t0
@@ -248,13 +401,13 @@ def run_size(args) -> int:
     for j, pth in enumerate(cols):
         frame.insert(j, pth, [contract_si(pth, v, ps) for v in points[pth]])
     frame["variant"] = np.arange(n)
-    frame["margin"] = [margins(r, ps) for r in rows]
+    frame["margin"], frame["limit"] = margins(frame, arch, ps, points)
     study.atomic_write_csv(out_dir / "sweep.csv", frame)
     detail = pd.concat(
         [pd.DataFrame(per_cycle[c]).assign(variant=np.arange(n), **{p: points[p] for p in cols}) for c in names]
     )
     study.atomic_write_csv(out_dir / "sweep_cycles.csv", detail)
-    best = recommend(frame, axes, ps)
+    best = recommend(frame, axes, ps, arch, points)
     if best:
         best["_internal"] = {k: float(points[k][best["variant"]]) for k in axes}
     refined = None
@@ -262,7 +415,8 @@ def run_size(args) -> int:
         print("effcompare: gradient refinement from the best grid point ...", file=sys.stderr)
         refined = refine(args.architecture, sets, axes, best, args.cycle, weights, _solver_kw(args))
     summary_rows = [best["row"]] if best else []
-    cases = [study.Case(ps.name, None, ps, c) for c in cycles]
+    cases = [study.Case(ps.name, arch, ps, c) for c in cycles]
+    limit_paths = dict.fromkeys(p for lim in arch.all_limits for p in lim.paths)
     man = study.manifest(
         sys.argv, cases, __import__("effcompare.simulate", fromlist=["SolverOptions"]).SolverOptions(**{**_solver_kw(args), "record": False}), started,
         {
@@ -273,12 +427,15 @@ def run_size(args) -> int:
                 "workers": "dask: " + str(args.scheduler) if args.scheduler else workers(args, -(-n // chunk) * len(names), True),
                 "weights": weights,
                 "energy_basis": "per cycle" if len(names) == 1 else "per working hour of the weighted cycle mix",
-                "thresholds": {k: {"value": p.value, "unit": p.unit} for k, p in ps.params.items() if k.startswith("requirement.")},
+                "thresholds": {k: {"value": ps.params[k].value, "unit": ps.params[k].unit} for k in limit_paths if k in ps.params},
+                "limits": describe(arch.all_limits, ps),
+                "sizing_axes": [dataclasses.asdict(a) for a in arch.sizing_axes],
                 "wall_time_s": elapsed,
                 "scheduler": args.scheduler or "in-process",
                 "recommended": {k: v for k, v in best.items() if not k.startswith("_")} if best else None,
                 "refined": refined,
-                "charge_pump": charge_pump_sizing(frame, axes, ps),
+                "axis_bounds": axis_bounds(frame, axes, arch, ps, points),
+                "fingerprint": fingerprint,
             }
         },
     )
@@ -294,43 +451,131 @@ def run_size(args) -> int:
     counts = frame.status.value_counts().to_dict()
     print(f"effcompare: {n} variants in {elapsed:.1f} s: {counts}", file=sys.stderr)
     if best:
-        print(f"effcompare: recommended {best['parameters']} fuel {best['row']['fuel_g']:.3f} g, margin {best['margin']:.1%}", file=sys.stderr)
+        print(f"effcompare: recommended {best['parameters']} fuel {best['row']['fuel_g']:.3f} g, margin {best['margin']:.1%} "
+              f"({best['margin_against']})", file=sys.stderr)
+        for note in best["edges"]:
+            print(f"effcompare: {note['text']}", file=sys.stderr)
     print(str(out_dir))
     return 0
 
 
-def recommend(frame: pd.DataFrame, axes, ps):
+def _report_resume(chunk_dir: Path, fingerprint: dict, tasks) -> None:
+    """Say what a rerun reuses and, when earlier chunks are stale, what changed; drop stale chunks."""
+    from .study import atomic_write_text
+
+    state = chunk_dir / "fingerprint.json"
+    current = {t[4].name for t in tasks}
+    stale = [f for f in chunk_dir.glob("*__*__*.json") if f.name not in current]
+    done = sum(1 for t in tasks if t[4].exists())
+    if stale:
+        try:
+            old = json.loads(state.read_text())
+        except (OSError, ValueError):
+            old = None
+        changes = what_changed(old, fingerprint) if old else ["no record of the inputs they were computed from"]
+        print(f"effcompare: {len(stale)} earlier chunk(s) in {chunk_dir} are stale, changed: "
+              f"{'; '.join(changes) or 'the inputs'}; recomputing {len(tasks) - done} of {len(tasks)} chunks",
+              file=sys.stderr)
+        for f in stale:
+            f.unlink(missing_ok=True)
+    if done:
+        print(f"effcompare: resuming, {done} of {len(tasks)} chunks already done (inputs unchanged)", file=sys.stderr)
+    atomic_write_text(state, json.dumps(fingerprint, indent=1, sort_keys=True, default=str))
+
+
+def recommend(frame: pd.DataFrame, axes, ps, arch=None, points=None):
+    """The feasible variant of least fuel, the limit its margin is measured against, and a note
+    for each swept parameter whose recommended value lies on the edge of the grid."""
+    from .limits import binding
+
     ok = frame[frame.status == "ok"]
     if ok.empty:
         return None
     i = ok.fuel_g.idxmin()
     r = frame.loc[i]
     params = {k: float(r[k]) for k in axes}
+    against = ""
+    if arch is not None:
+        sub_ps = ps.with_overrides({k: float(points[k][int(r.variant)]) for k in axes}, where="si") if points else ps
+        v = binding(arch.all_limits, r.to_dict(), sub_ps)
+        if v is not None:
+            against = v.limit.against(v.value, v.threshold, sub_ps)
+    edges = []
+    for k, values in axes.items():
+        values = np.unique(values)
+        if len(values) < 2:
+            continue
+        x = float(points[k][int(r.variant)]) if points else values[0]
+        side = "smallest" if np.isclose(x, values[0]) else "largest" if np.isclose(x, values[-1]) else None
+        if side:
+            edges.append(_edge_note(k, side, values, ps))
     return {
         "variant": int(r.variant),
         "parameters": {k: display(k, v, ps) for k, v in params.items()},
         "parameters_si": params,
         "margin": float(r.margin),
+        "limit": str(r.get("limit", "") or ""),
+        "margin_against": against,
+        "edges": edges,
         "row": {k: (None if (isinstance(v, float) and math.isnan(v)) else v) for k, v in r.to_dict().items()},
     }
 
 
-def charge_pump_sizing(frame, axes, ps):
-    """Smallest charge displacement that keeps the low side above its minimum on every cycle,
-    for each value of the other swept axes (e.g. with and without an accumulator)."""
-    key = "charge_pump.displacement"
-    if key not in axes or "requirement.low_pressure_min" not in ps.params:
-        return None
-    lo = ps.value("requirement.low_pressure_min") / 1e5
-    others = [k for k in axes if k != key]
+def _edge_note(path: str, side: str, values: np.ndarray, ps) -> dict:
+    """A recommended value on the edge of its axis: the optimum may lie beyond; a wider axis."""
+    from .units import from_si
+
+    p = ps.params[path]
+    lo, hi = float(values[0]), float(values[-1])
+    span = hi - lo
+    if side == "smallest":
+        start, stop = lo - span, hi
+        floor = p.minimum_si if p.minimum_si is not None else (0.0 if p.positive else None)
+        if floor is not None and start <= floor:
+            start = floor + 0.5 * (lo - floor) if floor < lo else lo
+    else:
+        start, stop = lo, hi + span
+        if p.maximum_si is not None and stop > p.maximum_si:
+            stop = p.maximum_si
+    num = 2 * len(values) - 1
+    item = f"{path}={from_si(start, p.unit):.4g}:{from_si(stop, p.unit):.4g}:{num}"
+    value = f"{from_si(lo if side == 'smallest' else hi, p.unit):.4g} {p.unit}"
+    text = (f"{path} = {value} is the {side} value of the grid: the optimum may lie beyond it; "
+            f"widen the grid, e.g. --grid {item}")
+    return {"path": path, "side": side, "suggested_grid": item, "text": text}
+
+
+def axis_bounds(frame, axes, arch, ps, points):
+    """For each declared sizing axis in the grid that has a safe direction (``SizingAxis.safer``):
+    the smallest (or largest) value that keeps that axis's limits, for each value of the other
+    swept axes (e.g. the charge pump with and without an accumulator)."""
+    from .limits import batch_margins
+
     out = []
-    groups = frame.groupby(others) if others else [((), frame)]
-    for gkey, g in groups:
-        gkey = gkey if isinstance(gkey, tuple) else (gkey,)
-        good = g[(g.min_low_pressure_bar >= lo) & (g.status != "failed")]
-        smallest = float(good[key].min()) if not good.empty else None
-        out.append({"fixed": dict(zip(others, map(float, gkey))), "smallest_charge_displacement_m3_rev": smallest,
-                    "low_pressure_min_bar": lo})
+    for ax in arch.sizing_axes:
+        if ax.path not in axes or not ax.safer or not ax.limits:
+            continue
+        lims = [lim for lim in arch.all_limits if lim.name in ax.limits]
+        if not lims:
+            continue
+        m, _ = batch_margins(lims, frame, ps, points)
+        keeps = np.all(np.where(np.isnan(m), True, m >= 0) & ~np.isnan(m).all(axis=1, keepdims=True), axis=1)
+        keeps = keeps & (frame.status != "failed").to_numpy()
+        g = frame.assign(_keeps=keeps)
+        others = [k for k in axes if k != ax.path]
+        groups = g.groupby(others) if others else [((), g)]
+        for gkey, sub in groups:
+            gkey = gkey if isinstance(gkey, tuple) else (gkey,)
+            good = sub[sub._keeps]
+            pick = (good[ax.path].min() if ax.safer == "larger" else good[ax.path].max()) if not good.empty else None
+            out.append({
+                "axis": ax.path,
+                "bound": "smallest" if ax.safer == "larger" else "largest",
+                "limits": list(ax.limits),
+                "fixed": dict(zip(others, map(float, gkey))),
+                "value_si": None if pick is None else float(pick),
+                "value": None if pick is None else display(ax.path, float(pick), ps),
+            })
     return out
 
 
@@ -487,17 +732,19 @@ def refine(arch_ref: str, sets: dict, axes: dict, best: dict, cycle_refs: list[s
     """Continuous optimum near the best grid point: jax.jacfwd through the simulation.
 
     Minimise the weighted fuel due to steering [g] + penalty * sum(max(0, g_i)^2) over the swept
-    (continuous) parameters, g_i the normalised constraint violations (tracking error over its
-    requirement, low pressure under its minimum, peak pressure over the relief opening), with
-    scipy's L-BFGS-B inside the grid's bounds. Forward-mode derivatives: a handful of parameters
-    against thousands of steps, so (1 + n) forward passes beat a reverse pass that stores every step.
-    The result is simulated again through the ordinary path and checked against every constraint.
+    (continuous) parameters, g_i the normalised violations of the architecture's limits
+    (``limits.violations``: the same declaration as the sweep's status and margin; a limit whose
+    metric the best grid point lacks is left out), with scipy's L-BFGS-B inside the grid's
+    bounds. Forward-mode derivatives: a handful of parameters against thousands of steps, so
+    (1 + n) forward passes beat a reverse pass that stores every step.
+    The result is simulated again through the ordinary path and checked against every limit.
     """
     import jax
     import jax.numpy as jnp
     from scipy.optimize import minimize
 
     from . import study
+    from .limits import extrema_metrics, violations
     from .simulate import CycleArrays, SolverOptions, jit, simulate
 
     paths = list(axes)
@@ -512,9 +759,11 @@ def refine(arch_ref: str, sets: dict, axes: dict, best: dict, cycle_refs: list[s
     opts = dataclasses.replace(check, method="fixed")
     cases = [study.resolve_case(arch_ref, c, sets) for c in cycle_refs]
     ps = cases[0].paramset
-    track_lim = math.degrees(ps.value("requirement.tracking_max"))
-    low_min = ps.value("requirement.low_pressure_min") if "requirement.low_pressure_min" in ps.params else None
-    relief = (ps.value("relief.cracking") + ps.value("low_pressure.relief_cracking")) if "relief.cracking" in ps.params else None
+    arch = cases[0].arch
+    hydraulic = bool(getattr(arch, "hydraulic", True))
+    row = best.get("row") or {}
+    applicable = [lim for lim in arch.all_limits
+                  if isinstance(row.get(lim.metric), (int, float)) and math.isfinite(row[lim.metric])]
     multi = len(cases) > 1
 
     def terms(xn):
@@ -528,12 +777,8 @@ def refine(arch_ref: str, sets: dict, axes: dict, best: dict, cycle_refs: list[s
             if multi:
                 f = f * weights[case.cycle.name] * 3600.0 / case.cycle.duration
             fuel = fuel + f
-            ext = out["extrema"]
-            g = [ext["tracking_max"] / track_lim - 1.0]
-            if low_min:
-                g.append(1.0 - (-ext["min_low_pressure"]) / low_min)
-            if relief:
-                g.append(ext["peak_pressure"] / relief - 1.0)
+            metrics = extrema_metrics(out["extrema"], hydraulic=hydraulic, xp=jnp)
+            g = violations(applicable, metrics, p, case.paramset)
             viol = viol + sum(jnp.maximum(gi, 0.0) ** 2 for gi in g)
         return fuel, viol
 
@@ -574,4 +819,5 @@ def refine(arch_ref: str, sets: dict, axes: dict, best: dict, cycle_refs: list[s
         "evaluations": len(history),
         "message": str(res.message),
         "better_than_grid": bool(feasible and res.fun <= grid_obj + 1e-12),
+        "constraints": [lim.name for lim in applicable],
     }

@@ -24,6 +24,7 @@ from .architectures.registry import build, resolve_architecture
 from .cycles import Cycle, resolve_cycle
 from .energy import BALANCE_TOLERANCE, CATEGORIES, LOSS_COLUMNS, balance_ok
 from .errors import InputError
+from .limits import check, extrema_metrics
 from .mechanics import MODELS
 from .params import ParamSet, sha256
 from .simulate import COMPILER_OPTIONS, SolverOptions, run
@@ -63,6 +64,9 @@ EXTRA_COLUMNS = (
     "solver_rejected_steps",  # adaptive: steps rejected by the error control (0 at a fixed step)
     "solver_min_step_s",  # smallest accepted step
     "solver_lu_rejections",  # adaptive, batch-vectorised solve: steps retried because a solve failed its residual check
+    "peak_motor_voltage_V",  # electric: largest motor terminal voltage (back-EMF + resistive drop)
+    "margin",  # smallest normalised slack over the architecture's limits (> 0 feasible; limits.py)
+    "limit",  # the limit that margin is measured against
 )
 
 TIMESERIES_COMMON = (
@@ -131,16 +135,9 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
     density = ps.value("engine.fuel_density")  # kg/m^3
     fuel_kg = float(integ["fuel_steering"])
     hydraulic = bool(getattr(case.arch, "hydraulic", True))
-    metrics = {
-        "tracking_max_deg": _finite(ext["tracking_max"]),
-        "tracking_rms_deg": math.degrees(math.sqrt(max(float(integ["tracking_sq"]), 0.0) / duration)),
-        "peak_pressure_bar": _finite(ext["peak_pressure"]) / 1e5 if hydraulic else float("nan"),
-        "min_low_pressure_bar": -_finite(ext["min_low_pressure"]) / 1e5 if hydraulic else float("nan"),
-        "peak_shaft_power_W": _finite(ext["peak_shaft_power"]),
-        "peak_motor_current_A": _finite(ext["peak_motor_current"]),
-        "peak_bus_power_W": _finite(ext["peak_bus_power"]),
-    }
-    engine_reason = _engine_overload_reason(ext)
+    metrics = {k: _finite(v) for k, v in extrema_metrics(ext, hydraulic=hydraulic).items()}
+    metrics["tracking_rms_deg"] = math.degrees(math.sqrt(max(float(integ["tracking_sq"]), 0.0) / duration))
+    reasons, margin, limit = check(case.arch.all_limits, metrics, ps)
     solver = out.get("solver", {})
     if not bool(out["finite"]):
         status, reason = "failed", "the simulation diverged (non-finite state)"
@@ -150,9 +147,6 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
                 "max_steps_per_sample in one output interval): the model is too stiff or discontinuous there"
             )
     else:
-        reasons = case.arch.feasibility(metrics, ps)
-        if engine_reason:
-            reasons = [*reasons, engine_reason]
         if not balance_ok(shaft, residual):
             status = "failed"
             reason = (
@@ -179,7 +173,9 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
         "fuel_L": fuel_kg / density * 1e3,
         "machine_fuel_g": float(integ["fuel_machine"]) * 1e3,
         "steering_efficiency": actuator / shaft if shaft != 0 else float("nan"),
-        **metrics,
+        **{k: metrics[k] for k in ("tracking_rms_deg", "tracking_max_deg", "peak_pressure_bar",
+                                   "min_low_pressure_bar", "peak_shaft_power_W", "peak_motor_current_A",
+                                   "peak_bus_power_W", "peak_motor_voltage_V")},
         "balance_residual_rel": residual / max(abs(shaft), 1.0),
         "fuel_L_per_h": fuel_kg / density * 1e3 * 3600.0 / duration,
         "machine_fuel_L_per_h": float(integ["fuel_machine"]) / density * 1e3 * 3600.0 / duration,
@@ -189,23 +185,10 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
         "solver_rejected_steps": float(solver.get("rejected", float("nan"))),
         "solver_min_step_s": float(solver.get("min_step", float("nan"))),
         "solver_lu_rejections": float(solver.get("lu_rejections", 0)),
+        "margin": margin if status != "failed" else float("nan"),
+        "limit": limit if status != "failed" else "",
     }
     return {k: row[k] for k in SUMMARY_COLUMNS + EXTRA_COLUMNS}
-
-
-def _engine_overload_reason(ext) -> str:
-    """The reason a run overloads the engine ('' when base load + steering stay within full load)."""
-    if "engine_overload" not in ext:
-        return ""
-    peak = float(ext["engine_overload"])
-    if not (math.isfinite(peak) and peak > 0.0):
-        return ""
-    first = -float(ext["engine_overload_first"])
-    when = f", first at t = {first:.2f} s" if math.isfinite(first) else ""
-    return (
-        f"engine overloaded: base torque plus steering torque exceeds the engine's full-load torque "
-        f"(engine.full_load) by up to {peak:.1f} N m{when}"
-    )
 
 
 # ---------------------------------------------------------------------------- weighted mix
@@ -217,7 +200,7 @@ _ADDITIVE = tuple(
 )
 _PER_HOUR = ("fuel_L_per_h", "machine_fuel_L_per_h")  # share-weighted means
 _MAXED = ("tracking_max_deg", "peak_pressure_bar", "peak_shaft_power_W", "peak_motor_current_A", "peak_bus_power_W",
-          "engine_overload_Nm")
+          "engine_overload_Nm", "peak_motor_voltage_V")
 _MINNED = ("min_low_pressure_bar", "engine_torque_margin_Nm")
 
 
@@ -290,6 +273,11 @@ def weighted_mix_row(rows: Mapping[str, Mapping], weights: Mapping[str, float]) 
     for k in _MINNED:
         row[k] = min(x for _, x in vals(k)) if vals(k) else float("nan")
     row["tracking_rms_deg"] = math.sqrt(sum(w * r["tracking_rms_deg"] ** 2 for w, r in zip(ws, rs)))
+    # the mix is held to every cycle's limits: the smallest margin over the cycles, and its limit
+    with_margin = [r for r in rs if isinstance(r.get("margin"), float) and not math.isnan(r["margin"])]
+    if with_margin:
+        tight = min(with_margin, key=lambda r: r["margin"])
+        row["margin"], row["limit"] = tight["margin"], tight["limit"]
     shaft = row["shaft_energy_J"]
     row["steering_efficiency"] = row["actuator_work_J"] / shaft if shaft else float("nan")
     row["balance_residual_rel"] = row["balance_residual_J"] / max(abs(shaft), 1.0)

@@ -14,6 +14,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 from ..energy import CATEGORIES
+from ..limits import COMMON_LIMITS, TRACKING, Limit, SizingAxis, check
 from ..mechanics import Inputs
 from ..params import ParamSet
 
@@ -40,13 +41,9 @@ class Evaluation(NamedTuple):
 
 
 def tracking_reasons(metrics: dict, ps) -> list[str]:
-    """The articulation requirement every architecture is sized to (``requirement.tracking_max``)."""
-    import math
-
-    track = math.degrees(ps.value("requirement.tracking_max"))
-    if metrics["tracking_max_deg"] > track:
-        return [f"tracking error {metrics['tracking_max_deg']:.2f} deg exceeds requirement.tracking_max {track:.2f} deg"]
-    return []
+    """The articulation requirement every architecture is sized to (``requirement.tracking_max``,
+    the shared limit ``limits.TRACKING``)."""
+    return check((TRACKING,), metrics, ps)[0]
 
 
 def zero_losses(like) -> dict:
@@ -67,6 +64,11 @@ class Architecture(abc.ABC):
     # the adaptive solver's rtol and atol are multiplied by this (an architecture whose energies
     # are more sensitive to its states than their scales say tightens its own error control)
     tolerance_factor: float = 1.0
+    # the architecture's own feasibility limits (thresholds from its parameter file); the shared
+    # ones (limits.COMMON_LIMITS: articulation requirement, engine full-load torque) come after
+    limits: tuple[Limit, ...] = ()
+    # the parameters it is sized by (``size``'s default grid; see limits.SizingAxis)
+    sizing_axes: tuple[SizingAxis, ...] = ()
 
     def __init__(self, paramset: ParamSet):
         self.paramset = paramset
@@ -79,9 +81,15 @@ class Architecture(abc.ABC):
     def evaluate(self, x, phi, phi_dot, inp: Inputs, p) -> Evaluation:
         """Derivatives and power flows at one instant."""
 
-    def feasibility(self, metrics: dict, p) -> list[str]:
-        """Reasons this run breaks a limit of the architecture (empty list if none)."""
-        return []
+    @property
+    def all_limits(self) -> tuple[Limit, ...]:
+        """Every limit a run of this architecture is held to: its own, then the shared ones."""
+        return (*self.limits, *COMMON_LIMITS)
+
+    def feasibility(self, metrics: dict, ps) -> list[str]:
+        """Reasons this run breaks a limit (empty list if none), from ``all_limits``; a limit
+        whose metric ``metrics`` lacks is left out."""
+        return check(self.all_limits, metrics, ps)[0]
 
     # Objects are static arguments of jit: hash by identity.
     __hash__ = object.__hash__

@@ -44,7 +44,8 @@ from ..components.hydraulics import (
 from ..components.loss_map import eval_loss_polynomial, fit_loss_polynomial, load_loss_map
 from ..components.smooth import sabs, spos
 from ..mechanics import Inputs, actuator_kinematics
-from .base import Architecture, Evaluation, tracking_reasons, zero_losses
+from ..limits import Limit, SizingAxis
+from .base import Architecture, Evaluation, tracking_reasons, zero_losses  # noqa: F401  (tracking_reasons: for plug-in authors)
 
 BAR = 1e5
 
@@ -68,6 +69,37 @@ class DCPump(Architecture):
     state_names = ("p_A", "p_B", "p_LP", "spool", "spool_rate", "swash", "check_lift_A", "check_lift_B")
     state_scale = (1e7, 1e7, 1e6, 1.0, 500.0, 1.0, 1e-3, 1e-3)
     extra_columns = {"p_LP_bar": "p_LP_bar", "swash_frac": "swash_frac"}
+    limits = (
+        Limit(
+            name="low_pressure",
+            metric="min_low_pressure_bar",
+            threshold=("requirement.low_pressure_min",),
+            direction="min",
+            quantity="low pressure",
+            unit="bar",
+            si_to_metric=1.0 / BAR,
+            consequence="(cavitation risk at the pump inlet)",
+        ),
+        # the cylinder reliefs vent to the low-pressure side: they open at their setting above it
+        Limit(
+            name="relief",
+            metric="peak_pressure_bar",
+            threshold=("relief.cracking", "low_pressure.relief_cracking"),
+            direction="max",
+            quantity="peak pressure",
+            unit="bar",
+            what="the relief opening pressure",
+            si_to_metric=1.0 / BAR,
+            inclusive=True,
+        ),
+    )
+    sizing_axes = (
+        SizingAxis("pump.displacement", 0.6, 1.4, 5, safer="larger", limits=("tracking",),
+                   note="the main pump's flow sets how fast the articulation can follow its command"),
+        SizingAxis("charge_pump.displacement", 0.5, 1.5, 5, safer="larger", limits=("low_pressure",),
+                   note="the charge pump covers the cylinder's differential flow, leakage and swash control "
+                   "flow, or the low side sags; it runs all the time, so it is the largest standby loss"),
+    )
 
     def __init__(self, paramset):
         super().__init__(paramset)
@@ -83,24 +115,6 @@ class DCPump(Architecture):
         self._g_coeffs = self.loss_poly.coeffs_flow[keep]
         self._t_exps = exps
         self._t_coeffs = self.loss_poly.coeffs_torque
-
-    def feasibility(self, metrics, ps):
-        """Reasons this run misses its requirement (thresholds from the parameter file)."""
-        reasons = tracking_reasons(metrics, ps)
-        low = ps.value("requirement.low_pressure_min") / BAR
-        if metrics["min_low_pressure_bar"] < low:
-            reasons.append(
-                f"low pressure fell to {metrics['min_low_pressure_bar']:.1f} bar, below "
-                f"requirement.low_pressure_min {low:.1f} bar (cavitation risk at the pump inlet)"
-            )
-        # the cylinder reliefs vent to the low-pressure side: they open at their setting above it
-        relief = (ps.value("relief.cracking") + ps.value("low_pressure.relief_cracking")) / BAR
-        if metrics["peak_pressure_bar"] >= relief:
-            reasons.append(
-                f"peak pressure {metrics['peak_pressure_bar']:.1f} bar reached the relief opening pressure "
-                f"{relief:.1f} bar (relief.cracking above low_pressure.relief_cracking)"
-            )
-        return reasons
 
     # ------------------------------------------------------------------ pieces
     def pump(self, beta, omega, dp_ch, r_line, p):

@@ -80,12 +80,17 @@ clipped smoothly at the drive's current limit ``limits.motor_current``: i = i_ma
 (1 + |y|^n)^(1/n), y = i_cmd / i_max. The drive's voltage limit is not modelled (the sizing
 keeps the back-EMF plus the resistive drop well inside the bus voltage at the cycles' speeds).
 
-Feasibility (``feasibility``), limits first since they are the cause when tracking fails too:
-the drive not at its current limit (a peak of at least CURRENT_SATURATED of it: the clip has
-taken over and the demand exceeded what the drive can give), the peak bus power within the
-alternator's rating ``limits.bus_power`` (the model lets the alternator deliver it; a real bus
-would sag or the battery would make up the difference), and tracking within
-``requirement.tracking_max``.
+Limits (``limits``; the shared tracking and engine limits come after them, since an own limit
+is the cause when tracking fails too): the drive not at its current limit (a peak of at least
+CURRENT_SATURATED of it: the clip has taken over and the demand exceeded what the drive can
+give), the peak bus power within the alternator's rating ``limits.bus_power`` (the model lets
+the alternator deliver it; a real bus would sag or the battery would make up the difference),
+and the motor's terminal voltage (back-EMF plus resistive drop, the DC-equivalent
+``motor_voltage_V``) within VOLTAGE_HEADROOM of the bus voltage: the drive's voltage limit is not
+modelled in the dynamics, so a design that needs more is reported infeasible instead. The
+sizing axes are the motor's winding (``motor.torque_constant``: too low and the current limit
+binds, too high and the voltage) and the screw's lead (``screw.lead``: a short lead spins the
+motor fast, a long one needs more torque).
 """
 
 from __future__ import annotations
@@ -96,11 +101,15 @@ import jax.numpy as jnp
 
 from ..components.smooth import sabs, spos
 from ..mechanics import Inputs, actuator_kinematics
-from .base import Architecture, Evaluation, zero_losses, tracking_reasons
+from ..limits import Limit, SizingAxis
+from .base import Architecture, Evaluation, zero_losses
 
 # share of limits.motor_current at which the drive counts as current-limited: with the clip's
 # sharpness n = 16 the current reaches it when the demand is 6 % above the limit
 CURRENT_SATURATED = 0.98
+# share of the bus voltage the motor's terminal voltage may reach: the inverter's conduction
+# drop and modulation headroom (assumption: 5 %)
+VOLTAGE_HEADROOM = 0.95
 
 
 def stage(effort_out, ratio, power_out, eta_forward, eta_back, eps):
@@ -133,29 +142,54 @@ class Electric(Architecture):
         "motor_speed_rpm": "motor_speed_rpm",
         "bus_power_W": "bus_power_W",
     }
+    limits = (
+        Limit(
+            name="motor_current",
+            metric="peak_motor_current_A",
+            threshold=("limits.motor_current",),
+            direction="max",
+            quantity="peak motor current",
+            unit="A",
+            what="the drive's current limit",
+            share=CURRENT_SATURATED,
+            inclusive=True,
+            digits=0,
+            consequence="(the torque demand exceeded what the drive can deliver)",
+        ),
+        Limit(
+            name="bus_power",
+            metric="peak_bus_power_W",
+            threshold=("limits.bus_power",),
+            direction="max",
+            quantity="peak bus power",
+            unit="kW",
+            what="the alternator's rated output",
+            shown=1e-3,
+            digits=2,
+        ),
+        Limit(
+            name="motor_voltage",
+            metric="peak_motor_voltage_V",
+            threshold=("bus.voltage",),
+            direction="max",
+            quantity="peak motor voltage",
+            unit="V",
+            what="the voltage the drive can apply",
+            share=VOLTAGE_HEADROOM,
+            consequence="(back-EMF plus resistive drop: the motor cannot reach the speed the cycle asks at this bus voltage)",
+        ),
+    )
+    sizing_axes = (
+        SizingAxis("motor.torque_constant", 0.5, 2.0, 5, limits=("motor_current", "motor_voltage"),
+                   note="the winding: fewer turns need more current for the torque, more turns more voltage for the speed"),
+        SizingAxis("screw.lead", 0.5, 2.0, 5, limits=("motor_current", "motor_voltage"),
+                   note="the lead trades motor torque (long lead) against motor speed (short lead)"),
+    )
 
     def __init__(self, paramset):
         super().__init__(paramset)
         self.geometry = paramset.choice("joint.geometry")
         self.sharpness = float(paramset.value("numerics.current_limit_sharpness"))
-
-    def feasibility(self, metrics, ps):
-        """Reasons this run misses its requirement or breaks a limit (thresholds from the file)."""
-        reasons = []
-        i_max = ps.value("limits.motor_current")
-        if metrics["peak_motor_current_A"] >= CURRENT_SATURATED * i_max:
-            reasons.append(
-                f"motor current reached the drive's limit: peak {metrics['peak_motor_current_A']:.0f} A against "
-                f"limits.motor_current {i_max:.0f} A (the torque demand exceeded what the drive can deliver)"
-            )
-        p_max = ps.value("limits.bus_power")
-        if metrics["peak_bus_power_W"] > p_max:
-            reasons.append(
-                f"peak bus power {metrics['peak_bus_power_W'] / 1e3:.2f} kW exceeds limits.bus_power "
-                f"{p_max / 1e3:.2f} kW (the alternator's rated output at {ps.value('bus.voltage'):.0f} V)"
-            )
-        reasons += tracking_reasons(metrics, ps)
-        return reasons
 
     # ------------------------------------------------------------------ pieces
     @staticmethod

@@ -84,7 +84,8 @@ from ..components.valves import (
     spool_area,
 )
 from ..mechanics import Inputs, actuator_kinematics
-from .base import Architecture, Evaluation, tracking_reasons, zero_losses
+from ..limits import Limit, SizingAxis
+from .base import Architecture, Evaluation, zero_losses
 from .dc_pump import cylinder_areas
 
 BAR = 1e5
@@ -116,6 +117,39 @@ class ValveHydrostatic(Architecture):
         "control_flow_lpm": "control_flow_lpm",
         "swash_frac": "swash_frac",
     }
+    limits = (
+        Limit(
+            name="low_pressure",
+            metric="min_low_pressure_bar",
+            threshold=("requirement.low_pressure_min",),
+            direction="min",
+            quantity="a cylinder chamber",
+            unit="bar",
+            si_to_metric=1.0 / BAR,
+            digits=2,
+            consequence="(cavitation: the anti-cavitation checks cannot keep it filled)",
+        ),
+        Limit(
+            name="relief",
+            metric="peak_pressure_bar",
+            threshold=("relief.cracking",),
+            direction="max",
+            quantity="peak pressure",
+            unit="bar",
+            what="the shock valves' opening pressure",
+            si_to_metric=1.0 / BAR,
+            inclusive=True,
+        ),
+    )
+    # the pump is what a valve-controlled system is sized by: too small and the articulation
+    # cannot follow its command; larger costs standby flow (gear) or size and leakage (LS)
+    _PUMP_AXES = {
+        "gear": SizingAxis("gear_pump.displacement", 0.6, 1.4, 5, safer="larger", limits=("tracking",),
+                           note="the fixed pump's flow must cover the steering demand; the rest is excess flow"),
+        "load_sensing": SizingAxis("ls_pump.displacement", 0.6, 1.4, 5, safer="larger", limits=("tracking",),
+                                   note="the variable pump's largest flow must cover the steering demand"),
+    }
+    sizing_axes = (_PUMP_AXES["gear"],)
 
     def __init__(self, paramset):
         super().__init__(paramset)
@@ -139,24 +173,7 @@ class ValveHydrostatic(Architecture):
             # leakage conductance g = Q_s/dp: the flow-loss polynomial divided by dp_hat
             self._g_exps = poly.exponents[keep] - [0, 0, 1]
             self._g_coeffs = poly.coeffs_flow[keep]
-
-    def feasibility(self, metrics, ps):
-        """Reasons this run misses its requirement (thresholds from the parameter file)."""
-        reasons = tracking_reasons(metrics, ps)
-        low = ps.value("requirement.low_pressure_min") / BAR
-        if metrics["min_low_pressure_bar"] < low:
-            reasons.append(
-                f"a cylinder chamber fell to {metrics['min_low_pressure_bar']:.2f} bar, below "
-                f"requirement.low_pressure_min {low:.2f} bar "
-                "(cavitation: the anti-cavitation checks cannot keep it filled)"
-            )
-        relief = ps.value("relief.cracking") / BAR
-        if metrics["peak_pressure_bar"] >= relief:
-            reasons.append(
-                f"peak pressure {metrics['peak_pressure_bar']:.1f} bar reached the shock valves' opening pressure "
-                f"{relief:.1f} bar (relief.cracking)"
-            )
-        return reasons
+        self.sizing_axes = (self._PUMP_AXES[self.pump_type],)
 
     # ------------------------------------------------------------------ pieces
     def _ls_pump(self, beta, omega, p_out, p):

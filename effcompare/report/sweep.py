@@ -112,9 +112,17 @@ def build_sweep_report(run_dir) -> dict:
             "Least fuel among the feasible variants: "
             + ", ".join(f"`{k}` = {v}" for k, v in rec["parameters"].items())
             + f"; fuel {rec['row']['fuel_g']:.3f} g, shaft energy {rec['row']['shaft_energy_J'] / 1e3:.2f} kJ, "
-            f"margin to the nearest limit {rec['margin']:.1%}.",
+            f"margin to the nearest limit {rec['margin']:.1%}"
+            + (f" (limit `{rec['limit']}`: {rec['margin_against']})" if rec.get("limit") else "") + ".",
+            "",
+            "The margin is the smallest relative slack over the architecture's limits listed below "
+            "(threshold minus value for an upper limit, value minus threshold for a lower one, over the "
+            "threshold's magnitude; over the engine's largest full-load torque for the engine's torque): how far "
+            "the design is from the first limit it would break, not how good it is.",
             "",
         ]
+        for edge in rec.get("edges") or []:
+            lines += [f"**Edge of the grid:** {edge['text']}.", ""]
         if info.get("refined"):
             r = info["refined"]
             lines += ["Gradient-refined optimum: " + ", ".join(f"`{k}` = {v}" for k, v in r["parameters"].items())
@@ -126,17 +134,26 @@ def build_sweep_report(run_dir) -> dict:
         f"Variants: {info['variants']} ({', '.join(f'{k}: {v}' for k, v in sweep.status.value_counts().items())}); "
         f"energy basis: {info['energy_basis']}; wall time {info['wall_time_s']:.1f} s on {info['scheduler']}.",
         "",
-        "## Feasibility thresholds",
-        "",
-        *[f"- `{k}` = {v['value']:g} {v['unit']}" for k, v in info["thresholds"].items()],
+        "## Feasibility limits",
         "",
     ]
-    if info.get("charge_pump"):
-        lines += ["## Charge pump", "", "Smallest charge displacement keeping the low side above its minimum:", ""]
-        for g in info["charge_pump"]:
-            v = g["smallest_charge_displacement_m3_rev"]
-            fixed = ", ".join(f"{k} = {x:g}" for k, x in g["fixed"].items()) or "all"
-            lines.append(f"- {fixed}: " + (f"{v * 1e6:.2f} cm^3/rev" if v is not None else "none in the grid"))
+    if info.get("limits"):
+        lines += [f"- `{lim['name']}`: {lim['text']}" for lim in info["limits"]]
+    else:
+        lines += [f"- `{k}` = {v['value']:g} {v['unit']}" for k, v in info["thresholds"].items()]
+    lines.append("")
+    if "limit" in sweep:
+        binding = sweep[sweep.status != "failed"].groupby("limit").size()
+        if len(binding):
+            lines += ["Limit with the smallest margin, variants: "
+                      + ", ".join(f"`{k}` {v}" for k, v in binding.items() if k == k and k) + ".", ""]
+    bounds = info.get("axis_bounds") or []
+    for axis in dict.fromkeys(b["axis"] for b in bounds):
+        rows = [b for b in bounds if b["axis"] == axis]
+        lines += [f"## {rows[0]['bound'].capitalize()} `{axis}` that keeps {', '.join(f'`{x}`' for x in rows[0]['limits'])}", ""]
+        for b in rows:
+            fixed = ", ".join(f"{k} = {x:g}" for k, x in b["fixed"].items()) or "all variants"
+            lines.append(f"- {fixed}: " + (b["value"] if b["value"] is not None else "none in the grid"))
         lines.append("")
     lines += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figs] + [""]
     lines += ["## Variants", "", sweep.head(200).to_markdown(index=False) if hasattr(sweep, "to_markdown") and _has_tabulate() else "See sweep.csv.", ""]
