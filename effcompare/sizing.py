@@ -507,8 +507,16 @@ def recommend(frame: pd.DataFrame, axes, ps, arch=None, points=None):
             continue
         x = float(points[k][int(r.variant)]) if points else values[0]
         side = "smallest" if np.isclose(x, values[0]) else "largest" if np.isclose(x, values[-1]) else None
-        if side:
-            edges.append(_edge_note(k, side, values, ps))
+        if side and points:
+            # the variant next to it along this axis, the other axes as recommended
+            inward = values[1] if side == "smallest" else values[-2]
+            same = np.ones(len(frame), bool)
+            for o in axes:
+                target = inward if o == k else float(points[o][int(r.variant)])
+                same &= np.isclose(points[o], target)
+            nb = frame[same]
+            nb_ok = bool(len(nb)) and (nb.status == "ok").all()
+            edges.append(_edge_note(k, side, values, ps, inward, nb_ok))
     return {
         "variant": int(r.variant),
         "parameters": {k: display(k, v, ps) for k, v in params.items()},
@@ -521,8 +529,13 @@ def recommend(frame: pd.DataFrame, axes, ps, arch=None, points=None):
     }
 
 
-def _edge_note(path: str, side: str, values: np.ndarray, ps) -> dict:
-    """A recommended value on the edge of its axis: the optimum may lie beyond; a wider axis."""
+def _edge_note(path: str, side: str, values: np.ndarray, ps, inward: float, inward_ok: bool) -> dict:
+    """A recommended value on the edge of its axis, and a grid to run next.
+
+    When the variant next to it along the axis is feasible (and, being the least fuel, costs more),
+    the fuel falls towards the edge: the optimum may lie beyond it, so widen. When that variant
+    is not feasible, a limit lies between the two: refine between them (beyond the edge is
+    untested, so widen as well)."""
     from .units import from_si
 
     p = ps.params[path]
@@ -539,10 +552,20 @@ def _edge_note(path: str, side: str, values: np.ndarray, ps) -> dict:
             stop = p.maximum_si
     num = 2 * len(values) - 1
     item = f"{path}={from_si(start, p.unit):.4g}:{from_si(stop, p.unit):.4g}:{num}"
-    value = f"{from_si(lo if side == 'smallest' else hi, p.unit):.4g} {p.unit}"
-    text = (f"{path} = {value} is the {side} value of the grid: the optimum may lie beyond it; "
-            f"widen the grid, e.g. --grid {item}")
-    return {"path": path, "side": side, "suggested_grid": item, "text": text}
+    edge = lo if side == "smallest" else hi
+    value = f"{from_si(edge, p.unit):.4g} {p.unit}"
+    if inward_ok:
+        text = (f"{path} = {value} is the {side} value of the grid and the fuel falls towards it: the optimum "
+                f"may lie beyond it; widen the grid, e.g. --grid {item}")
+        refine_item = None
+    else:
+        a, b = sorted((inward, edge))
+        refine_item = f"{path}={from_si(a, p.unit):.4g}:{from_si(b, p.unit):.4g}:5"
+        text = (f"{path} = {value} is the {side} value of the grid, next to a variant that is not feasible "
+                f"({from_si(inward, p.unit):.4g} {p.unit}): a limit lies between them; refine there, e.g. "
+                f"--grid {refine_item}, and widen to test beyond the edge, e.g. --grid {item}")
+    return {"path": path, "side": side, "neighbour_feasible": inward_ok, "suggested_grid": item,
+            "refine_grid": refine_item, "text": text}
 
 
 def axis_bounds(frame, axes, arch, ps, points):

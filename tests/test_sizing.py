@@ -162,3 +162,39 @@ def test_combined_cycles_row_takes_peaks_rates_and_counts_over_the_cycles():
     assert r["solver_steps"] == 4000 and r["solver_rejected_steps"] == 2 and r["solver_min_step_s"] == 1.0
     assert math.isnan(r["peak_motor_current_A"])  # no cycle has one: stays NaN
     assert r["steering_efficiency"] == pytest.approx(0.5)
+
+
+def test_resume_recomputes_what_an_edited_cycle_made_stale(tmp_path, capsys):
+    """A copy of a built-in cycle, sized into one folder three times: unchanged, the rerun resumes
+    (chunk untouched); with its articulation halved, the rerun says which file changed, recomputes
+    and gives the edited cycle's numbers."""
+    from effcompare.cycles import builtin_cycles
+
+    lines = builtin_cycles()["static_loading"].read_text().splitlines()
+    head = [ln for ln in lines if ln.startswith("#")] + [next(ln for ln in lines if ln.startswith("time_s"))]
+    data = [ln for ln in lines if ln[:1].isdigit() and float(ln.split(",")[0]) <= 1.6]  # 0.5 s hold, a ramp
+    cyc = tmp_path / "static_copy.csv"
+    cyc.write_text("\n".join(head + data) + "\n")
+    out = tmp_path / "s"
+    argv = ["size", "-a", "dc_pump", "-c", str(cyc), "--grid", "pump.displacement=18:18:1", "-o", str(out)]
+    assert main(argv) == 0
+    first = pd.read_csv(out / "sweep.csv")
+    capsys.readouterr()
+    (chunk,) = (out / "chunks").glob("*__*__*.json")
+    stamp = chunk.stat().st_mtime_ns
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "resuming, 1 of 1 chunks already done" in err and "stale" not in err
+    assert chunk.stat().st_mtime_ns == stamp
+    halved = [",".join([f.split(",")[0], f"{0.5 * float(f.split(',')[1]):.6f}", *f.split(",")[2:]]) for f in data]
+    cyc.write_text("\n".join(head + halved) + "\n")
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "stale" in err and f"cycle 'static_loading': file {cyc.resolve()}" in err and "resuming" not in err
+    assert not chunk.exists()
+    second = pd.read_csv(out / "sweep.csv")
+    assert second.actuator_work_J[0] < 0.75 * first.actuator_work_J[0]  # half the angle, about half the work
+    man = json.loads((out / "manifest.json").read_text())
+    from effcompare.params import sha256
+
+    assert man["inputs_sha256"][str(cyc.resolve())] == sha256(cyc)
