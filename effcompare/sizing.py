@@ -480,7 +480,13 @@ def _report_resume(chunk_dir: Path, fingerprint: dict, tasks) -> None:
             f.unlink(missing_ok=True)
     if done:
         print(f"effcompare: resuming, {done} of {len(tasks)} chunks already done (inputs unchanged)", file=sys.stderr)
-    atomic_write_text(state, json.dumps(fingerprint, indent=1, sort_keys=True, default=str))
+    text = json.dumps(fingerprint, indent=1, sort_keys=True, default=str)
+    try:
+        same = state.read_text() == text
+    except OSError:
+        same = False
+    if not same:  # a resumed run leaves the folder as it was
+        atomic_write_text(state, text)
 
 
 def recommend(frame: pd.DataFrame, axes, ps, arch=None, points=None):

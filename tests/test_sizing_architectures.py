@@ -109,7 +109,8 @@ def test_dc_pump_pump_and_charge_pump(tmp_path, slow_ramp):
         ({"pump.displacement": 14 * CC, "charge_pump.displacement": 6 * CC}, "ok", ""),
     ])
     bounds = [b for b in man["sweep"]["axis_bounds"] if b["axis"] == "charge_pump.displacement"]
-    assert {b["fixed"]["pump.displacement"]: b["value_si"] for b in bounds}[14 * CC] == pytest.approx(6 * CC)
+    (big,) = [b for b in bounds if np.isclose(b["fixed"]["pump.displacement"], 14 * CC)]
+    assert big["value_si"] == pytest.approx(6 * CC)  # the smallest charge pump that holds the low side
 
 
 # the winding and the lead: current ~ lead / k_t (torque for the force), voltage ~ k_t / lead
