@@ -137,7 +137,9 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
     hydraulic = bool(getattr(case.arch, "hydraulic", True))
     metrics = {k: _finite(v) for k, v in extrema_metrics(ext, hydraulic=hydraulic).items()}
     metrics["tracking_rms_deg"] = math.degrees(math.sqrt(max(float(integ["tracking_sq"]), 0.0) / duration))
-    reasons, margin, limit = check(case.arch.all_limits, metrics, ps)
+    _, margin, limit = check(case.arch.all_limits, metrics, ps)
+    # the reasons through the architecture's method: its declared limits unless a class adds its own
+    reasons = case.arch.feasibility(metrics, ps)
     solver = out.get("solver", {})
     if not bool(out["finite"]):
         status, reason = "failed", "the simulation diverged (non-finite state)"
