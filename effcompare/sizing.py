@@ -521,7 +521,7 @@ def recommend(frame: pd.DataFrame, axes, ps, arch=None, points=None):
                 target = inward if o == k else float(points[o][int(r.variant)])
                 same &= np.isclose(points[o], target)
             nb = frame[same]
-            nb_ok = bool(len(nb)) and (nb.status == "ok").all()
+            nb_ok = bool(len(nb)) and bool((nb.status == "ok").all())
             edges.append(_edge_note(k, side, values, ps, inward, nb_ok))
     return {
         "variant": int(r.variant),
