@@ -24,6 +24,7 @@ from typing import Mapping
 import numpy as np
 
 from .errors import InputError, require_columns
+from .paths import CYCLE_DIR
 
 REQUIRED = ("time_s", "articulation_cmd_deg", "speed_kmh", "engine_speed_rpm")
 OPTIONAL = ("engine_base_torque_Nm", "tire_friction")
@@ -38,7 +39,7 @@ BOUNDS = {
     "tire_friction": (0.05, 1.5),
 }
 
-BUILTIN_DIR = Path(__file__).resolve().parent.parent / "duty_cycles"
+BUILTIN_DIR = CYCLE_DIR
 
 
 @dataclasses.dataclass(frozen=True)

@@ -431,7 +431,9 @@ def write_default_engine_files(folder: str | Path) -> tuple[Path, Path]:
 
 
 if __name__ == "__main__":
-    from .paths import ARCHITECTURE_DIR
+    from .paths import ARCHITECTURE_DIR, SOURCE_ROOT
 
+    if SOURCE_ROOT is None:
+        raise SystemExit("run this from a source checkout: it rewrites the repository's architectures/data files")
     for p in write_default_engine_files(ARCHITECTURE_DIR / "data"):
         print(p)

@@ -398,9 +398,12 @@ def atomic_write_csv(path: Path, frame: pd.DataFrame) -> None:
 
 
 def git_commit() -> str | None:
+    from .paths import SOURCE_ROOT
+
+    if SOURCE_ROOT is None:  # an installed wheel: whatever repository encloses site-packages is not ours
+        return None
     try:
-        root = Path(__file__).resolve().parent.parent
-        r = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        r = subprocess.run(["git", "-C", str(SOURCE_ROOT), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
         return r.stdout.strip() or None if r.returncode == 0 else None
     except Exception:
         return None
