@@ -1,123 +1,63 @@
 """The one pure simulation entry point.
 
-``simulate(arch, mechanics, params, cycle, options) -> dict of arrays`` is a pure function of
-traced arrays: every numeric parameter is a leaf of ``params``, so ``jax.vmap`` runs a batch of
-design variants through the same compiled code (``simulate_batch``).
+``simulate(arch, mechanics, options, n_out, per, params, cycle) -> dict of arrays`` is a pure
+function of traced arrays: every numeric parameter is a leaf of ``params``, so ``jax.vmap`` runs a
+batch of design variants through the same compiled code (``run(..., batched=True)``).
 
-Integrator (adaptive, the default since session 7): RODAS4 of Hairer and Wanner (Solving ODEs
-II, 2nd ed. 1996), six stages, order 4, L-stable and stiffly accurate, its embedded third-order
-solution giving the error estimate (``rodas4_step``, KPP's coefficients). Per step: one exact
-Jacobian, one LU, six solves and five more evaluations of f (in a ``lax.scan``: the compiled
-program holds the model once for them), and one at the step's Hermite midpoint for Simpson's
-rule on the energy integrals. Why, measured in session 7 (shaft energy against a ROS2 solve at
-rtol = atol = 1e-6 with the same landings): at the default rtol = atol = 1e-3 it took 2-4x fewer
-attempts than ROS2 and was 0.001-0.03 % off on every case checked (dc_pump, valve_hydrostatic and
-electric on static_loading, short_loading and lane_change_20kmh; dc_pump on steady_turn_16kmh and
-load_and_carry too), where ROS2 was 0.003-0.32 % off (dc_pump load_and_carry 0.32 %,
-valve_hydrostatic lane_change_20kmh 0.21 %). An attempt costs ~2.3x ROS2's, so a sweep landing on
-every output sample runs at ROS2's speed (dc_pump static_loading, N = 256: 1,733 attempts against
-4,078 in the same time) with ten times smaller errors, and a comparison's single runs are faster
-(dc_pump short_loading 0.66 s against 0.98 s) for ~0.7 s more compile per program. dc_pump
-short_loading had a branch point near 8.03 s (below, "Step size") where an error at the
-tolerance's level sent the run 0.66 % off in shaft energy, whichever way the steps landed.
+Integrator (docs/solver.md has the measurements behind each choice). The default is RODAS4 of
+Hairer and Wanner (Solving ODEs II, 2nd ed. 1996, sec. IV.7; KPP's coefficients): six stages,
+order 4, L-stable and stiffly accurate, its embedded third-order solution giving the error
+estimate (``rodas4_step``). Per step: one exact Jacobian, one LU, six solves and five more
+evaluations of f (in a ``lax.scan``, so that the program holds the model once). ``scheme="ros2"``
+is the two-stage, second-order, L-stable Rosenbrock W-method of Verwer, Spee, Blom and
+Hundsdorfer (SIAM J. Sci. Comput. 20, 1999), and always the fixed step (``method="fixed"``,
+whose result is a smooth function of the parameters: ``size --refine`` differentiates it);
+``scheme="rodas3"`` is the order-3 method of Sandu et al. (Atmos. Environ. 31, 1997), whose error
+estimate lets small states (spool and swash near zero) through: not the default.
 
-ROS2 (``scheme="ros2"``, the default before session 7, and always the fixed step): the
-two-stage, second-order, L-stable linearly implicit Rosenbrock (W-)method of Verwer, Spee, Blom
-and Hundsdorfer (SIAM J. Sci. Comput. 20, 1999):
+Why Rosenbrock methods: the hydraulic nodes are stiff (check valves open on a 0.1 bar laminar band
+give eigenvalues near -1e5 1/s against a 5 Hz oil-column mode and an 80 Hz servovalve), so an
+explicit method would need steps below 1e-5 s. These methods are L-stable and need no Newton
+iteration: one LU of an n x n matrix per step and a fixed number of solves, a fixed cost that
+vectorises under vmap with no per-variant branching. The Jacobian is exact (forward mode, one
+tangent per colour of its structural pattern: ``effcompare/sparsity.py``); the states are scaled
+to O(1) (``state_scale``) for the LU and the error norm.
 
-    W  = I - gamma h J,            gamma = 1 + 1/sqrt(2)
-    k1 = W^-1 f(y_n)
-    k2 = W^-1 (f(y_n + h k1) - 2 k1)
-    y_n+1 = y_n + 3/2 h k1 + 1/2 h k2,   error estimate h/2 (k1 + k2)
+The integrator's state is ``z = [x / scale, t, Q]``: the scaled model state, time (dt/dt = 1, so
+the Jacobian holds df/dt and the non-autonomous problem keeps each method's order) and the
+running integrals Q of every rate the model books (shaft and actuator power, each loss category,
+the fuel rates, the squared tracking error). The integrals are quadrature states of the same ODE
+(dQ/dt = rate(x, t), the rates' exact Jacobian in their rows, their columns zero), so the method
+integrates them to its own order from its stages, and their embedded error estimate takes part in
+the step's acceptance (``_energy_error``): each energy's error is held to ``rtol`` of the step's
+energy throughput, so a steep event inside a step (a relief valve cracking, a check valve
+snapping) sends the step back instead of being mis-integrated. Stored energy is a function of the
+state and every architecture's instantaneous powers close exactly, so the balance residual
+measures the integration error of the run alone.
 
-Why: the hydraulic nodes are stiff (check valves open on a 0.1 bar laminar band give
-eigenvalues near -1e5 1/s against a 5 Hz oil-column mode and an 80 Hz servovalve), so an explicit
-fixed step would need h < 1e-5 s. These Rosenbrock methods are L-stable and need no Newton
-iteration (one LU of an n x n matrix per step and a fixed number of solves: a fixed cost that
-vectorises under vmap with no per-variant branching); ROS2 keeps order 2 with any Jacobian
-approximation. Time is carried as a state (dt/dt = 1) so the Jacobian holds df/dt and the
-non-autonomous problem keeps each method's order; the time row of J is zero, so only the state
-rows are factored. The Jacobian is exact (``jax.jacfwd``); states are scaled to O(1) for the LU.
+Step size: a step is accepted when the RMS norm of the state error estimate, weighted by
+atol + rtol |z| on the scaled state, and the energy norm are both at most 1 (rtol x the
+architecture's ``tolerance_factor`` and ``rtol_factor``); an elementary controller picks the next
+step. Steps are at most ``max_step`` (50 ms) long. With time series they land on every output
+sample (the series are the states at the samples); a sweep (no time series) lands on none, so a
+sweep's row and the recorded run of the same design take different steps and agree at the error
+control's level (tests/integration/test_batch_equals_single.py: every energy category within
+0.2 % of the shaft energy on generated cycles and designs). The cycle rows: where the
+architecture's command rate is continuous (``command_rate`` over ``control.rate_window``:
+dc_pump, electric) steps cross them under error control; where it is the table's staircase slope
+(valve_hydrostatic's operator, or a window of 0) they land on every row.
 
-``scheme="rodas3"`` (adaptive only): RODAS3, the four-stage, third-order, L-stable, stiffly
-accurate method with an embedded second-order solution (Sandu, Verwer, Blom, Spee, Carmichael
-and Potra, Atmos. Environ. 31, 1997; KPP's coefficients; ``rodas3_step``), with the energy
-integrals by Simpson's rule on each step. It is not the default, measured: at the same rtol and
-atol (1e-3) it takes ~6x fewer steps on static_loading (580 attempts against 3,520 for a sweep)
-but its error estimate lets small states through (spool and swash near zero, where atol 1e-3 of
-full stroke is a large share of the flow): the first second of static_loading came out 0.5-1 %
-high in shaft energy, ROS2 0.02 %. Tightened to the same accuracy (atol 1e-4: 0.005 %; 3e-4) it
-takes 2,400-3,500 attempts on static_loading, at ~1.4x ROS2's cost each: no faster. On other
-cycles it is worse (dc_pump against a ROS2 solve at rtol = atol = 1e-6): short_loading 0.70 %
-high in shaft energy at 1e-3, landing on samples or not, where ROS2 is 0.02 % off; at 1e-4 it is
-0.0002 % off (8,335 attempts, ROS2 at 1e-3 7,400), so the method converges and what falls short
-at loose tolerances is its error estimate. Stepping over the cycle rows as well (not landing
-there) made it erratic: steady_turn_16kmh 0.50 % off at 1e-3 and 0.01 % at 3e-3.
+A design near a branch point of the equations (dc_pump short_loading near 8.03 s, where the
+pilot-operated check valve A nearly closes) can take either branch at an error of the
+tolerance's order: a step of that size in a sweep's energy curve is a sign of it.
 
-Step size: the step is accepted when the RMS norm of the error estimate, weighted by
-atol + rtol |z| on the scaled state z, is at most 1, and the next step follows from it. Steps
-are at most ``max_step`` = 50 ms long. With time series they land on every output sample (the
-series are the states at the samples; a cubic Hermite interpolant between longer steps misses the
-80 Hz servovalve spool: tried on dc_pump short_loading in session 8, the interpolated spool
-position jumped from sample to sample, up to a fifth of its value off the tight solve's); a
-sweep (no time series) lands on none (``land_on_samples=False``). The cycle rows
-(``land_on_rows``): where the architecture's command rate is continuous (``command_rate`` over
-``control.rate_window``: dc_pump, electric) the steps cross them under error control; where it is
-the table's staircase slope (valve_hydrostatic's operator) they land on every row.
-
-Why, measured in session 9. Until then the controllers' feedforward used the slope of the
-table's linear interpolation, which jumps at every row: in static_loading's rounded corners
-(40 deg/s^2 sampled every 19.84 ms) by 0.8 deg/s each row, passed on to the servovalve 50 times a
-second. Every such row cost dc_pump a rejected step and a short landing step (the 14 cm^3/rev
-pump 4-5 attempts per row, 26 cm^3/rev 2), and the holds and straight ramps one step per 20 ms
-(row or cap). With the command differentiated over its last 20 ms and the rows crossed, dc_pump
-static_loading (one variant) takes 364 attempts instead of 1,157, and the busiest variant of a
-N = 256 sweep 416 instead of 1,335. Shaft energy against a rtol = atol = 1e-7 solve of the
-same model, one variant each at the sweep default: dc_pump on static_loading, short_loading,
-lane_change_20kmh, steady_turn_16kmh and load_and_carry 0.001-0.011 % off (364, 1,951, 876, 568
-and 2,804 attempts), electric on the same five 0.005-0.020 %, valve_hydrostatic (landing on its
-rows) 0.005-0.031 % (session 8's 20 ms cap: 0.006-0.038 %). Caps measured on dc_pump and
-electric: 20 ms 0.0001-0.009 % at 1.2-2.6x the attempts of a 0.1 s cap (0.0001-0.009 %),
-uncapped up to 0.033 % (dc_pump short_loading). The lane change's small net actuator work
-(-31 J of 6,356 J shaft) set the 50 ms: at 0.1 s the sweep settings were 1.1 % off it (0.36 J)
-and the throttling loss 0.56 % (tests/integration/test_reference_solve.py), at 50 ms 0.17 % and
-0.08 %; static_loading takes 364 attempts against 349. valve_hydrostatic crossing its staircase
-rows (0.1 s cap) took no fewer attempts (static_loading 3,331 against 2,614) at 0.004-0.07 %,
-so it keeps the landings. A sweep's row then differs from a recorded run of the same design at
-the error-control level (~1e-5 to 1e-4), and a batch's variant from the same variant run alone
-too: a rounding difference that flips one accept decision sends the rest of the cycle along
-other steps. The model change itself (the continuous command rate) moved dc_pump's sweep of
-static_loading by about -0.08 % in mean shaft energy (N = 256 grid).
-
-The branch point of dc_pump short_loading (measured in session 8, on the staircase command rate;
-not searched for again on session 9's model, whose default sweep and tight solve agree to
-0.005 %): near 8.03 s the pilot-operated check valve A nearly closes (lift 2.5 -> 0.8 mm in the
-tight solve); an error of the tolerance's order before it made valve B open instead, and the run
-came out 0.66-0.68 % high in shaft energy (the energy balance still closes, 1.2e-4 of the shaft
-energy at rtol 1.2e-3 against 1.9e-6 on the other branch at 1e-3: another solution of the same
-equations, not a leak). Landing on the samples, rtol = atol = 7e-4, 8e-4, 9e-4, 1.2e-3, 1.5e-3 and
-2e-3 took that branch and 1e-3, 5e-4, 3e-4 did not; rows only with the 20 ms cap, 1.2e-3 and 2e-3
-took it; 5e-4 and tighter kept it off in every run tried. A design near such a point can take
-either branch in a sweep: a step of that size in a sweep's energy curve is a sign of it.
-
-Under vmap each variant keeps its own step in a while loop per output interval (with time
-series), or in one while loop over the whole cycle (without: a sweep's variants need not wait
-for each other at every sample, 1.2x faster at N = 256, paired measurement); a variant whose
-state becomes non-finite, or that needs more than ``max_steps_per_sample`` steps in one
-interval, stops and is marked (``finite`` false, and ``solver.stalled``), and the others go on.
-On static_loading RODAS4 takes about 364 attempts in a sweep (session 8's staircase rate and
-row landings: 1,157; landing on the samples as well, session 7: 1,750), ROS2 about 4,100 landing
-on the samples (session 7), the fixed 0.5 ms step 22,400 at ROS2's accuracy (benchmarks/).
-``method="fixed"`` keeps ROS2 at a fixed step: its result is a smooth function of the parameters
-(``size --refine`` differentiates it) and reverse-mode differentiation passes it.
-
-Energy: every power the architecture returns (and the fuel rates) is integrated inside the step
-(RODAS4, RODAS3: Simpson's rule with the midpoint from the cubic Hermite interpolant; ROS2: the
-trapezoidal rule on step end points, second order like the method), never from decimated output.
-Stored energy is a function of the state, so the balance residual measures the integration error
-of the run. Memory: the loop carries only the state, the integrals and running extrema; time
-series are decimated to ``output_interval`` (or not recorded at all for sweeps), so a batch's
-memory grows with the variant count, not variants x steps.
+Under vmap each variant keeps its own step in a while loop per output interval (with time series)
+or in one while loop over the whole cycle (without: a sweep's variants need not wait for each
+other at every sample); a variant whose state becomes non-finite, or that needs more than
+``max_steps_per_sample`` attempts in one interval, stops and is marked (``finite`` false, and
+``solver.stalled``), and the others go on. Memory: the loop carries only the state and the running
+extrema; time series are decimated to ``output_interval`` (or not recorded at all for sweeps), so
+a batch's memory grows with the variant count, not variants x steps.
 """
 
 from __future__ import annotations
@@ -193,35 +133,35 @@ class SolverOptions:
     # variants up (sweeps), lapack below (a comparison's few cases, where compiling dominates)
     linear_solver: str = "auto"
     # adaptive: "rodas4" (order 4: 2-4x fewer attempts than ROS2 at the same rtol and atol and
-    # 0.001-0.03 % energy errors where ROS2 has 0.003-0.32 %), "ros2" (the default before session
-    # 7), or "rodas3" (order 3; on small states, spool and swash near zero, its error estimate lets
-    # through 0.5-1 % energy errors: static_loading's first second; short_loading 0.7 %). Module
-    # docstring. The fixed step is always ROS2.
+    # 0.001-0.03 % energy errors where ROS2 has 0.003-0.32 %), "ros2", or "rodas3" (order 3; on
+    # small states, spool and swash near zero, its error estimate lets through 0.5-1 % energy
+    # errors: static_loading's first second; short_loading 0.7 %). docs/solver.md. The fixed step
+    # is always ROS2.
     scheme: str = "rodas4"
-    # adaptive: the longest step [s] (module docstring, "Step size"). 50 ms since session 9 (20 ms
-    # before): the steps no longer land on the rows of dc_pump's and electric's cycles, and in the
-    # holds and straight ramps they grow to the cap (dc_pump static_loading 364 attempts, 646 with
-    # a 20 ms cap; at 0.1 s 349, but the lane change's small net actuator work 1.1 % off). It also
+    # adaptive: the longest step [s] (module docstring, "Step size"). Where the steps cross the
+    # cycle rows (dc_pump, electric) they grow to the cap in the holds and straight ramps (dc_pump
+    # static_loading: 646 attempts with a 20 ms cap; at 0.1 s the lane change's small net actuator
+    # work came out 1.1 % off). It also
     # bounds what a step can pass over unseen: RODAS4's stages sit at 0, 0.21, 0.39, 0.63 and 1 of
     # the step, so a cycle feature much shorter than a third of ``max_step`` (a 15 ms pulse) in an
     # otherwise quiet stretch of a cycle whose rows are crossed can fall between them
     max_step: float = 0.05
-    # adaptive: steps land on every output sample too, as a recorded run's do (the default before
-    # session 8 for sweeps; always with time series). False (sweeps): a sweep's row differs from a
-    # recorded run of the same design at the error-control level, ~1e-5 to 1e-4, and a batch's
+    # adaptive: steps land on every output sample too, as a recorded run's do (always with time
+    # series). False (sweeps): a sweep's row differs from a recorded run of the same design at the
+    # error control's level (each energy category within 0.2 % of the shaft energy), and a batch's
     # variant from the same variant run alone too: a rounding difference that flips one accept
     # decision sends the rest of the cycle along other steps
     land_on_samples: bool = False
     # adaptive: steps land on every cycle row (True), cross them under error control like any
     # other point (False), or None (auto): land where the architecture's command rate is the
     # table's staircase slope, which jumps at every row (no ``control.rate_window``, as
-    # valve_hydrostatic, or a window of 0: decided per variant), cross them where it is continuous (dc_pump, electric; since session 9:
-    # 3.2x fewer attempts on dc_pump static_loading at the same accuracy, module docstring)
+    # valve_hydrostatic, or a window of 0: decided per variant), cross them where it is
+    # continuous (dc_pump, electric: 3.2x fewer attempts on static_loading at the same accuracy)
     land_on_rows: bool | None = None
     # the Jacobian by forward mode with one tangent per colour of its structural pattern
     # (effcompare/sparsity.py: columns that share no row share a tangent; dc_pump 10 tangents
-    # of 12, valve_hydrostatic 7, electric 5 of 6) or, False, one per column (``jax.jacfwd``, before
-    # session 11). The same Jacobian to rounding
+    # of 12, valve_hydrostatic 7, electric 5 of 6) or, False, one per column (``jax.jacfwd``). The
+    # same Jacobian to rounding
     sparse_jacobian: bool = True
 
     def __post_init__(self):
