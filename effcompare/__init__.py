@@ -41,3 +41,18 @@ def set_cpu_devices(n: int) -> bool:
 set_cpu_devices(_cpu_devices())
 
 __version__ = "0.1.0"
+
+_API = ("simulate", "compare", "size", "list_architectures", "list_cycles", "parameters", "Run", "Comparison", "Sweep")
+
+
+def __getattr__(name: str):
+    """The Python API (effcompare/api.py), imported on first use so that ``import effcompare`` stays cheap."""
+    if name in _API:
+        from . import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'effcompare' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_API))

@@ -49,89 +49,16 @@ def _builtin_default_cycles():
 
 def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None):
     from . import study
+    from .api import run_matrix
     from .simulate import solver_options
 
-    started = study.now_utc()
     options = solver_options(args)
-    from .architectures.registry import build, resolve_architecture
-    from .cycles import resolve_cycle
-
-    cycles = [resolve_cycle(c) for c in cycle_refs]
-    cases = []
-    for a in arch_refs:
-        arch, ps = resolve_architecture(a)
-        own = {k: v for k, v in sets.items() if k in ps.params or k in ps.choices}
-        if own:
-            ps = ps.with_overrides(own)
-            arch = build(ps)
-        # one architecture object for all its cycles: they share compilations and batches
-        cases.extend(study.Case(ps.name, arch, ps, c) for c in cycles)
-    if sets:
-        used = {k for c in cases for k in sets if k in c.paramset.params or k in c.paramset.choices}
-        unknown = [k for k in sets if k not in used]
-        if unknown:
-            from .params import _suggest
-
-            allp = sorted({p for c in cases for p in c.paramset.params})
-            raise InputError(
-                f"key '{unknown[0]}': no such parameter for the selected architecture(s) "
-                f"{', '.join(sorted({c.arch_label for c in cases}))}{_suggest(unknown[0], allp)}",
-                file="--set",
-                key=unknown[0],
-            )
-    spellings = {}
-    for ref, case in zip(cycle_refs, cases):  # the first architecture's cases, in cycle order
-        spellings[ref] = spellings[case.cycle.name] = case.cycle.name
-    weights = study.parse_weights(weight_items, spellings)  # None without --weight; checked before running
+    n_workers = args.workers if hasattr(args, "workers") else 1
+    result = run_matrix(arch_refs, cycle_refs, sets, options, weight_items, n_workers, sys.argv)
     out_dir = Path(args.output) if args.output else study.new_output_dir(command)
-    rows, series = [], {}
-    print(
-        f"effcompare: {len(cases)} runs ({', '.join(sorted({c.arch_label for c in cases}))} on "
-        f"{', '.join(c.name for c in cycles)}); the cycles of one architecture run in one batch ...",
-        file=sys.stderr,
-        flush=True,
-    )
-    from .sizing import workers
-
-    n_workers = workers(args, len(cases)) if hasattr(args, "workers") else 1
-    for case, (row, frame, _) in zip(cases, study.simulate_cases(cases, options, n_workers)):
-        print(f"effcompare: {case.arch_label} on {case.cycle.name} ({case.cycle.duration:.1f} s simulated)", file=sys.stderr)
-        rows.append(row)
-        series[f"{case.arch_label}__{case.cycle.name}"] = frame
-        print(
-            f"  {row['status']:10s} shaft {row['shaft_energy_J'] / 1e3:8.2f} kJ  actuator {row['actuator_work_J'] / 1e3:8.2f} kJ  "
-            f"fuel {row['fuel_g']:7.2f} g  machine {row['machine_fuel_L_per_h']:6.2f} L/h  residual {row['balance_residual_rel']:+.2e}"
-            + (f"  ({row['reason']})" if row["reason"] else ""),
-            file=sys.stderr,
-        )
-    extra = {"limitations": LIMITATIONS}
-    mix = None
-    if weights is not None:
-        mix = study.weighted_mix_rows(rows, weights)
-        extra["weights"] = weights
-        extra["mix_file"] = (
-            "mix.csv: one row per architecture, cycle 'weighted_mix' = one working hour of the cycles in the shares "
-            "of 'weights' (energies and fuel per hour, duration_s 3600)"
-        )
-        for r in mix:
-            print(
-                f"effcompare: {r['architecture']} on the weighted mix: steering fuel {r['fuel_L_per_h']:.3f} L/h, "
-                f"machine {r['machine_fuel_L_per_h']:.2f} L/h ({r['status']})",
-                file=sys.stderr,
-            )
-    man = study.manifest(sys.argv, cases, options, started, extra)
-    study.write_run(out_dir, man, rows, series, mix)
-    _report(out_dir)
+    result.write(out_dir)
     print(str(out_dir))
-    return rows
-
-
-def _report(out_dir):
-    try:
-        from .report import build_report
-    except ImportError:  # report module not installed
-        return
-    build_report(out_dir)
+    return result._rows
 
 
 def cmd_list(args):
@@ -204,9 +131,24 @@ def cmd_report(args):
 
 
 def cmd_size(args):
-    from .sizing import run_size
+    import dataclasses
 
-    return run_size(args)
+    from .simulate import solver_options
+    from .sizing import size
+
+    sets = {}
+    for item in args.set or []:
+        if "=" not in item:
+            raise InputError(f"--set '{item}' is not of the form PATH=VALUE", key="--set")
+        k, v = item.split("=", 1)
+        sets[k.strip()] = v.strip()
+    solver = {k: v for k, v in dataclasses.asdict(solver_options(args, record=False)).items() if k != "record"}
+    out_dir = Path(args.output) if args.output else None
+    result = size(args.architecture, list(args.cycle), list(args.grid or []), sets, list(args.weight or []), solver,
+                  chunk=args.chunk, n_workers=args.workers, scheduler=args.scheduler, refine_best=args.refine,
+                  out_dir=out_dir, new_dir=out_dir is None, argv=sys.argv)
+    print(str(result["out_dir"]))
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:

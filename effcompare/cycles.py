@@ -18,6 +18,7 @@ import csv
 import dataclasses
 import hashlib
 import math
+import os
 from pathlib import Path
 from typing import Mapping
 
@@ -113,6 +114,37 @@ def resolve_cycle(name_or_path: str) -> Cycle:
         f"cycle '{name_or_path}' is neither a built-in cycle ({', '.join(builtins)}) nor an existing file{hint}",
         key="cycle",
     )
+
+
+def as_cycle(ref) -> Cycle:
+    """``resolve_cycle`` for a name, path or log; a Cycle as it is; a pandas DataFrame through
+    :func:`cycle_from_frame`."""
+    if isinstance(ref, Cycle):
+        return ref
+    if isinstance(ref, (str, os.PathLike)):
+        return resolve_cycle(os.fspath(ref))
+    if hasattr(ref, "to_csv") and hasattr(ref, "columns"):
+        return cycle_from_frame(ref)
+    raise InputError(f"cycle {ref!r} is not a name, a cycle file, a Cycle or a DataFrame", key="cycle")
+
+
+def cycle_from_frame(frame, *, name: str | None = None, source: str | None = None,
+                     mechanics: str | None = None) -> Cycle:
+    """A cycle from a pandas DataFrame with a cycle file's columns (``time_s``,
+    ``articulation_cmd_deg``, ``speed_kmh``, ``engine_speed_rpm``, optional
+    ``engine_base_torque_Nm`` and ``tire_friction``), validated as a file is.
+
+    ``name``, ``source`` and ``mechanics`` are the file's header keys: the arguments, else
+    ``frame.attrs``; ``source`` defaults to 'a pandas DataFrame'."""
+    header = {}
+    for key, given in (("name", name), ("source", source), ("mechanics", mechanics)):
+        value = given if given is not None else frame.attrs.get(key)
+        if value is not None:
+            header[key] = " ".join(str(value).split())
+    header.setdefault("source", "a pandas DataFrame")
+    where = f"cycle DataFrame '{header['name']}'" if "name" in header else "cycle DataFrame"
+    text = "".join(f"# {k}: {v}\n" for k, v in header.items()) + frame.to_csv(index=False)
+    return cycle_from_bytes(text.encode("utf-8"), where=where)
 
 
 def load_cycle(path: str | Path) -> Cycle:

@@ -114,15 +114,7 @@ def _slice(tree, i):
     return jax.tree_util.tree_map(lambda a: np.asarray(a)[i] if np.ndim(a) else a, tree)
 
 
-def _solver_kw(args) -> dict:
-    """The solver settings of a run, as plain data (a Dask task, the resume key, the manifest)."""
-    from .simulate import solver_options
-
-    opts = solver_options(args, record=False)
-    return {k: v for k, v in dataclasses.asdict(opts).items() if k != "record"}
-
-
-def run_chunk(arch_ref: str, sets: dict, cycle_ref: str, points: dict, solver: dict, chunk_size: int) -> list[dict]:
+def run_chunk(arch_ref, sets: dict, cycle_ref, points: dict, solver: dict, chunk_size: int) -> list[dict]:
     """Simulate one chunk of variants on one cycle (a task: rebuilds everything from names)."""
     from . import study
     from .params import broadcast_batch
@@ -323,115 +315,158 @@ def what_changed(old: dict, new: dict) -> list[str]:
     return out
 
 
-def run_size(args) -> int:
-    from . import study
-    from .architectures.registry import build, resolve_architecture
-    from .limits import describe
+def _reference(ref) -> str:
+    """A reference as text for the fingerprint and the rows: names and paths as given; an object
+    (a parameter set, a cycle) by its name and a digest of its content."""
+    if isinstance(ref, (str, os.PathLike)):
+        return str(ref)
+    ps = getattr(ref, "paramset", ref)
+    if hasattr(ps, "resolved_si"):
+        text = json.dumps(ps.resolved_si(), sort_keys=True, default=str)
+        return f"<parameters {ps.name} {hashlib.sha256(text.encode()).hexdigest()[:12]}>"
+    return f"<{type(ref).__name__} {getattr(ref, 'name', '')}>"
 
-    sets = {}
-    for item in args.set or []:
-        if "=" not in item:
-            raise InputError(f"--set '{item}' is not of the form PATH=VALUE", key="--set")
-        k, v = item.split("=", 1)
-        sets[k.strip()] = v.strip()
-    arch, ps = resolve_architecture(args.architecture)
+
+def size(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, *, chunk: int = 256,
+         n_workers=None, scheduler: str | None = None, refine_best: bool = False, out_dir: Path | None = None,
+         new_dir: bool = False, argv=None) -> dict:
+    """A design sweep: every variant of the grid on every cycle, combined over the cycles.
+
+    ``arch_ref``: an architecture name, a parameter file, a ``ParamSet`` or an architecture;
+    ``cycle_refs``: cycle names, files, logs or ``Cycle`` objects; ``grid``: ``--grid`` items
+    (``PATH=START:STOP:NUM``), a mapping PATH -> values (SI, checked) or None for the
+    architecture's sizing axes; ``sets``: overrides {PATH: value}; ``weights``: ``--weight``
+    items (``CYCLE=SHARE``); ``solver``: SolverOptions fields (without ``record``); ``n_workers``:
+    ``--workers`` (a count or "auto"); ``scheduler``: a Dask address. ``out_dir`` (or a new folder
+    under results/ when ``new_dir``): the chunks go there (a rerun resumes from them) and the
+    sweep's files are written there; None: the chunks go to a temporary folder and nothing is
+    written (``write_sweep`` writes the result later).
+
+    Returns {"frame": sweep.csv's rows, "detail": sweep_cycles.csv's, "summary_rows",
+    "manifest", "best" (``recommend``'s, or None), "refined", "out_dir"}.
+    """
+    import tempfile
+
+    from . import study
+    from .architectures.registry import as_architecture, build
+    from .cycles import as_cycle
+    from .limits import describe
+    from .simulate import SolverOptions
+
+    sets = dict(sets or {})
+    solver = dict(solver if solver is not None else {k: v for k, v in dataclasses.asdict(SolverOptions()).items()
+                                                       if k != "record"})
+    arch, ps = as_architecture(arch_ref)
     if sets:
         ps = ps.with_overrides(sets)
         arch = build(ps)
-    grid_items = list(args.grid or [])
-    if not grid_items:
-        grid_items = default_grid(arch, ps)
+    arch_text = _reference(arch_ref)
+    if isinstance(grid, dict):
+        axes = {k: np.asarray(v, dtype=float) for k, v in grid.items()}
+    else:
+        grid_items = list(grid or [])
         if not grid_items:
-            raise InputError(f"architecture '{ps.architecture}' declares no sizing axes: give --grid PATH=START:STOP:NUM",
-                             key="--grid")
-        print(f"effcompare: no --grid: the sizing axes of {ps.architecture}: {' '.join('--grid ' + g for g in grid_items)}",
-              file=sys.stderr)
-    axes = parse_grid(grid_items, ps)
+            grid_items = default_grid(arch, ps)
+            if not grid_items:
+                raise InputError(f"architecture '{ps.architecture}' declares no sizing axes: give --grid PATH=START:STOP:NUM",
+                                 key="--grid")
+            print(f"effcompare: no --grid: the sizing axes of {ps.architecture}: {' '.join('--grid ' + g for g in grid_items)}",
+                  file=sys.stderr)
+        axes = parse_grid(grid_items, ps)
     points = grid_points(axes)
     n = len(next(iter(points.values())))
-    cycles = [study.resolve_cycle(c) for c in args.cycle]
+    cycles = [as_cycle(c) for c in cycle_refs]
+    # what a task gets: names and paths as given (a worker or a Dask task reads them), objects resolved
+    task_refs = [c if isinstance(c, (str, os.PathLike)) else cyc for c, cyc in zip(cycle_refs, cycles)]
+    task_arch = arch_ref if isinstance(arch_ref, (str, os.PathLike)) else ps
     names = [c.name for c in cycles]
-    weights = {c: 1.0 / len(cycles) for c in names}
-    for item in args.weight or []:
+    weights_ = {c: 1.0 / len(cycles) for c in names}
+    for item in weights or []:
         if "=" not in item:
             raise InputError(f"--weight '{item}' is not of the form CYCLE=SHARE", key="--weight")
         c, w = item.split("=", 1)
-        if c not in weights:
+        if c not in weights_:
             raise InputError(f"--weight '{item}': cycle '{c}' is not one of the chosen cycles {', '.join(names)}", key="--weight")
         try:
-            weights[c] = float(w)
+            weights_[c] = float(w)
         except ValueError:
             raise InputError(f"--weight '{item}': share '{w}' is not a number", key="--weight") from None
-        if not 0 <= weights[c]:
+        if not 0 <= weights_[c]:
             raise InputError(f"--weight '{item}': share must be >= 0", key="--weight")
-    total = sum(weights.values())
+    total = sum(weights_.values())
     if total <= 0:
         raise InputError("--weight: the shares add up to 0", key="--weight")
-    weights = {k: v / total for k, v in weights.items()}
-    chunk = max(1, min(int(args.chunk), n))
-    workers(args, 1)  # a bad --workers stops here, before anything runs
-    out_dir = Path(args.output) if args.output else study.new_output_dir("size")
-    chunk_dir = out_dir / "chunks"
-    chunk_dir.mkdir(parents=True, exist_ok=True)
-    fingerprint = {
-        "code": code_fingerprint(),
-        "architecture": architecture_fingerprint(args.architecture, arch, ps, sets),
-        "options": {"grid": {k: v.tolist() for k, v in axes.items()}, "solver": _solver_kw(args), "chunk": chunk},
-        "cycles": {c.name: cycle_fingerprint(ref, c) for ref, c in zip(args.cycle, cycles)},
-    }
-    digests = {c: _chunk_digest(fingerprint, c) for c in names}
-    started = study.now_utc()
-    tasks = []
-    for cref, cname in zip(args.cycle, names):
-        for k0 in range(0, n, chunk):
-            f = chunk_dir / f"{digests[cname]}__{cname}__{k0 // chunk:05d}.json"
-            sub = {p: v[k0 : k0 + chunk] for p, v in points.items()}
-            tasks.append((cname, cref, k0, sub, f))
-    _report_resume(chunk_dir, fingerprint, tasks)
-    todo = [t for t in tasks if not t[4].exists()]
-    t0 = time.time()
-    _execute(args, sets, todo, chunk)
-    elapsed = time.time() - t0
-    per_cycle = {c: [] for c in names}
-    for cname, _, _, _, f in tasks:
-        per_cycle[cname].extend(json.loads(f.read_text()))
-    rows = _combine(per_cycle, weights, n)
+    weights_ = {k: v / total for k, v in weights_.items()}
+    chunk = max(1, min(int(chunk), n))
+    workers(n_workers, 1)  # a bad --workers stops here, before anything runs
+    if out_dir is None and new_dir:
+        out_dir = study.new_output_dir("size")
+    scratch = tempfile.TemporaryDirectory(prefix="effcompare-size-") if out_dir is None else None
+    chunk_dir = Path(scratch.name) if scratch is not None else Path(out_dir) / "chunks"
+    try:
+        chunk_dir.mkdir(parents=True, exist_ok=True)
+        fingerprint = {
+            "code": code_fingerprint(),
+            "architecture": architecture_fingerprint(arch_text, arch, ps, sets),
+            "options": {"grid": {k: v.tolist() for k, v in axes.items()}, "solver": solver, "chunk": chunk},
+            "cycles": {c.name: cycle_fingerprint(_reference(ref), c) for ref, c in zip(cycle_refs, cycles)},
+        }
+        digests = {c: _chunk_digest(fingerprint, c) for c in names}
+        started = study.now_utc()
+        tasks = []
+        for cref, cname in zip(task_refs, names):
+            for k0 in range(0, n, chunk):
+                f = chunk_dir / f"{digests[cname]}__{cname}__{k0 // chunk:05d}.json"
+                sub = {p: v[k0 : k0 + chunk] for p, v in points.items()}
+                tasks.append((cname, cref, k0, sub, f))
+        _report_resume(chunk_dir, fingerprint, tasks)
+        todo = [t for t in tasks if not t[4].exists()]
+        t0 = time.time()
+        _execute(task_arch, arch_text, sets, todo, chunk, solver, scheduler, n_workers)
+        elapsed = time.time() - t0
+        per_cycle = {c: [] for c in names}
+        for cname, _, _, _, f in tasks:
+            per_cycle[cname].extend(json.loads(f.read_text()))
+    finally:
+        if scratch is not None:
+            scratch.cleanup()
+    rows = _combine(per_cycle, weights_, n)
     cols = list(axes)
     frame = pd.DataFrame(rows)
     for j, pth in enumerate(cols):
         frame.insert(j, pth, [contract_si(pth, v, ps) for v in points[pth]])
     frame["variant"] = np.arange(n)
     frame["margin"], frame["limit"] = margins(frame, arch, ps, points)
-    study.atomic_write_csv(out_dir / "sweep.csv", frame)
     detail = pd.concat(
         [pd.DataFrame(per_cycle[c]).assign(variant=np.arange(n), **{p: points[p] for p in cols}) for c in names]
     )
-    study.atomic_write_csv(out_dir / "sweep_cycles.csv", detail)
+    if out_dir is not None:
+        _write_tables(Path(out_dir), frame, detail)
     best = recommend(frame, axes, ps, arch, points)
     if best:
         best["_internal"] = {k: float(points[k][best["variant"]]) for k in axes}
     refined = None
-    if best and getattr(args, "refine", False):
+    if best and refine_best:
         print("effcompare: gradient refinement from the best grid point ...", file=sys.stderr)
-        refined = refine(args.architecture, sets, axes, best, args.cycle, weights, _solver_kw(args))
+        refined = refine(task_arch, sets, axes, best, task_refs, weights_, solver)
     summary_rows = [best["row"]] if best else []
     cases = [study.Case(ps.name, arch, ps, c) for c in cycles]
     limit_paths = dict.fromkeys(p for lim in arch.all_limits for p in lim.paths)
     man = study.manifest(
-        sys.argv, cases, __import__("effcompare.simulate", fromlist=["SolverOptions"]).SolverOptions(**{**_solver_kw(args), "record": False}), started,
+        sys.argv if argv is None else argv, cases, SolverOptions(**{**solver, "record": False}), started,
         {
             "sweep": {
                 "axes": {k: {"values_si": v.tolist(), "unit": ps.params[k].unit} for k, v in axes.items()},
                 "variants": n,
                 "chunk": chunk,
-                "workers": "dask: " + str(args.scheduler) if args.scheduler else workers(args, -(-n // chunk) * len(names), True),
-                "weights": weights,
+                "workers": "dask: " + str(scheduler) if scheduler else workers(n_workers, -(-n // chunk) * len(names), True),
+                "weights": weights_,
                 "energy_basis": "per cycle" if len(names) == 1 else "per working hour of the weighted cycle mix",
                 "thresholds": {k: {"value": ps.params[k].value, "unit": ps.params[k].unit} for k in limit_paths if k in ps.params},
                 "limits": describe(arch.all_limits, ps),
                 "sizing_axes": [dataclasses.asdict(a) for a in arch.sizing_axes],
                 "wall_time_s": elapsed,
-                "scheduler": args.scheduler or "in-process",
+                "scheduler": scheduler or "in-process",
                 "recommended": {k: v for k, v in best.items() if not k.startswith("_")} if best else None,
                 "refined": refined,
                 "axis_bounds": axis_bounds(frame, axes, arch, ps, points),
@@ -441,13 +476,10 @@ def run_size(args) -> int:
     )
     if summary_rows:
         summary_rows[0] = {k: summary_rows[0][k] for k in study.SUMMARY_COLUMNS + study.EXTRA_COLUMNS}
-    study.write_run(out_dir, man, summary_rows, {})
-    try:
-        from .report.sweep import build_sweep_report
-
-        build_sweep_report(out_dir)
-    except ImportError:
-        pass
+    result = {"frame": frame, "detail": detail, "summary_rows": summary_rows, "manifest": man, "best": best,
+              "refined": refined, "out_dir": Path(out_dir) if out_dir is not None else None}
+    if out_dir is not None:
+        _write_run(Path(out_dir), man, summary_rows)
     counts = frame.status.value_counts().to_dict()
     print(f"effcompare: {n} variants in {elapsed:.1f} s: {counts}", file=sys.stderr)
     if best:
@@ -455,8 +487,34 @@ def run_size(args) -> int:
               f"({best['margin_against']})", file=sys.stderr)
         for note in best["edges"]:
             print(f"effcompare: {note['text']}", file=sys.stderr)
-    print(str(out_dir))
-    return 0
+    return result
+
+
+def _write_tables(out_dir: Path, frame: pd.DataFrame, detail: pd.DataFrame) -> None:
+    from .study import atomic_write_csv
+
+    atomic_write_csv(out_dir / "sweep.csv", frame)
+    atomic_write_csv(out_dir / "sweep_cycles.csv", detail)
+
+
+def _write_run(out_dir: Path, man: dict, summary_rows: list[dict]) -> None:
+    from .study import write_run
+
+    write_run(out_dir, man, summary_rows, {})
+    try:
+        from .report.sweep import build_sweep_report
+
+        build_sweep_report(out_dir)
+    except ImportError:
+        pass
+
+
+def write_sweep(out_dir: Path, result: dict) -> None:
+    """The files of ``effcompare size`` (sweep.csv, sweep_cycles.csv, summary.csv, manifest.json,
+    the report) from :func:`size`'s result."""
+    out_dir = Path(out_dir)
+    _write_tables(out_dir, result["frame"], result["detail"])
+    _write_run(out_dir, result["manifest"], result["summary_rows"])
 
 
 def _report_resume(chunk_dir: Path, fingerprint: dict, tasks) -> None:
@@ -608,7 +666,9 @@ def axis_bounds(frame, axes, arch, ps, points):
     return out
 
 
-def _execute(args, sets, todo, chunk):
+def _execute(arch_ref, label, sets, todo, chunk, solver, scheduler=None, n_workers=None):
+    """Run the chunks ``todo`` (on Dask at ``scheduler``, or ``n_workers`` local processes) and save
+    each one's rows; ``label`` names the architecture in the rows of a chunk that breaks."""
     from tqdm import tqdm
 
     def save(task, rows):
@@ -619,36 +679,37 @@ def _execute(args, sets, todo, chunk):
     if not todo:
         return
     bar = tqdm(total=len(todo), unit="chunk", desc="sweep", file=sys.stderr, smoothing=0.3)
-    if args.scheduler:
+    if scheduler:
         try:
             from dask.distributed import Client, as_completed
         except ImportError:
             raise InputError("--scheduler needs dask[distributed] (pip install -e '.[distributed]')", key="--scheduler") from None
-        client = Client(args.scheduler)
+        client = Client(scheduler)
         try:
             futures = {
-                client.submit(run_chunk, args.architecture, sets, t[1], t[3], _solver_kw(args), chunk, pure=False): t for t in todo
+                client.submit(run_chunk, arch_ref, sets, t[1], t[3], solver, chunk, pure=False): t for t in todo
             }
             for fut in as_completed(futures):
                 task = futures[fut]
                 try:
                     rows = fut.result()
                 except Exception as exc:  # a chunk that breaks: its variants are failed, others kept
-                    rows = _failed_rows(args, sets, task, f"chunk failed on the cluster: {type(exc).__name__}: {exc}")
+                    rows = _failed_rows(label, task, f"chunk failed on the cluster: {type(exc).__name__}: {exc}")
                 save(task, rows)
                 bar.update(1)
         finally:
             client.close()
     else:
-        if workers(args, len(todo), True) > 1:  # what a broken pool left undone runs in this process
-            todo = _execute_local_processes(args, sets, todo, chunk, workers(args, len(todo), True), save, bar)
+        if workers(n_workers, len(todo), True) > 1:  # what a broken pool left undone runs in this process
+            todo = _execute_local_processes(arch_ref, label, sets, todo, chunk, solver,
+                                            workers(n_workers, len(todo), True), save, bar)
         for task in todo:
             try:
-                rows = run_chunk(args.architecture, sets, task[1], task[3], _solver_kw(args), chunk)
+                rows = run_chunk(arch_ref, sets, task[1], task[3], solver, chunk)
             except InputError:
                 raise
             except Exception as exc:
-                rows = _failed_rows(args, sets, task, f"chunk failed: {type(exc).__name__}: {exc}")
+                rows = _failed_rows(label, task, f"chunk failed: {type(exc).__name__}: {exc}")
             save(task, rows)
             bar.update(1)
     bar.close()
@@ -661,8 +722,9 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def workers(args, chunks: int, split_batches: bool = False) -> int:
-    """Local worker processes for ``chunks`` chunks: ``--workers`` (a count, or auto: one per core).
+def workers(value, chunks: int, split_batches: bool = False) -> int:
+    """Local worker processes for ``chunks`` chunks: ``value`` as ``--workers`` takes it (a count, or
+    "auto" or None: one per core).
 
     ``split_batches`` (``size``, whose chunks are batches of variants): auto counts the cores this
     process's devices leave over, as a batch is already split over its devices
@@ -670,7 +732,7 @@ def workers(args, chunks: int, split_batches: bool = False) -> int:
     dc_pump static_loading N = 1024: one process on 2 devices 1.86 ms per variant, two processes
     on one device each 2.18 ms (benchmarks/results/benchmark.json, session 10; 1.95 and 2.23 ms
     in the run before it)."""
-    value = str(getattr(args, "workers", None) or "auto").strip()
+    value = str(value or "auto").strip()
     if value == "auto":
         n = available_cores()
         if split_batches:
@@ -710,7 +772,7 @@ def spawn_pool(n_workers: int):
                                initargs=(devices,))
 
 
-def _execute_local_processes(args, sets, todo, chunk, n_workers, save, bar):
+def _execute_local_processes(arch_ref, label, sets, todo, chunk, solver, n_workers, save, bar):
     """Chunks on ``n_workers`` local processes (spawned: JAX does not survive fork).
 
     Why processes and not threads: two XLA calls on two host threads of one process ran 1.8x
@@ -727,7 +789,7 @@ def _execute_local_processes(args, sets, todo, chunk, n_workers, save, bar):
     try:
         with spawn_pool(n_workers) as pool:
             futures = {
-                pool.submit(run_chunk, args.architecture, sets, t[1], t[3], _solver_kw(args), chunk): k
+                pool.submit(run_chunk, arch_ref, sets, t[1], t[3], solver, chunk): k
                 for k, t in enumerate(todo)
             }
             for fut in as_completed(futures):
@@ -737,7 +799,7 @@ def _execute_local_processes(args, sets, todo, chunk, n_workers, save, bar):
                 except (InputError, BrokenProcessPool):
                     raise
                 except Exception as exc:  # a chunk that breaks: its variants failed, others kept
-                    rows = _failed_rows(args, sets, task, f"chunk failed in a worker process: {type(exc).__name__}: {exc}")
+                    rows = _failed_rows(label, task, f"chunk failed in a worker process: {type(exc).__name__}: {exc}")
                 save(task, rows)
                 done.add(futures[fut])
                 bar.update(1)
@@ -747,16 +809,16 @@ def _execute_local_processes(args, sets, todo, chunk, n_workers, save, bar):
     return [t for k, t in enumerate(todo) if k not in done]
 
 
-def _failed_rows(args, sets, task, reason):
+def _failed_rows(label, task, reason):
     from .study import EXTRA_COLUMNS, SUMMARY_COLUMNS
 
     n = len(next(iter(task[3].values())))
     row = {k: float("nan") for k in SUMMARY_COLUMNS + EXTRA_COLUMNS}
-    row.update(architecture=args.architecture, cycle=task[0], variant=0, status="failed", reason=reason)
+    row.update(architecture=label, cycle=task[0], variant=0, status="failed", reason=reason)
     return [dict(row) for _ in range(n)]
 
 
-def refine(arch_ref: str, sets: dict, axes: dict, best: dict, cycle_refs: list[str], weights: dict, solver: dict,
+def refine(arch_ref, sets: dict, axes: dict, best: dict, cycle_refs: list, weights: dict, solver: dict,
            *, maxiter: int = 12, penalty: float = 200.0) -> dict:
     """Continuous optimum near the best grid point: jax.jacfwd through the simulation.
 

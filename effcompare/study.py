@@ -20,8 +20,8 @@ import numpy as np
 import pandas as pd
 
 from . import __version__
-from .architectures.registry import build, resolve_architecture
-from .cycles import Cycle, resolve_cycle
+from .architectures.registry import as_architecture, build, resolve_architecture  # noqa: F401
+from .cycles import Cycle, as_cycle, resolve_cycle  # noqa: F401
 from .energy import BALANCE_TOLERANCE, CATEGORIES, LOSS_COLUMNS, balance_ok
 from .errors import InputError
 from .limits import check, extrema_metrics
@@ -108,12 +108,14 @@ class Case:
         return MODELS[self.cycle.mechanics]
 
 
-def resolve_case(arch_ref: str, cycle_ref: str, sets: Mapping[str, str] | None = None) -> Case:
-    arch, ps = resolve_architecture(arch_ref)
+def resolve_case(arch_ref, cycle_ref, sets: Mapping[str, str] | None = None) -> Case:
+    """A case from an architecture (name, parameter file, ParamSet or architecture object) and a
+    cycle (name, file, log, Cycle or DataFrame), with ``sets`` overriding parameters."""
+    arch, ps = as_architecture(arch_ref)
     if sets:
         ps = ps.with_overrides(sets)
         arch = build(ps)
-    return Case(ps.name, arch, ps, resolve_cycle(cycle_ref))
+    return Case(ps.name, arch, ps, as_cycle(cycle_ref))
 
 
 def _finite(x) -> float:

@@ -1,7 +1,5 @@
 """The CPU device count effcompare asks JAX for, and how size's worker count follows it."""
 
-import argparse
-
 import jax
 import pytest
 
@@ -28,9 +26,9 @@ def test_the_count_is_fixed_once_jax_has_started():
 
 
 def test_size_auto_workers_leave_the_devices_their_cores():
-    auto = argparse.Namespace(workers="auto")
+    auto = "auto"
     cores, devices = sizing.available_cores(), len(jax.devices())
     assert sizing.workers(auto, 100) == cores  # compare: one process per core
     assert sizing.workers(auto, 100, split_batches=True) == max(1, cores // devices)
-    assert sizing.workers(argparse.Namespace(workers="2"), 100, split_batches=True) == 2  # asked for: kept
+    assert sizing.workers("2", 100, split_batches=True) == 2  # asked for: kept
     assert sizing.workers(auto, 1, split_batches=True) == 1

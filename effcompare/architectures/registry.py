@@ -8,6 +8,7 @@ Built-ins register here; external packages add architectures through the entry-p
 from __future__ import annotations
 
 import difflib
+import os
 from importlib import metadata
 from pathlib import Path
 
@@ -72,6 +73,19 @@ def resolve_architecture(name_or_path: str) -> tuple[Architecture, ParamSet]:
             )
     ps = load_param_file(path)
     return build(ps), ps
+
+
+def as_architecture(ref) -> tuple[Architecture, ParamSet]:
+    """``resolve_architecture`` for a name or path; a ParamSet is built, an architecture object
+    is taken as it is (with its parameters)."""
+    if isinstance(ref, Architecture):
+        return ref, ref.paramset
+    if isinstance(ref, ParamSet):
+        return build(ref), ref
+    if isinstance(ref, (str, os.PathLike)):
+        return resolve_architecture(os.fspath(ref))
+    raise InputError(f"architecture {ref!r} is not a name, a parameter file, a ParamSet or an architecture object",
+                     key="architecture")
 
 
 def build(ps: ParamSet) -> Architecture:

@@ -1,0 +1,396 @@
+"""The Python API: what the command line does, as functions that return results in memory.
+
+    import effcompare as ec
+    run = ec.simulate("dc_pump", "static_loading", overrides={"pump.displacement": "14 cm^3/rev"})
+    run.summary["fuel_g"], run.timeseries
+    cmp = ec.compare(["dc_pump", "valve_hydrostatic"], ["static_loading", "short_loading"])
+    sw = ec.size("dc_pump", ["static_loading"], grid={"pump.displacement": ("12 cm^3/rev", "24 cm^3/rev", 7)})
+    sw.write("results/dc_size")
+
+An architecture is a built-in name, a parameter file (.toml), a ``ParamSet`` or an architecture
+object; a cycle is a built-in name, a cycle file, a measured log (``MAPPING.toml`` or
+``LOG.csv::MAPPING.toml``), a ``Cycle`` or a pandas DataFrame with the cycle file's columns (its
+name, source and mechanics from ``df.attrs``). Bad input raises ``effcompare.errors.InputError``
+with the command line's message. Every result's ``write(dir)`` writes the command line's files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Iterable, Mapping, Sequence, Union
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from .simulate import SolverOptions
+
+__all__ = ["Run", "Comparison", "Sweep", "simulate", "compare", "size", "list_architectures", "list_cycles",
+           "parameters"]
+
+ArchitectureRef = Union[str, "os.PathLike[str]", Any]  # a name, a .toml file, a ParamSet or an architecture
+CycleRef = Union[str, "os.PathLike[str]", Any]  # a name, a file, a log, a Cycle or a DataFrame
+
+
+# ---------------------------------------------------------------------------- results
+@dataclasses.dataclass(frozen=True)
+class Comparison:
+    """Architectures on cycles: ``summary`` (summary.csv, one row per architecture and cycle),
+    ``timeseries[(architecture, cycle)]`` (the time-series files), ``mix`` (mix.csv with weights,
+    else None) and ``manifest`` (manifest.json)."""
+
+    summary: pd.DataFrame
+    timeseries: Mapping[tuple[str, str], pd.DataFrame]
+    mix: pd.DataFrame | None
+    manifest: dict
+    _rows: list = dataclasses.field(default_factory=list, repr=False, compare=False)
+    _mix_rows: list | None = dataclasses.field(default=None, repr=False, compare=False)
+
+    def write(self, dir: str | os.PathLike) -> Path:
+        """summary.csv, timeseries/ARCH__CYCLE.csv, manifest.json, mix.csv with weights, and the report."""
+        from . import study
+
+        out = Path(dir)
+        series = {f"{a}__{c}": frame for (a, c), frame in self.timeseries.items()}
+        study.write_run(out, self.manifest, list(self._rows), series, self._mix_rows)
+        _report(out)
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One architecture on one cycle: ``summary`` (a Series of summary.csv's columns),
+    ``timeseries`` (the time-series columns) and ``manifest``."""
+
+    summary: pd.Series
+    timeseries: pd.DataFrame
+    manifest: dict
+    _comparison: Comparison = dataclasses.field(repr=False, compare=False, default=None)
+
+    def write(self, dir: str | os.PathLike) -> Path:
+        """The files of ``effcompare simulate -o DIR``."""
+        return self._comparison.write(dir)
+
+
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    """A design sweep: ``sweep`` (sweep.csv: one row per variant, swept parameters in SI),
+    ``cycles`` (sweep_cycles.csv: each cycle's rows), ``recommended`` ({PATH: value in SI} of the
+    feasible variant of least fuel; empty when none is feasible), ``recommendation`` (its details:
+    parameters with units, margin, edge notes; None when none is feasible), ``refined`` (the
+    gradient refinement, with ``refine=True``) and ``manifest``."""
+
+    sweep: pd.DataFrame
+    cycles: pd.DataFrame
+    recommended: dict[str, float]
+    recommendation: dict | None
+    refined: dict | None
+    manifest: dict
+    _result: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
+
+    def write(self, dir: str | os.PathLike) -> Path:
+        """The files of ``effcompare size -o DIR`` (without its chunks/)."""
+        from .sizing import write_sweep
+
+        write_sweep(Path(dir), self._result)
+        return Path(dir)
+
+
+# ---------------------------------------------------------------------------- listing
+def list_architectures() -> list[str]:
+    """The registered architectures' names (built-ins and plug-ins)."""
+    from .architectures.registry import names
+
+    return list(names())
+
+
+def list_cycles() -> list[str]:
+    """The built-in duty cycles' names."""
+    from .cycles import builtin_cycles
+
+    return list(builtin_cycles())
+
+
+def parameters(architecture: ArchitectureRef) -> pd.DataFrame:
+    """Every parameter of an architecture: columns path, value (in ``unit``, as ``effcompare
+    list`` shows it), unit, source; choices have their options as unit, data files 'file'."""
+    import pandas as pd
+
+    from .architectures.registry import as_architecture
+
+    _, ps = as_architecture(architecture)
+    rows = [(k, p.value, p.unit, p.source) for k, p in ps.params.items()]
+    rows += [(k, c.value, "(" + "|".join(c.options) + ")", c.source) for k, c in ps.choices.items()]
+    rows += [(k, str(f.file), "file", f.source) for k, f in ps.files.items()]
+    return pd.DataFrame(rows, columns=["path", "value", "unit", "source"])
+
+
+# ---------------------------------------------------------------------------- runs
+def _options(options: SolverOptions | Mapping[str, Any] | None, record: bool = True) -> SolverOptions:
+    """SolverOptions from None (the defaults), a SolverOptions, or a mapping of the command line's
+    ``solver``, ``rtol``, ``dt`` (checked as there) and any other SolverOptions field."""
+    from types import SimpleNamespace
+
+    from .errors import InputError
+    from .simulate import SolverOptions, solver_options
+
+    if isinstance(options, SolverOptions):
+        return dataclasses.replace(options, record=record)
+    given = dict(options or {})
+    if "method" in given:
+        given.setdefault("solver", given.pop("method"))
+    cli = {k: given.pop(k) for k in ("solver", "rtol", "dt") if k in given}
+    if cli.get("solver") not in (None, "adaptive", "fixed"):
+        raise InputError(f"solver {cli['solver']!r} is not one of adaptive, fixed", key="solver")
+    fields = {f.name for f in dataclasses.fields(SolverOptions)} - {"record"}
+    unknown = [k for k in given if k not in fields]
+    if unknown:
+        raise InputError(f"option '{unknown[0]}' is not a solver option ({', '.join(sorted(fields | {'solver'}))})",
+                         key=unknown[0])
+    base = solver_options(SimpleNamespace(**cli), record=record)
+    return dataclasses.replace(base, **given)
+
+
+def _weight_items(weights: Mapping[str, float] | Iterable[str] | None) -> list[str] | None:
+    """{cycle: share} as the command line's ``CYCLE=SHARE`` items (the same checks and messages)."""
+    if weights is None:
+        return None
+    if isinstance(weights, Mapping):
+        return [f"{k}={float(v)!r}" if isinstance(v, (int, float)) else f"{k}={v}" for k, v in weights.items()]
+    return [str(w) for w in weights]
+
+
+def _ref_label(ref) -> str:
+    return os.fspath(ref) if isinstance(ref, (str, os.PathLike)) else f"<{type(ref).__name__}>"
+
+
+def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleRef], sets: Mapping[str, Any] | None,
+               options: SolverOptions, weight_items: Iterable[str] | None = None, workers: int | str | None = 1,
+               argv: Sequence[str] | None = None) -> Comparison:
+    """Every architecture on every cycle (what ``simulate`` and ``compare`` run): ``sets`` apply
+    to the architectures that have the parameter (each key must belong to one of them);
+    ``weight_items`` (``CYCLE=SHARE``) add the weighted mix; ``workers`` as ``--workers``;
+    ``argv`` is the manifest's command line. Progress goes to stderr."""
+    import pandas as pd
+
+    from . import study
+    from .architectures.registry import as_architecture, build
+    from .cli import LIMITATIONS
+    from .cycles import as_cycle
+    from .errors import InputError
+    from .sizing import workers as count_workers
+
+    started = study.now_utc()
+    sets = dict(sets or {})
+    cycles = [as_cycle(c) for c in cycle_refs]
+    cases = []
+    for a in arch_refs:
+        arch, ps = as_architecture(a)
+        own = {k: v for k, v in sets.items() if k in ps.params or k in ps.choices}
+        if own:
+            ps = ps.with_overrides(own)
+            arch = build(ps)
+        # one architecture object for all its cycles: they share compilations and batches
+        cases.extend(study.Case(ps.name, arch, ps, c) for c in cycles)
+    if sets:
+        used = {k for c in cases for k in sets if k in c.paramset.params or k in c.paramset.choices}
+        unknown = [k for k in sets if k not in used]
+        if unknown:
+            from .params import _suggest
+
+            allp = sorted({p for c in cases for p in c.paramset.params})
+            raise InputError(
+                f"key '{unknown[0]}': no such parameter for the selected architecture(s) "
+                f"{', '.join(sorted({c.arch_label for c in cases}))}{_suggest(unknown[0], allp)}",
+                file="--set",
+                key=unknown[0],
+            )
+    spellings = {}
+    for ref, case in zip(cycle_refs, cases):  # the first architecture's cases, in cycle order
+        if isinstance(ref, (str, os.PathLike)):
+            spellings[os.fspath(ref)] = case.cycle.name
+        spellings[case.cycle.name] = case.cycle.name
+    weights = study.parse_weights(weight_items, spellings)  # None without weights; checked before running
+    n_workers = count_workers(workers, len(cases))
+    rows, series = [], {}
+    print(
+        f"effcompare: {len(cases)} runs ({', '.join(sorted({c.arch_label for c in cases}))} on "
+        f"{', '.join(c.name for c in cycles)}); the cycles of one architecture run in one batch ...",
+        file=sys.stderr,
+        flush=True,
+    )
+    for case, (row, frame, _) in zip(cases, study.simulate_cases(cases, options, n_workers)):
+        print(f"effcompare: {case.arch_label} on {case.cycle.name} ({case.cycle.duration:.1f} s simulated)", file=sys.stderr)
+        rows.append(row)
+        series[(case.arch_label, case.cycle.name)] = frame
+        print(
+            f"  {row['status']:10s} shaft {row['shaft_energy_J'] / 1e3:8.2f} kJ  actuator {row['actuator_work_J'] / 1e3:8.2f} kJ  "
+            f"fuel {row['fuel_g']:7.2f} g  machine {row['machine_fuel_L_per_h']:6.2f} L/h  residual {row['balance_residual_rel']:+.2e}"
+            + (f"  ({row['reason']})" if row["reason"] else ""),
+            file=sys.stderr,
+        )
+    extra: dict[str, Any] = {"limitations": LIMITATIONS}
+    mix = None
+    if weights is not None:
+        mix = study.weighted_mix_rows(rows, weights)
+        extra["weights"] = weights
+        extra["mix_file"] = (
+            "mix.csv: one row per architecture, cycle 'weighted_mix' = one working hour of the cycles in the shares "
+            "of 'weights' (energies and fuel per hour, duration_s 3600)"
+        )
+        for r in mix:
+            print(
+                f"effcompare: {r['architecture']} on the weighted mix: steering fuel {r['fuel_L_per_h']:.3f} L/h, "
+                f"machine {r['machine_fuel_L_per_h']:.2f} L/h ({r['status']})",
+                file=sys.stderr,
+            )
+    argv = list(sys.argv if argv is None else argv)
+    man = study.manifest(argv, cases, options, started, extra)
+    columns = list(study.SUMMARY_COLUMNS + study.EXTRA_COLUMNS)
+    return Comparison(
+        summary=pd.DataFrame(rows, columns=columns),
+        timeseries=series,
+        mix=pd.DataFrame(mix, columns=list(study.MIX_COLUMNS)) if mix is not None else None,
+        manifest=man,
+        _rows=rows,
+        _mix_rows=mix,
+    )
+
+
+def _report(out_dir: Path) -> None:
+    try:
+        from .report import build_report
+    except ImportError:  # report module not installed
+        return
+    build_report(out_dir)
+
+
+def simulate(architecture: ArchitectureRef, cycle: CycleRef, overrides: Mapping[str, Any] | None = None,
+             options: SolverOptions | Mapping[str, Any] | None = None) -> Run:
+    """One architecture on one cycle (``effcompare simulate``).
+
+    ``overrides``: {PATH: value}, a string with a unit (``"14 cm^3/rev"``) or a number in the unit
+    ``parameters()`` shows (as ``--set``). ``options``: a SolverOptions or a mapping of ``solver``
+    ("adaptive" | "fixed"), ``rtol``, ``dt`` and other SolverOptions fields.
+    """
+    argv = ["effcompare.simulate", _ref_label(architecture), _ref_label(cycle)]
+    cmp = run_matrix([architecture], [cycle], overrides, _options(options), argv=argv)
+    (key, frame), = cmp.timeseries.items()
+    return Run(summary=cmp.summary.iloc[0], timeseries=frame, manifest=cmp.manifest, _comparison=cmp)
+
+
+def compare(architectures: Sequence[ArchitectureRef] | None = None, cycles: Sequence[CycleRef] | None = None,
+            overrides: Mapping[str, Any] | None = None, weights: Mapping[str, float] | None = None, *,
+            options: SolverOptions | Mapping[str, Any] | None = None, workers: int | str = 1) -> Comparison:
+    """Every architecture on every cycle (``effcompare compare``); the cycles of one architecture
+    run in one batch.
+
+    ``architectures`` default to all, ``cycles`` to the command line's default cycles. Each
+    override applies to the architectures that have the parameter. ``weights``: {cycle: share of
+    a working hour} (unnamed cycles keep 1/n, then the shares are normalised), giving ``mix``.
+    ``workers``: local processes for the batches (1: in this process; "auto": one per core; a
+    script that uses more needs an ``if __name__ == "__main__":`` guard).
+    """
+    from .architectures.registry import names
+    from .cli import _builtin_default_cycles
+
+    archs = list(architectures) if architectures else names()
+    cycle_refs = list(cycles) if cycles else _builtin_default_cycles()
+    argv = ["effcompare.compare", *map(_ref_label, archs), *map(_ref_label, cycle_refs)]
+    return run_matrix(archs, cycle_refs, overrides, _options(options), _weight_items(weights), workers, argv)
+
+
+def _grid_axes(grid: Mapping[str, Any], ps) -> dict:
+    """{PATH: values or (start, stop, num)} -> {PATH: internal SI values}, checked as ``--grid``.
+
+    A tuple whose third item is a whole number is (start, stop, num); any other sequence lists the
+    values. A value is a string with a unit (``"14 cm^3/rev"``) or a number in SI as sweep.csv
+    has it (displacements in m^3/rev)."""
+    import numpy as np
+
+    from .errors import InputError
+    from .params import _suggest
+    from .sizing import _is_per_rev
+    from .units import parse_value
+
+    axes = {}
+    for path, spec in grid.items():
+        if path not in ps.params:
+            raise InputError(
+                f"key '{path}': no such numeric parameter for architecture '{ps.architecture}'{_suggest(path, ps.params)}",
+                file="grid",
+                key=path,
+            )
+        p = ps.params[path]
+
+        def si(v, path=path, p=p):
+            if isinstance(v, str):
+                return parse_value(v, p.unit, where="grid", key=path)
+            x = float(v)
+            return x / (2 * math.pi) if _is_per_rev(p.unit) else x
+
+        if isinstance(spec, (str, bytes)) or not isinstance(spec, Iterable):
+            spec = [spec]
+        spec = list(spec) if not isinstance(spec, tuple) else spec
+        if isinstance(spec, tuple) and len(spec) == 3 and isinstance(spec[2], (int, np.integer)) \
+                and not isinstance(spec[2], bool):
+            if spec[2] < 1:
+                raise InputError(f"grid '{path}': num {spec[2]} must be a whole number >= 1", file="grid", key=path)
+            values = np.linspace(si(spec[0]), si(spec[1]), int(spec[2]))
+        else:
+            values = np.array([si(v) for v in spec], dtype=float)
+        if values.size == 0:
+            raise InputError(f"grid '{path}': no values", file="grid", key=path)
+        for v in values:
+            p.check(float(v), where="grid")
+        axes[path] = values
+    if not axes:
+        raise InputError("grid: no parameter to sweep", file="grid")
+    return axes
+
+
+def size(architecture: ArchitectureRef, cycles: Sequence[CycleRef] | CycleRef,
+         grid: Mapping[str, Any] | None = None, overrides: Mapping[str, Any] | None = None,
+         weights: Mapping[str, float] | None = None, *, options: SolverOptions | Mapping[str, Any] | None = None,
+         chunk: int = 256, workers: int | str = 1, scheduler: str | None = None, refine: bool = False,
+         output: str | os.PathLike | None = None) -> Sweep:
+    """A design sweep (``effcompare size``): the product of the grid's axes on every cycle.
+
+    ``grid``: {PATH: values} or {PATH: (start, stop, num)}, values as strings with units or numbers
+    in SI (as sweep.csv: displacements in m^3/rev); None: the architecture's sizing axes. With
+    several cycles a design must satisfy each, and energies are per working hour of the mix in
+    the shares ``weights`` ({cycle: share}). ``chunk``, ``workers``, ``scheduler`` and ``refine``
+    as on the command line. ``output``: a folder that keeps the chunks (a rerun resumes from
+    them) and gets the sweep's files; None: nothing is written until ``write``.
+    """
+    from .architectures.registry import as_architecture, build
+
+    if isinstance(cycles, (str, os.PathLike)) or not isinstance(cycles, Sequence):
+        cycles = [cycles]
+    axes = None
+    if grid:
+        _, ps = as_architecture(architecture)
+        if overrides:
+            ps = ps.with_overrides(dict(overrides))
+            build(ps)
+        axes = _grid_axes(grid, ps)
+    solver = {k: v for k, v in dataclasses.asdict(_options(options, record=False)).items() if k != "record"}
+    from .sizing import size as run_size
+
+    argv = ["effcompare.size", _ref_label(architecture), *map(_ref_label, cycles)]
+    result = run_size(architecture, list(cycles), axes, dict(overrides or {}), _weight_items(weights), solver,
+                      chunk=chunk, n_workers=workers, scheduler=scheduler, refine_best=refine,
+                      out_dir=Path(output) if output is not None else None, argv=argv)
+    best = result["best"]
+    return Sweep(
+        sweep=result["frame"],
+        cycles=result["detail"],
+        recommended=dict(best["parameters_si"]) if best else {},
+        recommendation={k: v for k, v in best.items() if not k.startswith("_")} if best else None,
+        refined=result["refined"],
+        manifest=result["manifest"],
+        _result=result,
+    )
