@@ -821,10 +821,10 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
     integrals = {k: z_end[m + 1 + i] for i, k in enumerate(rkeys)}
     _, (_, aux_end) = g(z_end)
     e_end = evec(aux_end["signals"])
-    ext = {k: jnp.fmax(ext[i], e_end[i]) for i, k in enumerate(ekeys)}
+    extrema = {k: jnp.fmax(ext[i], e_end[i]) for i, k in enumerate(ekeys)}
     out = {
         "integrals": integrals,
-        "extrema": ext,
+        "extrema": extrema,
         "stored_start": aux_start["signals"]["stored_energy_J"],
         "stored_end": aux_end["signals"]["stored_energy_J"],
         "final_state": z_end[:m] * scale,
