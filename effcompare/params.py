@@ -18,9 +18,13 @@ leaves carry a leading variant axis, and ``jax.vmap`` runs it.
 
 from __future__ import annotations
 
+import collections.abc
+import contextlib
+import contextvars
 import dataclasses
 import hashlib
 import math
+import os
 import tomllib
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -164,6 +168,186 @@ class ParamSet:
         for k, f in sorted(self.files.items()):
             out[k] = {"value": str(f.file), "unit": "file", "source": f.source, "sha256": sha256(f.file)}
         return out
+
+
+class StaticReadError(TypeError):
+    """An architecture read a numeric parameter from its ParamSet while its program was traced."""
+
+
+_TRACING: contextvars.ContextVar[bool] = contextvars.ContextVar("effcompare_tracing", default=False)
+
+
+@contextlib.contextmanager
+def tracing():
+    """While a simulation program is traced: a :class:`BuildView` refuses numeric reads that its
+    architecture did not make when it was built (they would be constants of the program missing
+    from the architecture's key)."""
+    token = _TRACING.set(True)
+    try:
+        yield
+    finally:
+        _TRACING.reset(token)
+
+
+class _RecordedParams(collections.abc.Mapping):
+    """``ParamSet.params`` as a :class:`BuildView` hands it out: every read is recorded."""
+
+    def __init__(self, view: "BuildView"):
+        self._view = view
+
+    def __getitem__(self, path: str) -> Param:
+        return self._view._read_param(path)
+
+    def __contains__(self, path) -> bool:
+        return self._view.__contains__(path)
+
+    def __iter__(self):
+        self._view._read_paths()
+        return iter(self._view._ps.params)
+
+    def __len__(self) -> int:
+        self._view._read_paths()
+        return len(self._view._ps.params)
+
+
+class BuildView:
+    """A :class:`ParamSet` as an architecture sees it: what the architecture reads from it while
+    it is built becomes part of its key.
+
+    An architecture is built once from a ParamSet and compiled into a program that takes the
+    numeric parameters as traced leaves (``ParamSet.tree()``). What the program holds as
+    constants is its structure: the class, every choice and every file (by content), and any
+    numeric parameter the architecture reads here as a Python number (``value``, ``params[...]``,
+    ``in``): those reads are recorded. ``key()`` is all of it, so that two architectures built
+    from parameter sets that differ only in numeric values they do not read here compare equal
+    and share one compiled program (``simulate._compiled``), and any difference in what the
+    program holds makes them differ.
+
+    After the build (``freeze``) reads are no longer recorded: the key must not change once the
+    architecture is a dict key. A numeric read not made during the build raises
+    :class:`StaticReadError` while a simulation program is traced (``tracing``), where it would
+    be baked into a program shared with architectures of other values; outside a trace it is a
+    plain host-side read.
+    """
+
+    __slots__ = ("_ps", "_reads", "_frozen", "_key")
+
+    def __init__(self, ps: ParamSet):
+        self._ps = ps
+        self._reads: dict = {}
+        self._frozen = False
+        self._key = None
+
+    def __repr__(self) -> str:
+        return f"BuildView({self._ps.name!r})"
+
+    def __getstate__(self):
+        return {k: getattr(self, k) for k in self.__slots__}
+
+    def __setstate__(self, state):
+        for k, v in state.items():
+            object.__setattr__(self, k, v)
+
+    @property
+    def paramset(self) -> ParamSet:
+        """The ParamSet itself (its reads are not recorded)."""
+        return self._ps
+
+    # ---------------------------------------------------------------- recorded reads
+    def _record(self, what, value):
+        if not self._frozen:
+            self._reads[what] = value
+        elif what not in self._reads and _TRACING.get():
+            raise StaticReadError(
+                f"architecture '{self._ps.architecture}' read the {what[0]} '{what[1]}' from its parameter set "
+                f"while its program was traced: read it from the traced parameters p (p.{what[1]}) or, if it "
+                f"must be a constant of the program, when the architecture is built (in __init__, where it "
+                f"becomes part of the architecture's key)"
+            )
+        return value
+
+    def _read_param(self, path: str) -> Param:
+        p = self._ps.params[path]
+        # what the program can depend on: the value and its bounds, not where it came from
+        self._record(("parameter", path), dataclasses.replace(p, source="", origin="", description=""))
+        return p
+
+    def _read_paths(self):
+        self._record(("parameter paths", "*"), tuple(sorted(self._ps.params)))
+
+    def value(self, path: str) -> float:
+        return self._read_param(path).value_si
+
+    def __contains__(self, path: str) -> bool:
+        return self._record(("presence of", path), path in self._ps.params)
+
+    @property
+    def params(self) -> Mapping[str, Param]:
+        return _RecordedParams(self)
+
+    def tree(self) -> "ParamTree":
+        for path in self._ps.params:
+            self._read_param(path)
+        return self._ps.tree()
+
+    # ---------------------------------------------------------------- always part of the key
+    @property
+    def choices(self) -> Mapping[str, ChoiceParam]:
+        return self._ps.choices
+
+    def choice(self, path: str) -> str:
+        return self._ps.choice(path)
+
+    @property
+    def files(self) -> Mapping[str, FileParam]:
+        return self._ps.files
+
+    @property
+    def architecture(self) -> str:
+        return self._ps.architecture
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        value = getattr(self._ps, name)  # name, meta, sources, with_overrides, resolved_si, ...
+        if not callable(value):
+            self._record(("attribute", name), repr(value))
+        return value
+
+    # ---------------------------------------------------------------- the key
+    def freeze(self) -> tuple:
+        """Stop recording; the key (computed once: file digests are read here)."""
+        if self._key is None:
+            self._frozen = True
+            ps = self._ps
+            self._key = (
+                ps.architecture,
+                tuple(sorted((k, c.value) for k, c in ps.choices.items())),
+                tuple(sorted((k, file_digest(f.file)) for k, f in ps.files.items())),
+                tuple(sorted(self._reads.items(), key=lambda kv: kv[0])),
+            )
+        return self._key
+
+    def key(self) -> tuple:
+        """(architecture name, choices, (file parameter, sha256 of its content), the reads)."""
+        return self.freeze()
+
+    def static_reads(self) -> dict:
+        """What the build read: {(kind, path): value}."""
+        return dict(self._reads)
+
+
+_DIGESTS: dict = {}
+
+
+def file_digest(path: Path) -> str:
+    """sha256 of a file's content, cached while its size and modification time stay the same."""
+    st = os.stat(path)
+    key = (str(path), st.st_size, st.st_mtime_ns)
+    d = _DIGESTS.get(key)
+    if d is None:
+        d = _DIGESTS[key] = sha256(path)
+    return d
 
 
 def _suggest(name: str, candidates: Iterable[str]) -> str:

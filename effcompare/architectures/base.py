@@ -4,6 +4,13 @@ An architecture declares its state, its parameters (a parameter file), its deriv
 power flows. It is built once from a :class:`~effcompare.params.ParamSet` (structural choices and
 constant data such as a fitted loss polynomial are fixed then) and evaluated many times, under
 jit and vmap, with a :class:`~effcompare.params.ParamTree` of traced sizing parameters.
+
+An architecture is a static argument of the compiled simulation (``simulate._compiled``), so it
+hashes and compares by what its program holds as constants, never by identity: its class, the
+parameter set's choices and files (by content), and the numeric parameters its build read as
+Python numbers (:class:`~effcompare.params.BuildView` records them). Two architectures built from
+parameter sets that differ only in traced values (a ``--set pump.displacement=...``, a sweep's
+chunk, another case of a comparison) are equal and share one compiled program.
 """
 
 from __future__ import annotations
@@ -15,7 +22,7 @@ import jax.numpy as jnp
 
 from ..energy import CATEGORIES
 from ..mechanics import Inputs
-from ..params import ParamSet
+from ..params import BuildView, ParamSet
 
 
 class Evaluation(NamedTuple):
@@ -54,8 +61,28 @@ def zero_losses(like) -> dict:
     return {c: z for c in CATEGORIES}
 
 
-class Architecture(abc.ABC):
-    """Base class of steering architectures (concrete subclasses are final)."""
+class _ArchitectureType(abc.ABCMeta):
+    """Builds an architecture from a :class:`~effcompare.params.BuildView` of its parameter set:
+    whatever the class's ``__init__`` reads is recorded, and the key is fixed when it returns."""
+
+    def __call__(cls, paramset, *args, **kwargs):
+        view = paramset if isinstance(paramset, BuildView) else BuildView(paramset)
+        arch = super().__call__(view, *args, **kwargs)
+        arch.paramset = view
+        arch._structure = (cls, view.freeze())
+        return arch
+
+
+class Architecture(abc.ABC, metaclass=_ArchitectureType):
+    """Base class of steering architectures (concrete subclasses are final).
+
+    ``paramset`` is the parameter set it was built from, behind a
+    :class:`~effcompare.params.BuildView`: a numeric value read from it in ``__init__`` is a
+    constant of the compiled program and part of the architecture's key; ``evaluate`` and
+    ``initial_state`` read numeric parameters from the traced ``p`` (a numeric read from
+    ``paramset`` while the program is traced raises). Equal architectures (``==``, same hash)
+    compile to the same program.
+    """
 
     name: str = ""
     hydraulic: bool = True
@@ -83,6 +110,11 @@ class Architecture(abc.ABC):
         """Reasons this run breaks a limit of the architecture (empty list if none)."""
         return []
 
-    # Objects are static arguments of jit: hash by identity.
-    __hash__ = object.__hash__
-    __eq__ = object.__eq__
+    # a static argument of jit: hash and compare by the structure of the program (module docstring)
+    def __hash__(self):
+        return hash(self._structure)
+
+    def __eq__(self, other):
+        if not isinstance(other, Architecture):
+            return NotImplemented
+        return self._structure == other._structure

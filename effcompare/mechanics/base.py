@@ -52,6 +52,16 @@ class Mechanics(abc.ABC):
     def articulation(x):
         return x[0], x[1]
 
+    # A static argument of the compiled simulation: equal models (same class, same attributes; the
+    # parameters are read from the traced p) share one program, whichever object is passed.
+    def __eq__(self, other):
+        if not isinstance(other, Mechanics):
+            return NotImplemented
+        return type(self) is type(other) and vars(self) == vars(other)
+
+    def __hash__(self):
+        return hash(type(self))
+
 
 def axle_loads(p):
     """Static axle normal loads [N] (paper eq. 40-41)."""
