@@ -139,6 +139,7 @@ import numpy as np
 from . import linalg, sparsity
 from .engine import engine_model
 from .mechanics import Inputs, Mechanics
+from .params import tracing
 
 GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 # RODAS4 (Hairer and Wanner, Solving ODEs II, 2nd ed. 1996, sec. IV.7) in the transformed form of
@@ -399,7 +400,7 @@ def row_lookup(t, min_bins: int = 0):
     """The row lookup of the sorted row times ``t`` (from 0): (bins, bins per second), or
     (None, None) for the binary search.
 
-    The span [0, t[-1]] is cut into M equal bins, M the smallest that puts at most
+    The span [0, t[-1]] is cut into M equal bins, M the smallest power of two that puts at most
     ``ROW_LOOKUP_CORRECTIONS`` rows in any bin (from the smallest t[i + 3] - t[i]), at least
     ``min_bins`` (cycles stacked for one call share the shape). ``bins[j]`` is the count of rows
     at or before bin j's start, taken a hair (1e-7 of a bin) early because the bin index is
@@ -417,9 +418,12 @@ def row_lookup(t, min_bins: int = 0):
     gap = float(np.min(t[k:] - t[:-k])) if t.size > k else span
     if not gap > 0.0:
         return None, None
-    m = max(int(min_bins), math.ceil(span * (1.0 + 1e-6) / gap))
+    m = math.ceil(span * (1.0 + 1e-6) / gap)
     if m > ROW_LOOKUP_MAX_BINS:
         return None, None
+    # rounded up to a power of two: the bin count is a shape of the compiled program, and cycles
+    # of one row count then share a program more often (more bins hold fewer rows each: the same index)
+    m = max(int(min_bins), min(1 << (m - 1).bit_length(), ROW_LOOKUP_MAX_BINS))
     width = span / m
     j = np.arange(m)
     hair = 1e-7 * width
@@ -893,14 +897,36 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
     return out
 
 
+def _traced(arch, mech, options, n_out, per, p, cyc):
+    """``simulate`` as ``_compiled`` traces it: a numeric parameter that the architecture reads
+    from its parameter set rather than from ``p`` raises (params.tracing), unless its build read
+    it (then it is part of the architecture's key)."""
+    with tracing():
+        return simulate(arch, mech, options, n_out, per, p, cyc)
+
+
+def program_grid(options: SolverOptions, duration: float) -> tuple[int, int]:
+    """(n_out, per): the static sample and step counts of the program for a cycle of ``duration``.
+
+    The adaptive step without time series takes its samples from the cycle's traced duration, so
+    its program does not depend on the cycle's length: (1, 1), and cycles of one row count (and
+    row-lookup size) share one program."""
+    n_out, per, _ = options.grid(duration)
+    if options.method == "adaptive" and not options.record:
+        return 1, 1
+    return n_out, per
+
+
 @functools.lru_cache(maxsize=16)  # each compiled program maps ~1,000 memory regions (vm.max_map_count)
 def _compiled(arch, mech, options, n_out, per, batched, over_cycles=False, devices=1):
-    """The jitted simulation. ``batched``: vmapped over the variants (params' leading axis); with
+    """The jitted simulation, one per distinct set of static arguments: architectures and
+    mechanics compare by structure (architectures/base.py), so every case, chunk and override
+    of one design shares it (and ``executable``'s compiled programs). ``batched``: vmapped over the variants (params' leading axis); with
     ``devices`` > 1 the variants are split over that many devices (``jax.shard_map``): each device
     runs the vmapped program on its share, its own adaptive loop, at the same time as the others
     (no communication: a device's loop ends when its own variants are done). The batch must be a
     multiple of ``devices`` (``call_batched`` pads it)."""
-    fn = functools.partial(simulate, arch, mech, options, n_out, per)
+    fn = functools.partial(_traced, arch, mech, options, n_out, per)
     if batched:
         fn = jax.vmap(fn, in_axes=(0, None))
         if devices > 1:
@@ -1059,7 +1085,7 @@ def run(arch, mech, params, cycle, options: SolverOptions = SolverOptions(), *, 
     threads (default: ``host_threads()``, one). Returns numpy arrays (a nested dict).
     """
     cyc = CycleArrays.from_cycle(cycle)
-    n_out, per, _ = options.grid(cycle.duration)
+    n_out, per = program_grid(options, cycle.duration)
     n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0]) if batched else 1
     t = max(1, host_threads() if threads is None else threads)
     d = batch_devices(-(-n // t)) if batched and t == 1 else 1
@@ -1086,7 +1112,7 @@ def run_cycles(arch, mech, params, cycles, options: SolverOptions = SolverOption
     from .mechanics import MODELS, Union
 
     longest = max(c.duration for c in cycles)
-    n_out, per, _ = options.grid(longest)
+    n_out, per = program_grid(options, longest)
     union = isinstance(mech, Union)
     sel = [mech.index(c.mechanics) if union else 0 for c in cycles]
     stacked = CycleArrays.stack(cycles, sel)
