@@ -58,6 +58,7 @@ import numpy as np
 
 from .components.smooth import spos
 from .errors import InputError, require_columns
+from .params import file_digest
 
 MODELS = ("bsfc_map", "willans")
 FLOOR_WIDTH = 0.5  # [N m] rounding of the ramp to the zero-torque (motoring/idle) floor
@@ -310,7 +311,9 @@ class Engine:
 
 
 @functools.lru_cache(maxsize=32)
-def _engine(model: str, map_file: str | None, full_load_file: str | None) -> Engine:
+def _engine(model: str, map_file: str | None, full_load_file: str | None, digests: tuple = ()) -> Engine:
+    # ``digests``: the files' contents (sha256) are part of the cache key, as they are of the
+    # architecture's (architectures/base.py): a file edited between two builds is read again
     m = load_bsfc_map(map_file) if (model == "bsfc_map" and map_file) else None
     fl = load_full_load_curve(full_load_file) if full_load_file else None
     return Engine(model, m, fl)
@@ -323,7 +326,7 @@ def engine_model(paramset) -> Engine:
     model = choices["engine.model"].value if "engine.model" in choices else "willans"
     mfile = str(files["engine.bsfc_map"].file) if "engine.bsfc_map" in files else None
     ffile = str(files["engine.full_load"].file) if "engine.full_load" in files else None
-    return _engine(model, mfile, ffile)
+    return _engine(model, mfile, ffile, tuple(file_digest(f) for f in (mfile, ffile) if f))
 
 
 # ------------------------------------------------------------------------------ default data
