@@ -1,0 +1,143 @@
+"""One compiled program per structure: architectures and mechanics are static arguments of jit that
+hash and compare by what the program holds as constants (architectures/base.py, params.BuildView),
+so cases, overrides, sweep chunks and cycles of one shape share a program, and a different choice,
+file or build-time constant gets its own."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import numpy as np
+import pytest
+
+from effcompare import simulate, study
+from effcompare.architectures.dc_pump import DCPump
+from effcompare.architectures.registry import build, resolve_architecture
+from effcompare.cycles import resolve_cycle
+from effcompare.mechanics import MODELS, UNION, Standstill, Travelling, Union
+from effcompare.params import FileParam, StaticReadError
+from effcompare.simulate import CycleArrays, SolverOptions, program_grid
+
+
+@pytest.fixture
+def traces(monkeypatch):
+    """A counter of the simulation programs traced while a test runs (simulate._traced calls
+    the module's ``simulate`` once per trace)."""
+    count = {"n": 0}
+    plain = simulate.simulate
+
+    def counted(*args):
+        count["n"] += 1
+        return plain(*args)
+
+    monkeypatch.setattr(simulate, "simulate", counted)
+    return count
+
+
+def test_equal_structure_is_equal_and_hashes_alike():
+    a, ps = resolve_architecture("dc_pump")
+    b, _ = resolve_architecture("dc_pump")
+    assert a is not b and a == b and hash(a) == hash(b)
+    # traced values only: the same architecture
+    for sets in ({"pump.displacement": "20 cm^3/rev"}, {"charge_pump.displacement": "5 cm^3/rev", "relief.cracking": "200 bar"}):
+        c = study.resolve_case("dc_pump", "static_loading", sets).arch
+        assert c == a and hash(c) == hash(a), sets
+    e, _ = resolve_architecture("electric")
+    assert study.resolve_case("electric", "static_loading", {"motor.resistance": "0.1 ohm"}).arch == e
+    assert e != a and resolve_architecture("valve_hydrostatic")[0] != a
+    # mechanics: one model, whichever object
+    assert Standstill() == MODELS["one_dof"] and hash(Standstill()) == hash(MODELS["one_dof"])
+    assert Union() == UNION and Standstill() != Travelling()
+
+
+def test_a_choice_a_file_or_a_build_time_constant_is_another_structure(tmp_path):
+    a, ps = resolve_architecture("dc_pump")
+    assert ps.choice("cylinder.arrangement") == "single"
+    other = study.resolve_case("dc_pump", "static_loading", {"cylinder.arrangement": "cross_connected_pair"}).arch
+    assert other != a
+    assert study.resolve_case("dc_pump", "static_loading", {"engine.model": "willans"}).arch != a
+    # files by content: a copy elsewhere is the same design, an edited one is not
+    src = ps.files["pump.loss_map"].file
+    same, edited = tmp_path / "same.csv", tmp_path / "edited.csv"
+    same.write_bytes(src.read_bytes())
+    edited.write_text("# edited: one more header line\n" + src.read_text())
+
+    def with_map(path):
+        return build(dataclasses.replace(ps, files={**ps.files, "pump.loss_map": FileParam("pump.loss_map", path, "test")}))
+
+    assert with_map(same) == a and with_map(edited) != a
+    # electric reads numerics.current_limit_sharpness as a Python number when it is built
+    e, eps = resolve_architecture("electric")
+    assert ("parameter", "numerics.current_limit_sharpness") in e.paramset.static_reads()
+    assert study.resolve_case("electric", "static_loading", {"numerics.current_limit_sharpness": "8"}).arch != e
+
+
+class _PeekingAtBuild(DCPump):
+    """Reads a sizing parameter as a constant when built: part of its key."""
+
+    def __init__(self, paramset):
+        super().__init__(paramset)
+        self.constant_displacement = paramset.value("pump.displacement")
+
+
+class _PeekingWhileTraced(DCPump):
+    """Reads a sizing parameter from its parameter set inside the traced program: refused."""
+
+    def evaluate(self, x, phi, phi_dot, inp, p):
+        self.paramset.value("pump.displacement")
+        return super().evaluate(x, phi, phi_dot, inp, p)
+
+
+def test_numeric_reads_are_in_the_key_or_refused_while_tracing():
+    _, ps = resolve_architecture("dc_pump")
+    bigger = ps.with_overrides({"pump.displacement": "20 cm^3/rev"})
+    assert _PeekingAtBuild(ps) == _PeekingAtBuild(ps) and _PeekingAtBuild(ps) != _PeekingAtBuild(bigger)
+    assert _PeekingWhileTraced(ps) == _PeekingWhileTraced(bigger)  # the read comes too late for the key ...
+    arch = _PeekingWhileTraced(ps)
+    assert arch.paramset.value("pump.displacement") == ps.value("pump.displacement")  # ... host-side it is fine
+    cyc = resolve_cycle("static_loading")
+    opts = SolverOptions(record=False)
+    fn = functools.partial(simulate._traced, arch, MODELS[cyc.mechanics], opts, *program_grid(opts, cyc.duration))
+    with pytest.raises(StaticReadError, match=r"p\.pump\.displacement"):  # ... and refused in the program
+        jax.eval_shape(fn, ps.tree(), CycleArrays.from_cycle(cyc))
+
+
+def test_overrides_share_one_program_with_the_results_of_their_own(run_case, traces):
+    """Two cases of one design that differ in traced values (``--set``): the second runs the first's
+    compiled program, and gets what a program compiled for its own architecture object gives."""
+    run_case("dc_pump", "lane_change_20kmh")  # compiled here or by an earlier test
+    before, misses = traces["n"], simulate._compiled.cache_info().misses
+    row, _, out = run_case("dc_pump", "lane_change_20kmh", pump__displacement="20 cm^3/rev")
+    assert traces["n"] == before and simulate._compiled.cache_info().misses == misses
+    assert row["status"] == "ok"
+    # the identity-keyed path: a program jitted for this case's own architecture object
+    case = study.resolve_case("dc_pump", "lane_change_20kmh", {"pump.displacement": "20 cm^3/rev"})
+    opts = SolverOptions().for_batch(1)
+    own = simulate.jit(functools.partial(simulate._traced, case.arch, case.mechanics, opts,
+                                         *program_grid(opts, case.cycle.duration)))
+    ref = jax.tree_util.tree_map(np.asarray, own(case.paramset.tree(), CycleArrays.from_cycle(case.cycle)))
+    for k, v in ref["integrals"].items():
+        np.testing.assert_array_equal(out["integrals"][k], v, err_msg=k)
+    np.testing.assert_array_equal(out["solver"]["steps"], ref["solver"]["steps"])
+    np.testing.assert_array_equal(out["series"]["articulation_deg"], ref["series"]["articulation_deg"])
+
+
+def test_cycles_of_one_shape_share_a_sweep_program():
+    """Without time series the program depends on the cycle's row count and row-lookup size, not
+    its length or values: the three 701-row cycles of 14 s run on one program."""
+    arch, _ = resolve_architecture("dc_pump")
+    opts = SolverOptions(record=False).for_batch(256)
+    cycles = [resolve_cycle(n) for n in ("steady_cornering_10kmh", "steady_cornering_20kmh", "steady_turn_16kmh")]
+    lane = resolve_cycle("lane_change_20kmh")  # another duration and row count
+    assert {c.mechanics for c in cycles + [lane]} == {"three_dof"}
+    assert program_grid(opts, lane.duration) == program_grid(opts, cycles[0].duration) == (1, 1)
+    fns = {id(simulate._compiled(arch, MODELS[c.mechanics], opts, *program_grid(opts, c.duration), True)) for c in cycles}
+    assert len(fns) == 1
+    shapes = {tuple((jax.tree_util.tree_structure(a), tuple(np.shape(x) for x in jax.tree_util.tree_leaves(a))))
+              for a in (CycleArrays.from_cycle(c) for c in cycles)}
+    assert len(shapes) == 1  # simulate.executable's key: the same jitted function, treedef and shapes
+    # with time series the sample count is static: a cycle of another length is another program
+    rec = SolverOptions()
+    assert program_grid(rec, lane.duration) != program_grid(rec, cycles[0].duration)
