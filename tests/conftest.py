@@ -1,18 +1,41 @@
-"""Shared fixtures: strict numerics and runs that several tests read (each simulated once)."""
+"""Shared fixtures: strict numerics, a compilation cache of the test runs' own, and runs that
+several tests read (each simulated once)."""
 
 from __future__ import annotations
 
 import os
+import tempfile
 
 import jax
 import pytest
 
-# the CLI's persistent compilation cache stays off in tests (no writes to the user's home);
+# the CLI's persistent compilation cache in the user's home stays off in tests;
 # tests/test_cli.py checks the switch itself
 os.environ.setdefault("EFFCOMPARE_CACHE", "0")
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+
+def pytest_configure(config):
+    """JAX's persistent compilation cache in a folder of the test runs' own: pytest's cache
+    folder (``.pytest_cache/d/jax`` in the checkout) or, without one, the temporary folder; never
+    the user's home. Compiling is most of the suite's time: a program that tests in several
+    processes compile (spawned ``--workers``, Dask workers) or that a test compiles again from
+    another Python object is read back, and so is every program of an earlier run. The cache
+    keys on the program text and the compiler, so results are those of a fresh compile.
+    ``JAX_COMPILATION_CACHE_DIR`` set beforehand: that folder; ``EFFCOMPARE_TEST_CACHE=0``: none."""
+    if os.environ.get("EFFCOMPARE_TEST_CACHE", "1").strip() in ("0", "false", "no", "off"):
+        return
+    folder = os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if not folder:
+        cache = getattr(config, "cache", None)
+        folder = str(cache.mkdir("jax")) if cache is not None else os.path.join(tempfile.gettempdir(), "effcompare-tests-jax")
+        os.makedirs(folder, exist_ok=True)
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = folder  # the spawned worker processes of the tests
+        os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 @pytest.fixture(scope="session")
