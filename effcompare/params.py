@@ -258,11 +258,12 @@ class BuildView:
         if not self._frozen:
             self._reads[what] = value
         elif what not in self._reads and _TRACING.get():
+            kind, path = what
+            traced = f"read it from the traced parameters p (p.{path}) or, " if kind == "parameter" else ""
             raise StaticReadError(
-                f"architecture '{self._ps.architecture}' read the {what[0]} '{what[1]}' from its parameter set "
-                f"while its program was traced: read it from the traced parameters p (p.{what[1]}) or, if it "
-                f"must be a constant of the program, when the architecture is built (in __init__, where it "
-                f"becomes part of the architecture's key)"
+                f"architecture '{self._ps.architecture}' read the {kind} '{path}' from its parameter set while "
+                f"its program was traced: {traced}if it must be a constant of the program, read it when the "
+                "architecture is built (in __init__, where it becomes part of the architecture's key)"
             )
         return value
 

@@ -12,6 +12,6 @@ from .travelling import Travelling
 from .union import Union
 
 MODELS = {"one_dof": Standstill(), "three_dof": Travelling(), "switching": Switching()}
-UNION = Union()  # one instance: compiled programs are cached per mechanics object
+UNION = Union()  # mechanics compare by class and attributes (base.py): any Union() shares its programs
 
 __all__ = ["Inputs", "Mechanics", "Standstill", "Switching", "Travelling", "Union", "MODELS", "UNION", "actuator_kinematics"]
