@@ -24,7 +24,9 @@ def pytest_configure(config):
     processes compile (spawned ``--workers``, Dask workers) or that a test compiles again from
     another Python object is read back, and so is every program of an earlier run. The cache
     keys on the program text and the compiler, so results are those of a fresh compile.
-    ``JAX_COMPILATION_CACHE_DIR`` set beforehand: that folder; ``EFFCOMPARE_TEST_CACHE=0``: none."""
+    ``JAX_COMPILATION_CACHE_DIR`` set beforehand: that folder; ``EFFCOMPARE_TEST_CACHE=0``: none.
+    The folder is not size-limited (JAX's limit needs the ``filelock`` package): ``pytest
+    --cache-clear`` empties it with the rest of pytest's cache."""
     if os.environ.get("EFFCOMPARE_TEST_CACHE", "1").strip() in ("0", "false", "no", "off"):
         return
     folder = os.environ.get("JAX_COMPILATION_CACHE_DIR")
