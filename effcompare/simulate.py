@@ -921,10 +921,12 @@ def program_grid(options: SolverOptions, duration: float) -> tuple[int, int]:
 def _compiled(arch, mech, options, n_out, per, batched, over_cycles=False, devices=1):
     """The jitted simulation, one per distinct set of static arguments: architectures and
     mechanics compare by structure (architectures/base.py), so every case, chunk and override
-    of one design shares it (and ``executable``'s compiled programs). ``batched``: vmapped over the variants (params' leading axis); with
-    ``devices`` > 1 the variants are split over that many devices (``jax.shard_map``): each device
-    runs the vmapped program on its share, its own adaptive loop, at the same time as the others
-    (no communication: a device's loop ends when its own variants are done). The batch must be a
+    of one design shares it (and ``executable``'s compiled programs).
+
+    ``batched``: vmapped over the variants (params' leading axis); with ``devices`` > 1 the
+    variants are split over that many devices (``jax.shard_map``): each device runs the vmapped
+    program on its share, its own adaptive loop, at the same time as the others (no
+    communication: a device's loop ends when its own variants are done). The batch must be a
     multiple of ``devices`` (``call_batched`` pads it)."""
     fn = functools.partial(_traced, arch, mech, options, n_out, per)
     if batched:
