@@ -372,12 +372,23 @@ class CycleArrays:
                    None if index is None else jnp.asarray(index, dtype=jnp.int32), None if index is None else f(rate))
 
     @classmethod
-    def stack(cls, cycles, mechanics=None) -> "CycleArrays":
-        """Several cycles as one CycleArrays with a leading cycle axis (padded to the most rows, the
-        row lookups to the largest shapes), for a call vmapped over cycles."""
-        rows = max(c.time.size for c in cycles)
+    def for_program(cls, cycle, mechanics: int = 0) -> "CycleArrays":
+        """The cycle as ``run`` passes it to a compiled program: padded to ``program_rows`` rows and
+        at least as many row-lookup bins, so that cycles of one mechanics model and size class
+        share one program (the padded rows lie after the cycle's end and are never reached; the
+        row lookup gives the same index: the same results)."""
+        rows = program_rows(cycle.time.size)
+        return cls.from_cycle(cycle, rows, mechanics, bins=rows)
+
+    @classmethod
+    def stack(cls, cycles, mechanics=None, rows: int | None = None) -> "CycleArrays":
+        """Several cycles as one CycleArrays with a leading cycle axis (padded to the most rows, or
+        ``rows`` and at least as many row-lookup bins, the row lookups to the largest shapes), for
+        a call vmapped over cycles."""
+        min_bins = 0 if rows is None else rows
+        rows = max(c.time.size for c in cycles) if rows is None else rows
         mechanics = mechanics or [0] * len(cycles)
-        own = [cls.from_cycle(c, rows, k) for c, k in zip(cycles, mechanics)]
+        own = [cls.from_cycle(c, rows, k, min_bins) for c, k in zip(cycles, mechanics)]
         # one that falls back to the binary search: all do (one program)
         bins = None if any(a.bins is None for a in own) else max(a.bins.shape[0] for a in own)
         arrays = [cls.from_cycle(c, rows, k, bins) for c, k in zip(cycles, mechanics)]
@@ -905,16 +916,49 @@ def _traced(arch, mech, options, n_out, per, p, cyc):
         return simulate(arch, mech, options, n_out, per, p, cyc)
 
 
+# The static shapes ``run`` and ``run_cycles`` give a program, rounded up to powers of two with these
+# floors, so that cycles of one mechanics model share compiled programs (in a process and in the
+# persistent compilation cache): cycles up to 512 rows and 20.48 s (static_loading, lane_change_20kmh,
+# short hand-made ones) run on one program per architecture, mechanics and solver setting. The cost
+# of the padding: a sample past the cycle's end is one evaluation of the model and no step (a 2 s
+# cycle has 1,848 of them), a padded row none.
+PROGRAM_ROWS_MIN = 512
+PROGRAM_SAMPLES_MIN = 2048
+
+
+def _bucket(n: int, floor: int) -> int:
+    return max(floor, 1 << (max(int(n), 1) - 1).bit_length())
+
+
+def program_rows(rows: int) -> int:
+    """Cycle rows of the program for a cycle of ``rows`` rows (``CycleArrays.for_program``)."""
+    return _bucket(rows, PROGRAM_ROWS_MIN)
+
+
 def program_grid(options: SolverOptions, duration: float) -> tuple[int, int]:
     """(n_out, per): the static sample and step counts of the program for a cycle of ``duration``.
 
-    The adaptive step without time series takes its samples from the cycle's traced duration, so
-    its program does not depend on the cycle's length: (1, 1), and cycles of one row count (and
-    row-lookup size) share one program."""
+    Adaptive: the program takes the cycle's own samples from its traced duration (as for a batch
+    of cycles), so the sample count is only an upper bound: without time series (1, 1); with
+    them the cycle's count rounded up (``PROGRAM_SAMPLES_MIN``), the series cut back to the
+    cycle's own samples afterwards (``trim_series``). Fixed step: the count sets the step, (n_out,
+    per) as ``options.grid`` gives them."""
     n_out, per, _ = options.grid(duration)
-    if options.method == "adaptive" and not options.record:
+    if options.method != "adaptive":
+        return n_out, per
+    if not options.record:
         return 1, 1
-    return n_out, per
+    return _bucket(n_out, PROGRAM_SAMPLES_MIN), 1
+
+
+def trim_series(series: dict, options: SolverOptions, duration: float, axis: int = 0) -> dict:
+    """An adaptive run's time series (``axis``: the samples) cut to the cycle's own samples and its
+    end state, from a program that holds more (``program_grid``)."""
+    n_own = options.grid(duration)[0]
+    if options.method != "adaptive" or next(iter(series.values())).shape[axis] == n_own + 1:
+        return series
+    take = np.r_[0:n_own, -1]
+    return {k: np.take(v, take, axis=axis) for k, v in series.items()}
 
 
 @functools.lru_cache(maxsize=16)  # each compiled program maps ~1,000 memory regions (vm.max_map_count)
@@ -1086,7 +1130,7 @@ def run(arch, mech, params, cycle, options: SolverOptions = SolverOptions(), *, 
     ``MAX_LANES_PER_DEVICE`` variants per device (``chunk_batch``), or runs on ``threads`` host
     threads (default: ``host_threads()``, one). Returns numpy arrays (a nested dict).
     """
-    cyc = CycleArrays.from_cycle(cycle)
+    cyc = CycleArrays.for_program(cycle)
     n_out, per = program_grid(options, cycle.duration)
     n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0]) if batched else 1
     t = max(1, host_threads() if threads is None else threads)
@@ -1094,9 +1138,12 @@ def run(arch, mech, params, cycle, options: SolverOptions = SolverOptions(), *, 
     lanes = lanes_per_device(n, d) if t == 1 else -(-n // t)
     fn = _compiled(arch, mech, options.for_batch(lanes), n_out, per, batched, devices=d)
     if batched:
-        return call_batched(fn, params, cyc, threads, devices=d)
-    out = fn(params, cyc)
-    return jax.tree_util.tree_map(np.asarray, out)
+        out = call_batched(fn, params, cyc, threads, devices=d)
+    else:
+        out = jax.tree_util.tree_map(np.asarray, fn(params, cyc))
+    if "series" in out:
+        out["series"] = trim_series(out["series"], options, cycle.duration, axis=1 if batched else 0)
+    return out
 
 
 def run_cycles(arch, mech, params, cycles, options: SolverOptions = SolverOptions()):
@@ -1117,7 +1164,7 @@ def run_cycles(arch, mech, params, cycles, options: SolverOptions = SolverOption
     n_out, per = program_grid(options, longest)
     union = isinstance(mech, Union)
     sel = [mech.index(c.mechanics) if union else 0 for c in cycles]
-    stacked = CycleArrays.stack(cycles, sel)
+    stacked = CycleArrays.stack(cycles, sel, rows=program_rows(max(c.time.size for c in cycles)))
     fn = _compiled(arch, mech, options.for_batch(len(cycles)), n_out, per, False, True)
     out = jax.tree_util.tree_map(np.asarray, fn(params, stacked))
     results = []
@@ -1129,8 +1176,7 @@ def run_cycles(arch, mech, params, cycles, options: SolverOptions = SolverOption
             r["final_state"] = np.concatenate([r["final_state"][:na], r["final_state"][na:][[mech.state_names.index(s) for s in own]]])
             if "series" in r and c.mechanics != "switching":  # the signal only the switching model has
                 r["series"].pop("travel_weight", None)
-        if "series" in r and options.method == "adaptive":  # this cycle's samples, then its end
-            n_own = options.grid(c.duration)[0]
-            r["series"] = {k: np.concatenate([v[:n_own], v[-1:]]) for k, v in r["series"].items()}
+        if "series" in r:  # this cycle's samples, then its end
+            r["series"] = trim_series(r["series"], options, c.duration)
         results.append(r)
     return results

@@ -106,27 +106,35 @@ def test_numeric_reads_are_in_the_key_or_refused_while_tracing():
 
 def test_overrides_share_one_program_with_the_results_of_their_own(run_case, traces):
     """Two cases of one design that differ in traced values (``--set``): the second runs the first's
-    compiled program, and gets what a program compiled for its own architecture object gives."""
+    compiled program (padded to its size class, ``CycleArrays.for_program``, ``program_grid``), and
+    gets what a program compiled for its own architecture object and the cycle's exact shape gives."""
     run_case("dc_pump", "lane_change_20kmh")  # compiled here or by an earlier test
     before, misses = traces["n"], simulate._compiled.cache_info().misses
-    row, _, out = run_case("dc_pump", "lane_change_20kmh", pump__displacement="20 cm^3/rev")
+    row, ts, out = run_case("dc_pump", "lane_change_20kmh", pump__displacement="20 cm^3/rev")
     assert traces["n"] == before and simulate._compiled.cache_info().misses == misses
     assert row["status"] == "ok"
-    # the identity-keyed path: a program jitted for this case's own architecture object
+    # the identity-keyed path: a program jitted for this case's own architecture object, on the
+    # cycle's own rows and output samples
     case = study.resolve_case("dc_pump", "lane_change_20kmh", {"pump.displacement": "20 cm^3/rev"})
     opts = SolverOptions().for_batch(1)
-    own = simulate.jit(functools.partial(simulate._traced, case.arch, case.mechanics, opts,
-                                         *program_grid(opts, case.cycle.duration)))
+    n_out, per, _ = opts.grid(case.cycle.duration)
+    assert program_grid(opts, case.cycle.duration) != (n_out, per)  # the shared program holds more samples
+    own = simulate.jit(functools.partial(simulate._traced, case.arch, case.mechanics, opts, n_out, per))
     ref = jax.tree_util.tree_map(np.asarray, own(case.paramset.tree(), CycleArrays.from_cycle(case.cycle)))
     for k, v in ref["integrals"].items():
         np.testing.assert_array_equal(out["integrals"][k], v, err_msg=k)
-    np.testing.assert_array_equal(out["solver"]["steps"], ref["solver"]["steps"])
-    np.testing.assert_array_equal(out["series"]["articulation_deg"], ref["series"]["articulation_deg"])
+    for k in ("steps", "rejected"):
+        np.testing.assert_array_equal(out["solver"][k], ref["solver"][k], err_msg=k)
+    assert set(out["series"]) == set(ref["series"]) and len(ts) == n_out + 1
+    for k, v in ref["series"].items():
+        np.testing.assert_array_equal(out["series"][k], v, err_msg=k)
+    np.testing.assert_array_equal(out["final_state"], ref["final_state"])
 
 
-def test_cycles_of_one_shape_share_a_sweep_program():
-    """Without time series the program depends on the cycle's row count and row-lookup size, not
-    its length or values: the three 701-row cycles of 14 s run on one program."""
+def test_cycles_of_one_shape_share_a_program():
+    """The program depends on the cycle's size class (rows, row-lookup bins, with time series the
+    output samples: ``program_rows``, ``program_grid``), not its values: the three 701-row
+    cycles of 14 s run on one sweep program, and so do shorter cycles of other lengths."""
     arch, _ = resolve_architecture("dc_pump")
     opts = SolverOptions(record=False).for_batch(256)
     cycles = [resolve_cycle(n) for n in ("steady_cornering_10kmh", "steady_cornering_20kmh", "steady_turn_16kmh")]
@@ -136,8 +144,12 @@ def test_cycles_of_one_shape_share_a_sweep_program():
     fns = {id(simulate._compiled(arch, MODELS[c.mechanics], opts, *program_grid(opts, c.duration), True)) for c in cycles}
     assert len(fns) == 1
     shapes = {tuple((jax.tree_util.tree_structure(a), tuple(np.shape(x) for x in jax.tree_util.tree_leaves(a))))
-              for a in (CycleArrays.from_cycle(c) for c in cycles)}
+              for a in (CycleArrays.for_program(c) for c in cycles)}
     assert len(shapes) == 1  # simulate.executable's key: the same jitted function, treedef and shapes
-    # with time series the sample count is static: a cycle of another length is another program
+    # padded to a size class: with time series too, static_loading (317 rows, 11.2 s) and the
+    # lane change (155 rows, 8 s) need programs of the same shapes
     rec = SolverOptions()
-    assert program_grid(rec, lane.duration) != program_grid(rec, cycles[0].duration)
+    static = resolve_cycle("static_loading")
+    assert program_grid(rec, lane.duration) == program_grid(rec, static.duration)
+    assert jax.tree_util.tree_map(np.shape, CycleArrays.for_program(lane)) == jax.tree_util.tree_map(
+        np.shape, CycleArrays.for_program(static))
