@@ -32,7 +32,10 @@ def pytest_configure(config):
     folder = os.environ.get("JAX_COMPILATION_CACHE_DIR")
     if not folder:
         cache = getattr(config, "cache", None)
-        folder = str(cache.mkdir("jax")) if cache is not None else os.path.join(tempfile.gettempdir(), "effcompare-tests-jax")
+        if cache is not None:
+            folder = str(cache.mkdir("jax"))
+        else:
+            folder = os.path.join(tempfile.gettempdir(), "effcompare-tests-jax")
         os.makedirs(folder, exist_ok=True)
         os.environ["JAX_COMPILATION_CACHE_DIR"] = folder  # the spawned worker processes of the tests
         os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")

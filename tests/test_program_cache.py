@@ -41,7 +41,8 @@ def test_equal_structure_is_equal_and_hashes_alike():
     b, _ = resolve_architecture("dc_pump")
     assert a is not b and a == b and hash(a) == hash(b)
     # traced values only: the same architecture
-    for sets in ({"pump.displacement": "20 cm^3/rev"}, {"charge_pump.displacement": "5 cm^3/rev", "relief.cracking": "200 bar"}):
+    for sets in ({"pump.displacement": "20 cm^3/rev"},
+                 {"charge_pump.displacement": "5 cm^3/rev", "relief.cracking": "200 bar"}):
         c = study.resolve_case("dc_pump", "static_loading", sets).arch
         assert c == a and hash(c) == hash(a), sets
     e, _ = resolve_architecture("electric")
@@ -65,7 +66,8 @@ def test_a_choice_a_file_or_a_build_time_constant_is_another_structure(tmp_path)
     edited.write_text("# edited: one more header line\n" + src.read_text())
 
     def with_map(path):
-        return build(dataclasses.replace(ps, files={**ps.files, "pump.loss_map": FileParam("pump.loss_map", path, "test")}))
+        files = {**ps.files, "pump.loss_map": FileParam("pump.loss_map", path, "test")}
+        return build(dataclasses.replace(ps, files=files))
 
     assert with_map(same) == a and with_map(edited) != a
     # electric reads numerics.current_limit_sharpness as a Python number when it is built
@@ -141,7 +143,8 @@ def test_cycles_of_one_shape_share_a_program():
     lane = resolve_cycle("lane_change_20kmh")  # another duration and row count
     assert {c.mechanics for c in cycles + [lane]} == {"three_dof"}
     assert program_grid(opts, lane.duration) == program_grid(opts, cycles[0].duration) == (1, 1)
-    fns = {id(simulate._compiled(arch, MODELS[c.mechanics], opts, *program_grid(opts, c.duration), True)) for c in cycles}
+    fns = {id(simulate._compiled(arch, MODELS[c.mechanics], opts, *program_grid(opts, c.duration), True))
+           for c in cycles}
     assert len(fns) == 1
     shapes = {tuple((jax.tree_util.tree_structure(a), tuple(np.shape(x) for x in jax.tree_util.tree_leaves(a))))
               for a in (CycleArrays.for_program(c) for c in cycles)}
