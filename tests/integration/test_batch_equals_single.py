@@ -30,14 +30,14 @@ from effcompare import study
 from effcompare.cycles import Cycle
 from effcompare.mechanics import MODELS
 from effcompare.params import broadcast_batch
-from effcompare.simulate import CycleArrays, SolverOptions, row_lookup, run
+from effcompare.simulate import SolverOptions, run
 
 pytestmark = pytest.mark.slow
 
 SEED = int(os.environ.get("EFFCOMPARE_PROPERTY_SEED", random.SystemRandom().randrange(2**31)))
 CATEGORY_TOL = 2e-3
 BALANCE_TOL = 1e-3
-ROWS = 12  # every generated cycle has this many rows and DURATION seconds: one program per mechanics
+ROWS = 12  # rows and seconds of every generated cycle (run pads them to one program's shape)
 DURATION = 5.0
 CATEGORIES = ["actuator_work_J", "loss_pump_volumetric_J", "loss_pump_torque_J", "loss_throttling_J", "loss_relief_J",
               "loss_charge_J", "loss_line_J", "loss_friction_J", "loss_electric_J", "loss_mechanical_J",
@@ -85,12 +85,6 @@ def random_designs(rng: np.random.Generator, k: int) -> dict[str, np.ndarray]:
     }
 
 
-def _arrays(cycles):
-    """CycleArrays of one shape for every cycle (the row lookup's bins of the largest)."""
-    bins = max(row_lookup(np.asarray(c.time), 0)[0].shape[0] for c in cycles)
-    return [CycleArrays.from_cycle(c, ROWS, 0, bins) for c in cycles]
-
-
 def _row(case, design, out, i=None):
     import jax
 
@@ -111,15 +105,15 @@ def test_batch_row_equals_single_run(travelling):
     sweep = SolverOptions(record=False)
     single = SolverOptions()
     failures = []
-    for cycle, arrays in zip(cycles, _arrays(cycles)):
+    for cycle in cycles:
         case = study.Case(base.arch_label, base.arch, base.paramset, cycle)
         batch, _ = broadcast_batch(base.paramset.tree(), points)
-        outs = run(base.arch, mech, batch, arrays, sweep, batched=True)
+        outs = run(base.arch, mech, batch, cycle, sweep, batched=True)
         for i in range(k):
             design = {p: v[i] for p, v in points.items()}
             b = _row(case, design, outs, i)
             tree = base.paramset.with_overrides({p: float(v) for p, v in design.items()}, where="si").tree()
-            s = _row(case, design, run(base.arch, mech, tree, arrays, single))
+            s = _row(case, design, run(base.arch, mech, tree, cycle, single))
             where = (f"seed {SEED}, {cycle.name} ({'travelling' if travelling else 'standstill'}, "
                      f"{np.degrees(cycle.articulation_cmd).round(1).tolist()} deg at {cycle.time.round(2).tolist()} s, "
                      f"{cycle.speed[0] * 3.6:.1f} km/h, {cycle.engine_speed[0] * 30 / math.pi:.0f} rpm), design "
