@@ -241,8 +241,18 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     import numpy as np
 
     from effcompare.params import broadcast_batch
-    from effcompare.simulate import (CycleArrays, SolverOptions, _compiled, batch_devices, call_batched, chunk_batch,
-                                     host_threads, lanes_per_device, pad_batch, split_batch)
+    from effcompare.simulate import (
+        CycleArrays,
+        SolverOptions,
+        _compiled,
+        batch_devices,
+        call_batched,
+        chunk_batch,
+        host_threads,
+        lanes_per_device,
+        pad_batch,
+        split_batch,
+    )
 
     cyc = make_cycle(fraction)
     full = make_cycle()
@@ -588,7 +598,7 @@ class ScipyLoop:
         bounds, pieces = [(a, b) for a, b, _ in self.split], self.pieces
         if whole:
             bounds, pieces = [(float(self.tgrid[0]), self.duration)], [self.cyc]
-        for k, ((ta, tb), pc) in enumerate(zip(bounds, pieces)):
+        for k, ((ta, tb), pc) in enumerate(zip(bounds, pieces, strict=True)):
             def fun(t, zz, pc=pc):
                 if max_wall is not None and time.perf_counter() - started > max_wall:
                     raise RuntimeError(f"{method} rtol {rtol:g}: stopped after {max_wall:.0f} s (time cap)")
@@ -707,7 +717,7 @@ def scipy_study(ref_n, ref_shaft, sample_idx, methods, ladder, log, cap_s=30.0):
         method, whole = name.split("_")[0], name.endswith("_whole")
         attempts = []
 
-        def one(i, rtol, cap):
+        def one(i, rtol, cap, method=method, whole=whole, attempts=attempts, name=name):
             ld = load()
             try:
                 r = loop.solve(pump[i], charge[i], method, rtol, whole=whole, max_wall=cap)
@@ -834,7 +844,7 @@ def linfit(xs, ys):
     n = len(xs)
     mx, my = sum(xs) / n, sum(ys) / n
     sxx = sum((x - mx) ** 2 for x in xs)
-    b = sum((x - mx) * (y - my) for x, y in zip(xs, ys)) / sxx if sxx else float("nan")
+    b = sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True)) / sxx if sxx else float("nan")
     return my - b * mx, b
 
 
@@ -988,7 +998,7 @@ def main(argv=None):
         log(f"effcompare N = {ref_n} on {cores} processes at once  load {load()}")
         try:
             par = run_parts(ref_n, cores, timeout=max(120, left()))
-            mism = max(abs(a / b - 1.0) for a, b in zip(par["shaft_J"], by_n[ref_n]["shaft_J"]))
+            mism = max(abs(a / b - 1.0) for a, b in zip(par["shaft_J"], by_n[ref_n]["shaft_J"], strict=True))
             par["shaft_max_rel_diff_vs_one_process"] = mism
             par.pop("shaft_J")
             log(f"  run {par['run_s']:.2f} s, {par['per_variant_ms']:.2f} ms/variant (one process: "
@@ -1175,7 +1185,7 @@ def main(argv=None):
             except (RuntimeError, subprocess.TimeoutExpired) as exc:
                 knobs[name] = {"error": str(exc)[-500:]}
                 continue
-            rel = [a / b - 1.0 for a, b in zip(r["shaft_J"], shaft0)]
+            rel = [a / b - 1.0 for a, b in zip(r["shaft_J"], shaft0, strict=True)]
             knobs[name] = {
                 "what": what, "spec": extra, "solver": r["solver"], "threads": r["threads"], "devices": r.get("devices"),
                 "steps_accepted_mean": r["steps_accepted_mean"], "steps_rejected_mean": r["steps_rejected_mean"],
@@ -1309,7 +1319,7 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     # buffers are those of one call
     per_call = [s.get("variants_per_thread", s["n"]) for s in sweeps]
     paths: dict = {}
-    for x, y, sw in zip(per_call, xla_tot, sweeps):
+    for x, y, sw in zip(per_call, xla_tot, sweeps, strict=True):
         paths.setdefault(sw["solver"].get("linear_solver", "?"), []).append((x, y))
     fits = {}
     for path, pts in paths.items():
@@ -1320,22 +1330,22 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     main_path = max(fits, key=lambda k: (len(fits[k]["n"]), max(fits[k]["n"]))) if fits else None
     if main_path is not None:
         a_x, b_x = fits[main_path]["intercept_bytes"], fits[main_path]["bytes_per_variant"]
-        fit_pts = [(x, y) for x, y, sw in zip(per_call, xla_tot, sweeps) if sw["solver"].get("linear_solver", "?") == main_path]
+        fit_pts = [(x, y) for x, y, sw in zip(per_call, xla_tot, sweeps, strict=True) if sw["solver"].get("linear_solver", "?") == main_path]
     else:
         a_x, b_x = linfit(per_call, xla_tot)
-        fit_pts = list(zip(per_call, xla_tot))
+        fit_pts = list(zip(per_call, xla_tot, strict=True))
     a_i, b_i = linfit(xs, [s["run_rss_increment_MB"] for s in sweeps])
     a_p, b_p = linfit(xs, [s["peak_rss_process_MB"] for s in sweeps])
     report["memory_linearity"] = {
-        "xla_buffers_bytes": dict(zip(map(str, xs), xla_tot)),
-        "variants_per_call": dict(zip(map(str, xs), per_call)),
+        "xla_buffers_bytes": dict(zip(map(str, xs), xla_tot, strict=True)),
+        "variants_per_call": dict(zip(map(str, xs), per_call, strict=True)),
         "xla_buffers_fit": {"intercept_bytes": a_x, "bytes_per_variant": b_x, "n": [x for x, _ in fit_pts],
                             "linear_solver": main_path or "every size (no path has two sizes)",
                             "max_rel_residual": max(abs(y - (a_x + b_x * x)) / y for x, y in fit_pts)},
         "xla_buffers_fit_by_linear_solver": fits,
-        "run_rss_increment_MB": dict(zip(map(str, xs), [s["run_rss_increment_MB"] for s in sweeps])),
+        "run_rss_increment_MB": dict(zip(map(str, xs), [s["run_rss_increment_MB"] for s in sweeps], strict=True)),
         "run_rss_increment_fit_MB": {"intercept": a_i, "per_variant": b_i},
-        "peak_rss_process_MB": dict(zip(map(str, xs), [s["peak_rss_process_MB"] for s in sweeps])),
+        "peak_rss_process_MB": dict(zip(map(str, xs), [s["peak_rss_process_MB"] for s in sweeps], strict=True)),
         "peak_rss_process_fit_MB": {"intercept": a_p, "per_variant": b_p},
         "note": "the process peak is dominated by the JAX runtime and the XLA compiler (a fixed few hundred MB); "
                 "the run's own memory (state, integrals and one step's Jacobian/LU per variant) is what grows with N",

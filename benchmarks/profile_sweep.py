@@ -83,10 +83,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     os.environ["EFFCOMPARE_DEVICES"] = str(args.devices)
 
+    import bench_sweep as bench
     import jax
     import numpy as np
 
-    import bench_sweep as bench
     from effcompare.architectures.registry import resolve_architecture
     from effcompare.mechanics import MODELS
     from effcompare.params import broadcast_batch
@@ -130,7 +130,7 @@ def main(argv=None) -> int:
           f"{attempts} attempts -> {1e9 * wall / per:.0f} ns wall per variant and attempt; kernels {total / per:.0f} ns "
           f"thread time ({total / 1e9 / wall:.2f}x the wall: XLA's two threads), {sum(calls.values()) / attempts:.0f} "
           "kernel calls per attempt")
-    print(f"\n-- by kernel (ns per variant and attempt, calls per attempt, output shape, JAX operation) --")
+    print("\n-- by kernel (ns per variant and attempt, calls per attempt, output shape, JAX operation) --")
     for k, v in kernels.most_common(args.top):
         shape, op, _ = meta.get(k, ("?", "?", 0))
         print(f"{v / per:7.0f}  {calls[k] / attempts:6.1f}  {k[:36]:36s} {shape[:24]:24s} {op[-60:]}")

@@ -18,8 +18,8 @@ import csv
 import dataclasses
 import hashlib
 import math
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 
@@ -156,7 +156,7 @@ def cycle_from_bytes(raw: bytes, *, where: str, path: Path | None = None) -> Cyc
             raise InputError(
                 f"data row {i - 1} has {len(row)} fields, the header has {len(columns)}", file=where, key=f"row {i - 1}"
             )
-        for c, v in zip(columns, row):
+        for c, v in zip(columns, row, strict=True):
             try:
                 x = float(v)
             except ValueError:

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -312,7 +312,7 @@ def smallest(margins: np.ndarray, names: Sequence[str]) -> tuple[np.ndarray, np.
     filled = np.where(ok, margins, np.inf)
     idx = np.argmin(filled, axis=1) if margins.shape[1] else np.zeros(n, int)
     best = np.where(any_ok, filled[np.arange(n), idx] if margins.shape[1] else np.nan, np.nan)
-    label = np.array([names[i] if a else "" for i, a in zip(idx, any_ok)], dtype=object)
+    label = np.array([names[i] if a else "" for i, a in zip(idx, any_ok, strict=True)], dtype=object)
     return best, label
 
 

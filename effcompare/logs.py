@@ -253,7 +253,7 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
             file=lwhere,
             key=tname,
         )
-    time_of_row = dict(zip(trows.tolist(), t_all.tolist()))
+    time_of_row = dict(zip(trows.tolist(), t_all.tolist(), strict=True))
 
     series: dict[str, tuple[np.ndarray, np.ndarray] | float] = {}
     for target in [*REQUIRED[1:], *OPTIONAL]:

@@ -22,8 +22,9 @@ import dataclasses
 import hashlib
 import math
 import tomllib
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -119,7 +120,7 @@ class ParamSet:
     def choice(self, path: str) -> str:
         return self.choices[path].value
 
-    def with_overrides(self, overrides: Mapping[str, Any], *, where: str = "--set") -> "ParamSet":
+    def with_overrides(self, overrides: Mapping[str, Any], *, where: str = "--set") -> ParamSet:
         """Copy with parameters replaced.
 
         Values are strings with a unit (``"22 cm^3/rev"``), bare numbers in the unit ``list``
@@ -150,7 +151,7 @@ class ParamSet:
             params[path] = dataclasses.replace(p, value_si=p.check(value_si, where=where), origin=where)
         return dataclasses.replace(self, params=params, choices=choices)
 
-    def tree(self) -> "ParamTree":
+    def tree(self) -> ParamTree:
         """The numeric parameters as a ParamTree of float64 scalars."""
         return ParamTree({k: jnp.asarray(v.value_si, dtype=jnp.float64) for k, v in self.params.items()})
 
@@ -315,7 +316,7 @@ class ParamTree:
     def flat(self) -> dict[str, Any]:
         return dict(self._flat)
 
-    def replace(self, **updates) -> "ParamTree":
+    def replace(self, **updates) -> ParamTree:
         flat = dict(self._flat)
         for k, v in updates.items():
             key = k.replace("__", ".")
@@ -324,7 +325,7 @@ class ParamTree:
             flat[key] = v
         return ParamTree(flat, self._prefix)
 
-    def replace_paths(self, updates: Mapping[str, Any]) -> "ParamTree":
+    def replace_paths(self, updates: Mapping[str, Any]) -> ParamTree:
         flat = dict(self._flat)
         for k, v in updates.items():
             if k not in flat:
@@ -339,7 +340,7 @@ class ParamTree:
     @classmethod
     def tree_unflatten(cls, aux, children):
         keys, prefix = aux
-        return cls(dict(zip(keys, children)), prefix)
+        return cls(dict(zip(keys, children, strict=True)), prefix)
 
 
 def broadcast_batch(tree: ParamTree, overrides: Mapping[str, np.ndarray]) -> tuple[ParamTree, int]:

@@ -21,10 +21,9 @@ for entry (tests/test_sparsity.py checks it bitwise against ``jax.jacfwd``).
 
 from __future__ import annotations
 
-import numpy as np
-
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.extend import core as jex_core
 
 # primitives whose output element depends on the same elements of their (broadcast) operands
@@ -64,14 +63,14 @@ def _propagate(jaxpr, invals, n):
             return _zeros(v.aval, n)
         return env[v]
 
-    for v, d in zip(jaxpr.invars, invals):
+    for v, d in zip(jaxpr.invars, invals, strict=True):
         env[v] = d
     for v in jaxpr.constvars:
         env[v] = _zeros(v.aval, n)
     for eqn in jaxpr.eqns:
         ins = [read(v) for v in eqn.invars]
         outs = _rule(eqn, ins, n)
-        for v, d in zip(eqn.outvars, outs):
+        for v, d in zip(eqn.outvars, outs, strict=True):
             env[v] = d if _carries_derivative(v.aval) else _zeros(v.aval, n)
     return [read(v) for v in jaxpr.outvars]
 
@@ -115,7 +114,7 @@ def _rule(eqn, ins, n):
         return [d.copy()]
     if name == "slice":
         strides = params["strides"] or (1,) * len(params["start_indices"])
-        idx = tuple(slice(a, b, s) for a, b, s in zip(params["start_indices"], params["limit_indices"], strides))
+        idx = tuple(slice(a, b, s) for a, b, s in zip(params["start_indices"], params["limit_indices"], strides, strict=True))
         return [ins[0][idx].copy()]
     if name == "split":
         axis, out, start = params["axis"], [], 0
@@ -127,8 +126,8 @@ def _rule(eqn, ins, n):
     if name == "dynamic_slice" and all(isinstance(v, jex_core.Literal) for v in eqn.invars[1:]):
         # constant start indices (clamped into the operand, as XLA does): a slice
         shp, sizes = ins[0].shape[:-1], params["slice_sizes"]
-        starts = [min(max(int(v.val), 0), dim - size) for v, dim, size in zip(eqn.invars[1:], shp, sizes)]
-        return [ins[0][tuple(slice(a, a + s) for a, s in zip(starts, sizes))].copy()]
+        starts = [min(max(int(v.val), 0), dim - size) for v, dim, size in zip(eqn.invars[1:], shp, sizes, strict=True)]
+        return [ins[0][tuple(slice(a, a + s) for a, s in zip(starts, sizes, strict=True))].copy()]
     if name == "concatenate":
         return [np.concatenate(ins, axis=params["dimension"])]
     if name == "stack":

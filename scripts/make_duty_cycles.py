@@ -85,7 +85,7 @@ def write(name, header, t, angle, speed, rpm, torque, mechanics=None):
     )
     lines = [f"# {k}: {v}" for k, v in head.items()]
     lines.append("time_s,articulation_cmd_deg,speed_kmh,engine_speed_rpm,engine_base_torque_Nm")
-    for row in zip(t, angle, speed, rpm, torque):
+    for row in zip(t, angle, speed, rpm, torque, strict=True):
         lines.append("{:.2f},{:.4f},{:.4f},{:.1f},{:.2f}".format(*row))
     (OUT / f"{name}.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
     if mechanics == "three_dof" and np.abs(speed).min() < 1.8:

@@ -54,7 +54,7 @@ def write(name, header, t, angle, speed, rpm, torque, friction=None):
     if friction is not None:
         cols += ",tire_friction"
     lines.append(cols)
-    for ti, ai in zip(t, angle):
+    for ti, ai in zip(t, angle, strict=True):
         row = f"{ti:.6f},{ai:.6f},{speed:g},{rpm:g},{torque:g}"
         if friction is not None:
             row += f",{friction:g}"

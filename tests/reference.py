@@ -26,7 +26,7 @@ import dataclasses
 import math
 import time
 import warnings
-from typing import Mapping
+from collections.abc import Mapping
 
 import jax
 import jax.numpy as jnp
@@ -103,7 +103,7 @@ def pieces(cyc: CycleArrays, window: float | None = None, merge: float = 1e-9) -
         extra = extra[np.min(np.abs(extra[:, None] - pts[None, :]), axis=1) > merge] if extra.size else extra
         pts = np.unique(np.concatenate([pts, extra]))
     out = []
-    for a, b in zip(pts[:-1], pts[1:]):
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
         k = int(np.clip(np.searchsorted(t, 0.5 * (a + b), side="right") - 1, 0, t.size - 2))
         out.append((float(a), float(b), k))
     return out

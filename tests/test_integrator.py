@@ -54,7 +54,7 @@ def test_order_and_embedded_order(name):
     """Global error falls as h^p; the error estimate, the local error of the order-(p - 1)
     embedded solution, as h^p too."""
     method, hs, order, _ = METHODS[name]
-    errs, ests = zip(*[_integrate(-1.0, h, method=method) for h in hs])
+    errs, ests = zip(*[_integrate(-1.0, h, method=method) for h in hs], strict=True)
     global_orders = np.log2(np.abs(errs[:-1]) / np.abs(errs[1:]))
     local_orders = np.log2(np.asarray(ests[:-1]) / np.asarray(ests[1:]))
     assert np.all(np.abs(global_orders - order) < 0.25), global_orders

@@ -44,7 +44,7 @@ def native_cycle(path, duration=3.0, dt=0.01):
     rpm = np.round(1500.0 + 200.0 * t / duration, 1)
     torque = np.round(60.0 + 10.0 * t, 2)
     lines = ["# name: native", "# source: test", "time_s,articulation_cmd_deg,speed_kmh,engine_speed_rpm,engine_base_torque_Nm"]
-    lines += [f"{a:.2f},{b:.2f},{c:.3f},{d:.1f},{e:.2f}" for a, b, c, d, e in zip(t, ang, speed, rpm, torque)]
+    lines += [f"{a:.2f},{b:.2f},{c:.3f},{d:.1f},{e:.2f}" for a, b, c, d, e in zip(t, ang, speed, rpm, torque, strict=True)]
     path.write_text("\n".join(lines) + "\n")
     return t, ang, speed, rpm, torque
 
@@ -52,7 +52,7 @@ def native_cycle(path, duration=3.0, dt=0.01):
 def as_log(path, t, ang, speed, rpm, torque, t0_ms=123456):
     """The same signals as a CAN export: ms timestamps, raw counts, signals in other orders."""
     lines = ["EngSpd,t_ms,VehSpd,ART_RAW,EngTrq,Other"]
-    for a, b, c, d, e in zip(t, ang, speed, rpm, torque):
+    for a, b, c, d, e in zip(t, ang, speed, rpm, torque, strict=True):
         counts = int(round((b + 40.0) / 0.01))
         lines.append(f"{d:.1f},{t0_ms + round(a * 1000)},{c:.3f},{counts},{e:.2f},x")
     path.write_text("\n".join(lines) + "\n")

@@ -65,9 +65,9 @@ def test_inputs_through_the_lookup_are_the_binary_searchs_bitwise():
         fast, plain = CycleArrays.from_cycle(c), CycleArrays.from_cycle(c, bins=None)
         assert fast.bins is not None and plain.bins is None
         xs = jnp.asarray(_probe_times(np.asarray(fast.time), rng))
-        a = jax.jit(jax.vmap(lambda x: inputs_at(fast, x, p, mech)))(xs)
-        b = jax.jit(jax.vmap(lambda x: inputs_at(plain, x, p, mech)))(xs)
-        for u, v in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        a = jax.jit(jax.vmap(lambda x, c=fast, m=mech: inputs_at(c, x, p, m)))(xs)
+        b = jax.jit(jax.vmap(lambda x, c=plain, m=mech: inputs_at(c, x, p, m)))(xs)
+        for u, v in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
             np.testing.assert_array_equal(np.asarray(u), np.asarray(v), err_msg=name)
 
 
@@ -77,7 +77,7 @@ def test_stacked_cycles_share_one_lookup_shape():
     assert stacked.bins.shape[0] == 3 and stacked.time.shape[0] == 3
     rng = np.random.default_rng(4)
     for k in range(3):
-        one = jax.tree_util.tree_map(lambda a: a[k], stacked)
+        one = jax.tree_util.tree_map(lambda a, k=k: a[k], stacked)
         t = np.asarray(one.time)
         xs = _probe_times(t, rng)
         np.testing.assert_array_equal(_index(one, xs), _searchsorted(t, xs))

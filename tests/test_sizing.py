@@ -28,7 +28,7 @@ def ramp_cycle(tmp_path_factory):
     # one long ramp to -40 deg at 25 deg/s, corners rounded at 40 deg/s^2 as the built-in cycles
     t, a = gen.profile([(0, 0.3), (-40, 0.8)], rate=RATE, accel=40.0)
     f = tmp_path_factory.mktemp("cyc") / "ramp_right.csv"
-    rows = "\n".join(f"{ti:.6f},{ai:.6f},0,1500,0" for ti, ai in zip(t, a))
+    rows = "\n".join(f"{ti:.6f},{ai:.6f},0,1500,0" for ti, ai in zip(t, a, strict=True))
     f.write_text(
         "# name: ramp_right\n# source: test: one long ramp to the right at 25 deg/s\n# mechanics: one_dof\n"
         "time_s,articulation_cmd_deg,speed_kmh,engine_speed_rpm,engine_base_torque_Nm\n" + rows + "\n"

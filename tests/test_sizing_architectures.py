@@ -33,7 +33,7 @@ def slow_ramp(tmp_path_factory):
     spec.loader.exec_module(gen)
     t, a = gen.profile([(0, 0.3), (-25, 0.5)], rate=12.0, accel=40.0)
     f = tmp_path_factory.mktemp("cyc") / "ramp_slow.csv"
-    rows = "\n".join(f"{ti:.6f},{ai:.6f},0,1500,0" for ti, ai in zip(t, a))
+    rows = "\n".join(f"{ti:.6f},{ai:.6f},0,1500,0" for ti, ai in zip(t, a, strict=True))
     f.write_text(
         "# name: ramp_slow\n# source: test: one ramp to the right at 12 deg/s\n# mechanics: one_dof\n"
         "time_s,articulation_cmd_deg,speed_kmh,engine_speed_rpm,engine_base_torque_Nm\n" + rows + "\n"

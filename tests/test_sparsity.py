@@ -5,11 +5,10 @@ to zero in the step's Jacobian); it is checked against ``jax.jacfwd`` at states 
 each model's operating point, and the compressed Jacobian against the full one.
 """
 
-import numpy as np
-import pytest
-
 import jax
 import jax.numpy as jnp
+import numpy as np
+import pytest
 
 from effcompare import sparsity
 from effcompare.architectures.registry import resolve_architecture

@@ -17,7 +17,9 @@ def _short_static(t_end=2.0):
     """First 2 s of static_loading (the ramp up), to keep CI fast."""
     c = resolve_cycle("static_loading")
     keep = c.time < t_end
-    cut = lambda a: np.append(a[keep], np.interp(t_end, c.time, a))
+    def cut(a):
+        return np.append(a[keep], np.interp(t_end, c.time, a))
+
     return dataclasses.replace(
         c, time=np.append(c.time[keep], t_end), articulation_cmd=cut(c.articulation_cmd), speed=cut(c.speed),
         engine_speed=cut(c.engine_speed), base_torque=cut(c.base_torque), tire_friction=cut(c.tire_friction),

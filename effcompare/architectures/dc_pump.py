@@ -43,8 +43,8 @@ from ..components.hydraulics import (
 )
 from ..components.loss_map import eval_loss_polynomial, fit_loss_polynomial, load_loss_map
 from ..components.smooth import sabs, spos
-from ..mechanics import Inputs, actuator_kinematics
 from ..limits import Limit, SizingAxis
+from ..mechanics import Inputs, actuator_kinematics
 from .base import Architecture, Evaluation, tracking_reasons, zero_losses  # noqa: F401  (tracking_reasons: for plug-in authors)
 
 BAR = 1e5

@@ -100,8 +100,8 @@ import math
 import jax.numpy as jnp
 
 from ..components.smooth import sabs, spos
-from ..mechanics import Inputs, actuator_kinematics
 from ..limits import Limit, SizingAxis
+from ..mechanics import Inputs, actuator_kinematics
 from .base import Architecture, Evaluation, zero_losses
 
 # share of limits.motor_current at which the drive counts as current-limited: with the clip's

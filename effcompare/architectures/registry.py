@@ -35,7 +35,7 @@ def _load_entry_points() -> None:
         if ep.name in _REGISTRY:
             continue
         cls = ep.load()
-        register(ep.name, cls, Path(getattr(cls, "default_params")))
+        register(ep.name, cls, Path(cls.default_params))
 
 
 def names() -> list[str]:

@@ -83,8 +83,8 @@ from ..components.valves import (
     soft_limit,
     spool_area,
 )
-from ..mechanics import Inputs, actuator_kinematics
 from ..limits import Limit, SizingAxis
+from ..mechanics import Inputs, actuator_kinematics
 from .base import Architecture, Evaluation, zero_losses
 from .dc_pump import cylinder_areas
 
@@ -228,7 +228,7 @@ class ValveHydrostatic(Architecture):
         the cylinder's piston leakage having equalised them. What the smooth laws add to this
         settles within the first tenth of a second of a run.
         """
-        pv, su = p.priority_valve, p.steering_unit
+        pv = p.priority_valve
         omega = p.pump.speed_ratio * inp.engine_speed
         cd = pv.discharge_coefficient
         k_of = lambda a: cd * a * math.sqrt(2.0) / jnp.sqrt(p.fluid.density)  # noqa: E731

@@ -206,7 +206,7 @@ def load_loss_map(path: str | Path) -> LossMap:
                 "column.",
             )
         row = []
-        for name, i in zip(COLUMNS, index):
+        for name, i in zip(COLUMNS, index, strict=True):
             try:
                 v = float(fields[i])
             except ValueError:

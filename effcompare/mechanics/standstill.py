@@ -25,7 +25,6 @@ import jax.numpy as jnp
 from ..components.smooth import sabs
 from .base import Inputs, Mechanics, axle_loads
 
-
 BREAKAWAY = 0.5  # share of the wind-up below which the tire patch is purely elastic
 
 

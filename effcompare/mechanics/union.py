@@ -43,7 +43,7 @@ class Union(Mechanics):
         self.places = tuple(tuple(UNION_STATES.index(s) for s in m.state_names) for m in self.models)
         scales = {}
         for m in self.models:
-            for s, v in zip(m.state_names, m.state_scale):
+            for s, v in zip(m.state_names, m.state_scale, strict=True):
                 if scales.setdefault(s, v) != v:
                     raise ValueError(f"mechanics {m.name}: state {s} scale {v} differs from {scales[s]}")
         self.state_scale = tuple(scales[s] for s in UNION_STATES)
@@ -54,7 +54,7 @@ class Union(Mechanics):
 
     def _scatter(self, k, values):
         out = [jnp.zeros_like(values[0])] * len(UNION_STATES)
-        for i, v in zip(self.places[k], values):
+        for i, v in zip(self.places[k], values, strict=True):
             out[i] = v
         return jnp.stack(out)
 

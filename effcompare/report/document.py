@@ -356,7 +356,7 @@ def _setup(doc: Doc, run: RunData):
             rows.append([[("code", name)], "–", "–", "–", "–", "–", "not described in the manifest"])
             continue
 
-        def rng(key):
+        def rng(key, info=info):
             r = info.get(key)
             if isinstance(r, (list, tuple)) and len(r) == 2 and all(_isnum(x) for x in r):
                 lo, hi = float(r[0]), float(r[1])
@@ -718,7 +718,7 @@ def render_html(doc: Doc, title: str) -> str:
             t = ['<div class="tablewrap"><table>', "<thead><tr>"]
             t += [f"<th>{_html_runs(h)}</th>" for h in header]
             t.append("</tr></thead><tbody>")
-            for row, cls in zip(rows, classes):
+            for row, cls in zip(rows, classes, strict=True):
                 t.append(f'<tr class="{cls}">' if cls else "<tr>")
                 for c in row:
                     td = '<td class="num">' if _is_number_text(c) else "<td>"

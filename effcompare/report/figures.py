@@ -28,6 +28,7 @@ from matplotlib.patches import Patch  # noqa: E402
 DPI = 110
 
 from ..energy import CATEGORIES  # noqa: E402  (pure constants: no simulation import)
+
 CATEGORY_LABELS = {
     "pump_volumetric": "pump volumetric",
     "pump_torque": "pump torque",
@@ -50,7 +51,7 @@ _CATEGORY_COLORS = (
     "#bcbd22",
     "#17becf",
 )
-CATEGORY_COLORS = dict(zip(CATEGORIES, _CATEGORY_COLORS))
+CATEGORY_COLORS = dict(zip(CATEGORIES, _CATEGORY_COLORS, strict=True))
 _ARCH_COLORS = (
     "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf",
 )
@@ -190,7 +191,7 @@ def timeseries_figure(run, row, frame, out_dir: Path):
     with matplotlib.rc_context(_RC):
         fig = _new_figure(8.0, 1.9 * max(len(panels), 1) + 0.9)
         axes = fig.subplots(max(len(panels), 1), 1, sharex=True, squeeze=False)[:, 0]
-        for ax, (ylabel, lines) in zip(axes, panels):
+        for ax, (ylabel, lines) in zip(axes, panels, strict=False):
             for col, label, scale, style in lines:
                 ax.plot(t, frame[col].to_numpy(dtype=float) * scale, label=label, **style)
             ax.set_ylabel(ylabel)
@@ -307,7 +308,7 @@ def loss_flow_figure(run, cycle: str, rows, out_dir: Path):
     with matplotlib.rc_context(_RC):
         fig = _new_figure(8.5, 1.0 + 2.3 * len(archs))
         axes = fig.subplots(len(archs), 1, squeeze=False)[:, 0]
-        for ax, arch in zip(axes, archs):
+        for ax, arch in zip(axes, archs, strict=True):
             r = rows[(arch, cycle)]
             shaft = _num(r.get("shaft_energy_J")) / 1e3
             title = f"{arch}{_status_note(r)}"
@@ -353,11 +354,11 @@ def loss_flow_figure(run, cycle: str, rows, out_dir: Path):
                 ax.plot([level, level], [y[len(steps)] - 0.33, y[-1] + 0.33], color="#888888", lw=0.7, ls=":")
             denom = abs(shaft) if shaft else float("nan")
             values = [shaft] + [-d for _, d, _ in steps] + [work]
-            for yi, left, w, v in zip(y, lefts, widths, values):
+            for yi, left, w, v in zip(y, lefts, widths, values, strict=True):
                 share = f" ({100 * v / denom:.1f} %)" if math.isfinite(denom) and math.isfinite(v) else ""
                 ax.text(left + w, yi, f"  {v:.3g} kJ{share}", va="center", ha="left", fontsize=8)
             ax.set_yticks(y, names)
-            xmax = max([abs(shaft)] + [l + w for l, w in zip(lefts, widths)])
+            xmax = max([abs(shaft)] + [left + w for left, w in zip(lefts, widths, strict=True)])
             xmin = min([0.0] + lefts)
             ax.set_xlim(xmin - 0.02 * xmax, xmin + 1.35 * (xmax - xmin) if xmax > xmin else 1.0)
             ax.axvline(0, color="k", lw=0.6)

@@ -40,7 +40,9 @@ def test_power_closes_exactly_and_losses_nonnegative(dc_pump, arrangement, geome
     @jax.jit
     def check(x, phi, phid, inp):
         ev = arch.evaluate(x, phi, phid, inp, p)
-        stored = lambda xx, ph: arch.evaluate(xx, ph, phid, inp, p).stored_energy
+        def stored(xx, ph):
+            return arch.evaluate(xx, ph, phid, inp, p).stored_energy
+
         _, ds = jax.jvp(stored, (x, phi), (ev.dx, phid))
         losses = sum(ev.losses.values())
         scale = jnp.abs(ev.shaft_power) + jnp.abs(ev.actuator_power) + losses + jnp.abs(ds)

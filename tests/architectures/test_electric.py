@@ -33,7 +33,9 @@ def _closure_check(arch, p):
     @jax.jit
     def check(x, phi, phid, inp):
         ev = arch.evaluate(x, phi, phid, inp, p)
-        stored = lambda xx, ph: arch.evaluate(xx, ph, phid, inp, p).stored_energy
+        def stored(xx, ph):
+            return arch.evaluate(xx, ph, phid, inp, p).stored_energy
+
         _, ds = jax.jvp(stored, (x, phi), (ev.dx, phid))
         losses = sum(ev.losses.values())
         scale = jnp.abs(ev.shaft_power) + jnp.abs(ev.actuator_power) + losses + jnp.abs(ds)
@@ -97,7 +99,9 @@ def _steady_point(arch, p, force, omega, phi=0.1):
 
 def _hand_chain(p, force, omega, engine_speed=157.08):
     """The chain from the parameters alone: stage by stage from the rod back to the bus."""
-    g = lambda path: float(p[path])
+    def g(path):
+        return float(p[path])
+
     lead, ratio = g("screw.lead"), g("gear.ratio")
     p_rod = force * lead / ratio * omega
     driving = p_rod > 0

@@ -166,7 +166,7 @@ def test_fitted_efficiencies_are_those_of_an_18cc_axial_piston_pump(shipped):
     _, poly = shipped
     _, _, eta_t = _efficiencies(poly, 1.0, 1500, 200)
     assert 0.85 <= eta_t <= 0.92  # typical total efficiency at rated point (domain notes)
-    ev, eh = zip(*[_efficiencies(poly, 1.0, 1500, p)[:2] for p in (100, 150, 200, 250)])
+    ev, eh = zip(*[_efficiencies(poly, 1.0, 1500, p)[:2] for p in (100, 150, 200, 250)], strict=True)
     # Domain notes: eta_v 0.92-0.96 and eta_hm 0.90-0.95 at full displacement and 100-250 bar.
     # A leakage linear in dp cannot span 0.96 -> 0.92 over 100 -> 250 bar (loss ratio 2 against a
     # pressure ratio 2.5), so the generator sits at 0.967 at 100 bar: the upper bound is 0.97.

@@ -111,7 +111,7 @@ def test_batch_row_equals_single_run(travelling):
     sweep = SolverOptions(record=False)
     single = SolverOptions()
     failures = []
-    for cycle, arrays in zip(cycles, _arrays(cycles)):
+    for cycle, arrays in zip(cycles, _arrays(cycles), strict=True):
         case = study.Case(base.arch_label, base.arch, base.paramset, cycle)
         batch, _ = broadcast_batch(base.paramset.tree(), points)
         outs = run(base.arch, mech, batch, arrays, sweep, batched=True)

@@ -84,7 +84,7 @@ def library_runs():
     for name in names():
         arch, ps = resolve_architecture(name)
         cases = [study.Case(ps.name, arch, ps, c) for c in cycles]
-        for case, res in zip(cases, study.simulate_cases(cases)):
+        for case, res in zip(cases, study.simulate_cases(cases), strict=True):
             out[(name, case.cycle.name)] = res
     return out
 

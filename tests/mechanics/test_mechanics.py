@@ -38,7 +38,9 @@ def test_stiff_tires_give_kinematic_yaw_rate(dc_pump, phi_deg):
     mech = Travelling()
     phi0 = math.radians(phi_deg)
     u = 1.0
-    hold = lambda t, x: 2e6 * (phi0 - x[0]) - 2e5 * x[1]  # stiff PD holds the articulation
+    def hold(t, x):  # stiff PD holds the articulation
+        return 2e6 * (phi0 - x[0]) - 2e5 * x[1]
+
     sol = _integrate(mech, p, hold, [phi0, 0, 0, 0], _inputs(speed=u, mu=50.0), 20.0)
     r = sol.y[3, -1]
     b, c = 1.06, 1.06
@@ -57,7 +59,9 @@ def test_standstill_holds_below_scrub_limit_without_creep(dc_pump):
     t_max = float(n_front) * 0.65 * 2.12 / 2
     # the operator leans on the frame: torque ramps to 45 % of the scrub limit in 2 s, then holds
     # (inside the elastic range of the tire patch, half the wind-up: above it the patch pre-slides)
-    ramp = lambda t, x: 0.45 * t_max * jnp.minimum(t / 2.0, 1.0)
+    def ramp(t, x):
+        return 0.45 * t_max * jnp.minimum(t / 2.0, 1.0)
+
     sol = _integrate(mech, p, ramp, [0.0, 0.0, 0.0], _inputs(mu=0.65), 12.0)
     t = np.linspace(6.0, 12.0, 2001)
     phi, z = sol.sol(t)[0], sol.sol(t)[2]

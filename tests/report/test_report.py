@@ -170,7 +170,7 @@ def test_markdown_content(built):
     md = out["report_md"].read_text(encoding="utf-8")
     for name in (*ARCHS, *CYCLES):
         assert name in md
-    for arch, names in ASSUMED.items():
+    for _arch, names in ASSUMED.items():
         for name in names:
             assert name in md
     section = md.split("## Assumptions and their sources")[1].split("## What the numbers")[0]
