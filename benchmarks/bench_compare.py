@@ -112,8 +112,14 @@ def main(argv=None):
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     cache = tempfile.mkdtemp(prefix="effcompare_jaxcache_")
-    report = {"benchmark": "effcompare compare end to end", "machine": machine_info(),
-              "target_cold_s": TARGET_COLD_S, "load_at_start": load(), "code_at_start": code_state(exclude=()), "runs": []}
+    report = {
+        "benchmark": "effcompare compare end to end",
+        "machine": machine_info(),
+        "target_cold_s": TARGET_COLD_S,
+        "load_at_start": load(),
+        "code_at_start": code_state(exclude=()),
+        "runs": [],
+    }
     try:
         plan = ([("plain_cold", None)] if args.plain_cold else []) + [("cold", cache), ("warm", cache)]
         for label, cdir in plan:

@@ -305,7 +305,12 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     mem = {}
     try:
         ma = compiled.memory_analysis()
-        for k in ("argument_size_in_bytes", "output_size_in_bytes", "temp_size_in_bytes", "generated_code_size_in_bytes"):
+        for k in (
+            "argument_size_in_bytes",
+            "output_size_in_bytes",
+            "temp_size_in_bytes",
+            "generated_code_size_in_bytes",
+        ):
             mem[k] = int(getattr(ma, k))
     except Exception as exc:  # not every backend reports it
         mem["error"] = repr(exc)
@@ -759,7 +764,8 @@ def scipy_study(ref_n, ref_shaft, sample_idx, methods, ladder, log, cap_s=30.0):
         out["methods"][name] = {
             "chosen_rtol": chosen,
             "whole_interval": whole,
-            "atol": "rtol x state scale (pressures 1e7 Pa, ...); integrals: rtol x tests/reference.py's typical magnitudes",
+            "atol": "rtol x state scale (pressures 1e7 Pa, ...); integrals: rtol x tests/reference.py's typical "
+                    "magnitudes",
             "per_variant_s_mean": sum(walls) / len(walls),
             "per_variant_s_min": min(walls),
             "per_variant_s_max": max(walls),
@@ -857,7 +863,9 @@ def make_plot(path, sweeps, scipy_methods, quick, par=None):
     ns = [s["n"] for s in sweeps]
     fig, ax = plt.subplots(figsize=(7, 4.5))
     ax.loglog(ns, [s["run_s"] / s["n"] for s in sweeps], "o-", label="effcompare vmap: run / N")
-    ax.loglog(ns, [(s["run_s"] + s["compile_s"]) / s["n"] for s in sweeps], "s--", label="effcompare: (compile + run) / N")
+    ax.loglog(
+        ns, [(s["run_s"] + s["compile_s"]) / s["n"] for s in sweeps], "s--", label="effcompare: (compile + run) / N"
+    )
     if par and par.get("per_variant_ms"):
         ax.loglog([par["n"]], [par["per_variant_ms"] / 1e3], "*", ms=12,
                   label=f"effcompare on {par['processes']} processes at once: run / N")
@@ -883,8 +891,12 @@ def make_plot(path, sweeps, scipy_methods, quick, par=None):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true",
-                    help="fewer variants (N = 1, 16; 2 scipy samples, whole-cycle solves on 3 rungs; no knobs): about a minute on 2 cores")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="fewer variants (N = 1, 16; 2 scipy samples, whole-cycle solves on 3 rungs; no knobs): about a minute on "
+             "2 cores",
+    )
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "results"), help="output folder")
     ap.add_argument("--budget", type=float, default=None,
                     help="wall-clock budget [s] (full run default 1440; run it under timeout 1500): the last sweep "
@@ -1016,10 +1028,24 @@ def main(argv=None):
     full_ = by_n[lin_n]
     report["cycle_length_linearity"] = {
         "n": lin_n,
-        "full": {"duration_s": full_["duration_s"], "steps": full_["steps"], "attempts": full_["attempts"], "run_s": full_["run_s"],
-                 "run_cpu_s": full_["run_cpu_s"], "compile_s": full_["compile_s"], "load": full_["load_after"]},
-        "half": {"duration_s": half["duration_s"], "steps": half["steps"], "attempts": half["attempts"], "run_s": half["run_s"],
-                 "run_cpu_s": half["run_cpu_s"], "compile_s": half["compile_s"], "load": half["load_after"]},
+        "full": {
+            "duration_s": full_["duration_s"],
+            "steps": full_["steps"],
+            "attempts": full_["attempts"],
+            "run_s": full_["run_s"],
+            "run_cpu_s": full_["run_cpu_s"],
+            "compile_s": full_["compile_s"],
+            "load": full_["load_after"],
+        },
+        "half": {
+            "duration_s": half["duration_s"],
+            "steps": half["steps"],
+            "attempts": half["attempts"],
+            "run_s": half["run_s"],
+            "run_cpu_s": half["run_cpu_s"],
+            "compile_s": half["compile_s"],
+            "load": half["load_after"],
+        },
         "run_ratio_full_over_half": full_["run_s"] / half["run_s"],
         "run_cpu_ratio_full_over_half": full_["run_cpu_s"] / half["run_cpu_s"],
         "steps_ratio": full_["steps"] / half["steps"],
@@ -1030,8 +1056,11 @@ def main(argv=None):
                 "linear means run_ratio ~ attempts_ratio. Compile time does not grow with the cycle (the "
                 "step is one loop body)",
     }
-    log(f"  full {full_['run_s']:.2f} s vs half {half['run_s']:.2f} s (steps ratio "
-        f"{full_['steps'] / half['steps']:.2f}, attempts ratio {full_['attempts'] / half['attempts']:.2f})  load {half['load_after']}")
+    log(
+        f"  full {full_['run_s']:.2f} s vs half {half['run_s']:.2f} s (steps ratio "
+        f"{full_['steps'] / half['steps']:.2f}, attempts ratio {full_['attempts'] / half['attempts']:.2f})  load "
+        f"{half['load_after']}"
+    )
     save()
 
     # ---- scipy loop ----
@@ -1118,9 +1147,19 @@ def main(argv=None):
         else:  # the knobs' own baseline: default settings at knob_n, in a fresh process
             log(f"knob baseline (default settings) at N = {knob_n}  load {load()}")
             base = run_child({"n": knob_n, "return_shaft": True}, timeout=max(60, left()))["main"]
-        knobs.update({"n": knob_n, "baseline": {"solver": base["solver"], "threads": base["threads"], "run_s": base["run_s"],
-                                                 "steps_accepted_mean": base["steps_accepted_mean"],
-                                                 "compile_s": base["compile_s"], "load": base["load_after"]}})
+        knobs.update(
+            {
+                "n": knob_n,
+                "baseline": {
+                    "solver": base["solver"],
+                    "threads": base["threads"],
+                    "run_s": base["run_s"],
+                    "steps_accepted_mean": base["steps_accepted_mean"],
+                    "compile_s": base["compile_s"],
+                    "load": base["load_after"],
+                },
+            }
+        )
         shaft0 = base["shaft_J"]
         need = 1.5 * (base["compile_s"] + base["run_s"] + base["import_s"]) + 20
 
@@ -1133,46 +1172,64 @@ def main(argv=None):
 
         # what each change bought: the previous defaults one at a time, and the accuracy knob
         variants = {
-            "staircase_rate_session8": ({"set": {"control.rate_window": 0.0},
-                                         "solver": {"land_on_rows": True, "max_step": 0.02}},
-                                        "session 8's model and default: the controller's command rate is the "
-                                        "table's slope (control.rate_window = 0: a staircase that jumps at every "
-                                        "row), steps land on every cycle row, at most 20 ms long (a model change "
-                                        "as well as a solver one: the shaft change is the model's)"),
-            "land_on_rows": ({"solver": {"land_on_rows": True}},
-                             "steps land on every cycle row (the continuous command rate kinks there and at the "
-                             "rows + 20 ms)"),
+            "staircase_rate_session8": (
+                {"set": {"control.rate_window": 0.0}, "solver": {"land_on_rows": True, "max_step": 0.02}},
+                "session 8's model and default: the controller's command rate is the "
+                "table's slope (control.rate_window = 0: a staircase that jumps at every "
+                "row), steps land on every cycle row, at most 20 ms long (a model change "
+                "as well as a solver one: the shaft change is the model's)",
+            ),
+            "land_on_rows": (
+                {"solver": {"land_on_rows": True}},
+                "steps land on every cycle row (the continuous command rate kinks there and at the rows + 20 ms)",
+            ),
             "max_step_20ms": ({"solver": {"max_step": 0.02}}, "steps at most 20 ms long (session 8's cap)"),
-            "land_on_samples": ({"solver": {"land_on_samples": True}},
-                                "the default before session 8: steps land on every 10 ms output sample too, "
-                                "not only on the cycle rows (more steps: a natural step between 10 and 20 ms "
-                                "became 10 ms, one of 7 ms two steps, 7 and 3 ms)"),
-            "no_max_step": ({"solver": {"max_step": 1e9}},
-                            "no cap on the step (default 50 ms); one variant at a time on dc_pump short_loading "
-                            "0.033 % off a rtol 1e-7 solve where the 50 ms cap gives 0.0035 % (session 9)"),
-            "ros2": ({"solver": {"scheme": "ros2"}},
-                     "ROS2 (order 2, trapezoidal rule for the integrals), the default before session 7, at the "
-                     "same rtol = atol = 1e-3: 2.4x the attempts, ten times the energy error on most cycles "
-                     "(simulate.py's docstring)"),
-            "rodas3": ({"solver": {"scheme": "rodas3"}},
-                       "RODAS3 (order 3, Simpson's rule for the integrals) at the same rtol = atol = 1e-3: fewer "
-                       "steps, but less accurate on small states (simulate.py's docstring)"),
-            "fixed_step_0.5ms": ({"solver": {"method": "fixed"}},
-                                 "the default before session 2: ROS2 at a fixed 0.5 ms step (same LU, same single call)"),
-            "one_device": ({"env": {"EFFCOMPARE_DEVICES": "1"}},
-                           "one CPU device: the whole batch in one vmapped loop on one device, the default "
-                           "before session 10 (now the batch is split over one device per core, each share "
-                           "in its own loop at the same time: jax.shard_map, simulate._compiled)"),
-            "host_threads_2_experimental": ({"threads": 2},
-                                            "EFFCOMPARE_THREADS=2: the batch in two parts on two host threads "
-                                            "(deadlocks now and then: a 150 s timeout records it)"),
+            "land_on_samples": (
+                {"solver": {"land_on_samples": True}},
+                "the default before session 8: steps land on every 10 ms output sample too, "
+                "not only on the cycle rows (more steps: a natural step between 10 and 20 ms "
+                "became 10 ms, one of 7 ms two steps, 7 and 3 ms)",
+            ),
+            "no_max_step": (
+                {"solver": {"max_step": 1e9}},
+                "no cap on the step (default 50 ms); one variant at a time on dc_pump short_loading "
+                "0.033 % off a rtol 1e-7 solve where the 50 ms cap gives 0.0035 % (session 9)",
+            ),
+            "ros2": (
+                {"solver": {"scheme": "ros2"}},
+                "ROS2 (order 2, trapezoidal rule for the integrals), the default before session 7, at the "
+                "same rtol = atol = 1e-3: 2.4x the attempts, ten times the energy error on most cycles "
+                "(simulate.py's docstring)",
+            ),
+            "rodas3": (
+                {"solver": {"scheme": "rodas3"}},
+                "RODAS3 (order 3, Simpson's rule for the integrals) at the same rtol = atol = 1e-3: fewer "
+                "steps, but less accurate on small states (simulate.py's docstring)",
+            ),
+            "fixed_step_0.5ms": (
+                {"solver": {"method": "fixed"}},
+                "the default before session 2: ROS2 at a fixed 0.5 ms step (same LU, same single call)",
+            ),
+            "one_device": (
+                {"env": {"EFFCOMPARE_DEVICES": "1"}},
+                "one CPU device: the whole batch in one vmapped loop on one device, the default "
+                "before session 10 (now the batch is split over one device per core, each share "
+                "in its own loop at the same time: jax.shard_map, simulate._compiled)",
+            ),
+            "host_threads_2_experimental": (
+                {"threads": 2},
+                "EFFCOMPARE_THREADS=2: the batch in two parts on two host threads "
+                "(deadlocks now and then: a 150 s timeout records it)",
+            ),
             "rtol_3e-3": ({"solver": {"rtol": 3e-3, "atol": 3e-3}}, "looser error control: speed against accuracy"),
             "rtol_1e-4": ({"solver": {"rtol": 1e-4, "atol": 1e-4}}, "tighter error control"),
-            "float32": ({"float32": True},
-                        "EXPERIMENTAL, benchmark only: the whole program in single precision (jax_enable_x64 "
-                        "switched off in the child after effcompare's import: every array float32, no float64 "
-                        "left in the program), same solver settings; the linear solves' residual check at 64 eps "
-                        "(effcompare/linalg.py)"),
+            "float32": (
+                {"float32": True},
+                "EXPERIMENTAL, benchmark only: the whole program in single precision (jax_enable_x64 "
+                "switched off in the child after effcompare's import: every array float32, no float64 "
+                "left in the program), same solver settings; the linear solves' residual check at 64 eps "
+                "(effcompare/linalg.py)",
+            ),
         }
         for name, (extra, what) in variants.items():
             if no_time(name):
@@ -1187,14 +1244,23 @@ def main(argv=None):
                 continue
             rel = [a / b - 1.0 for a, b in zip(r["shaft_J"], shaft0, strict=True)]
             knobs[name] = {
-                "what": what, "spec": extra, "solver": r["solver"], "threads": r["threads"], "devices": r.get("devices"),
-                "steps_accepted_mean": r["steps_accepted_mean"], "steps_rejected_mean": r["steps_rejected_mean"],
-                "run_s": r["run_s"], "compile_s": r["compile_s"],
+                "what": what,
+                "spec": extra,
+                "solver": r["solver"],
+                "threads": r["threads"],
+                "devices": r.get("devices"),
+                "steps_accepted_mean": r["steps_accepted_mean"],
+                "steps_rejected_mean": r["steps_rejected_mean"],
+                "run_s": r["run_s"],
+                "compile_s": r["compile_s"],
                 "default_over_this_run_time": r["run_s"] / base["run_s"],
                 "speedup_vs_default": base["run_s"] / r["run_s"],
                 "shaft_rel_change_vs_default_max_abs": max(abs(x) for x in rel),
                 "shaft_rel_change_vs_default_mean": sum(rel) / len(rel),
-                "all_finite": r["all_finite"], "dtype": r.get("dtype"), "load": r["load_after"]}
+                "all_finite": r["all_finite"],
+                "dtype": r.get("dtype"),
+                "load": r["load_after"],
+            }
             log(f"  run {r['run_s']:.2f} s (default {base['run_s']:.2f} s), shaft change max "
                 f"{100 * knobs[name]['shaft_rel_change_vs_default_max_abs']:.4f} %  load {r['load_after']}")
             save()
@@ -1255,9 +1321,11 @@ def add_sweep(args) -> int:
     print(f"effcompare N = {n} (fresh process), added to {out_dir / 'benchmark.json'}  load {ld}", flush=True)
     timeout = args.budget if args.budget is not None else 1400.0
     s = run_child({"n": n, "repeat": 1}, timeout=timeout)["main"]
-    print(f"  compile {s['compile_s']:.2f} s, run {s['run_s']:.3f} s, {s['run_per_variant_ms']:.2f} ms/variant, "
-          f"peak RSS {s['peak_rss_process_MB']:.0f} MB (run +{s['run_rss_increment_MB']:.1f} MB)  load {s['load_after']}",
-          flush=True)
+    print(
+        f"  compile {s['compile_s']:.2f} s, run {s['run_s']:.3f} s, {s['run_per_variant_ms']:.2f} ms/variant, "
+        f"peak RSS {s['peak_rss_process_MB']:.0f} MB (run +{s['run_rss_increment_MB']:.1f} MB)  load {s['load_after']}",
+        flush=True,
+    )
     s["added_later"] = {"command": " ".join([Path(sys.executable).name, "benchmarks/bench_sweep.py"] + sys.argv[1:]),
                         "load_before": ld}
     sweeps = [x for x in report["effcompare"] if x["n"] != n] + [s]
@@ -1330,7 +1398,11 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     main_path = max(fits, key=lambda k: (len(fits[k]["n"]), max(fits[k]["n"]))) if fits else None
     if main_path is not None:
         a_x, b_x = fits[main_path]["intercept_bytes"], fits[main_path]["bytes_per_variant"]
-        fit_pts = [(x, y) for x, y, sw in zip(per_call, xla_tot, sweeps, strict=True) if sw["solver"].get("linear_solver", "?") == main_path]
+        fit_pts = [
+            (x, y)
+            for x, y, sw in zip(per_call, xla_tot, sweeps, strict=True)
+            if sw["solver"].get("linear_solver", "?") == main_path
+        ]
     else:
         a_x, b_x = linfit(per_call, xla_tot)
         fit_pts = list(zip(per_call, xla_tot, strict=True))
@@ -1400,40 +1472,58 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
         "best_scipy_rtol": ok[best_name]["chosen_rtol"] if ok else None,
         "best_scipy_per_variant_s": best_t,
         "headline_n": head_n,
-        "headline_note": ("ratio at N = 1024" if head_n == 1024 else
-                          f"--quick: ratio at the largest N measured ({head_n}), NOT at 1024"),
+        "headline_note": (
+            "ratio at N = 1024"
+            if head_n == 1024
+            else f"--quick: ratio at the largest N measured ({head_n}), NOT at 1024"
+        ),
         "speedup_vs_scipy": speedup,
         "speedup_path": headline_path,
         "speedup_vs_scipy_one_process": speedup_one,
-        "speedup_definition": ("best scipy per-variant wall / effcompare per-variant run wall (compile excluded), "
-                               "effcompare as `effcompare size` runs a sweep on this machine by default "
-                               "(--workers auto: one process whose batch is split over one CPU device per core "
-                               "since session 10; before it one worker process per core, `processes`, which is "
-                               "still measured beside it with cores / processes devices each). The "
-                               "scipy loop is the plain one-variant-after-another loop (one process)"),
+        "speedup_definition": (
+            "best scipy per-variant wall / effcompare per-variant run wall (compile excluded), "
+            "effcompare as `effcompare size` runs a sweep on this machine by default "
+            "(--workers auto: one process whose batch is split over one CPU device per core "
+            "since session 10; before it one worker process per core, `processes`, which is "
+            "still measured beside it with cores / processes devices each). The "
+            "scipy loop is the plain one-variant-after-another loop (one process)"
+        ),
         "speedup_cpu_time": head.get(f"cpu_ratio_vs_{best_name}") if best_name else None,
-        "speedup_cpu_time_note": ("the same ratio on CPU seconds (user + system, all threads) instead of wall. "
-                                  "Caveat: the scipy process's CPU includes JAX's runtime threads around every "
-                                  "callback (its CPU exceeds its wall), which inflates this ratio; the wall ratio "
-                                  "is the headline"),
+        "speedup_cpu_time_note": (
+            "the same ratio on CPU seconds (user + system, all threads) instead of wall. "
+            "Caveat: the scipy process's CPU includes JAX's runtime threads around every "
+            "callback (its CPU exceeds its wall), which inflates this ratio; the wall ratio "
+            "is the headline"
+        ),
         "speedup_incl_compile": head.get(f"ratio_vs_{best_name}_incl_compile") if best_name else None,
         "speedup_vs_scipy_paired_one_process": (report.get("paired") or {}).get("ratio_median"),
-        "speedup_vs_scipy_paired_range": ([report["paired"]["ratio_min"], report["paired"]["ratio_max"]]
-                                          if "ratio_min" in (report.get("paired") or {}) else None),
-        "speedup_paired_note": ("one process at N = 1024 (the grid of the headline), the sweep and the best scipy "
-                                "method on the same sampled variants measured in turns (`paired`): the median of the "
-                                "pairs' ratios, and their range"),
+        "speedup_vs_scipy_paired_range": (
+            [report["paired"]["ratio_min"], report["paired"]["ratio_max"]]
+            if "ratio_min" in (report.get("paired") or {})
+            else None
+        ),
+        "speedup_paired_note": (
+            "one process at N = 1024 (the grid of the headline), the sweep and the best scipy "
+            "method on the same sampled variants measured in turns (`paired`): the median of the "
+            "pairs' ratios, and their range"
+        ),
         "energies_side_by_side": energies,
         "energy_tolerance_rel": ENERGY_TOL,
         "targets_vs_measured": {
-            "per_variant_speedup_at_1024 >= 300": {"measured": speedup,
-                                                   "met": bool(speedup >= 300) if head_n == 1024 else None},
+            "per_variant_speedup_at_1024 >= 300": {
+                "measured": speedup,
+                "met": bool(speedup >= 300) if head_n == 1024 else None,
+            },
             "jit_compile_s < 30": {"measured_max": compile_max, "met": compile_max < 30},
-            "memory_linear_in_variants": {"xla_bytes_per_variant": b_x,
-                                          "max_rel_residual": report["memory_linearity"]["xla_buffers_fit"]["max_rel_residual"]},
-            "cost_linear_in_cycle_length": {"run_ratio_full_over_half": lin["run_ratio_full_over_half"],
-                                            "steps_ratio": lin["steps_ratio"],
-                                            "attempts_ratio": lin["attempts_ratio"]},
+            "memory_linear_in_variants": {
+                "xla_bytes_per_variant": b_x,
+                "max_rel_residual": report["memory_linearity"]["xla_buffers_fit"]["max_rel_residual"],
+            },
+            "cost_linear_in_cycle_length": {
+                "run_ratio_full_over_half": lin["run_ratio_full_over_half"],
+                "steps_ratio": lin["steps_ratio"],
+                "attempts_ratio": lin["attempts_ratio"],
+            },
         },
     }
     eff_to = "after_processes" if par.get("per_variant_ms") else "after_sweeps"  # the headline's phase ends
@@ -1466,15 +1556,29 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
         if m.get("chosen_rtol") is None:
             print(f"scipy {k}: no tolerance on the ladder met {100 * ENERGY_TOL:g} %")
         else:
-            print(f"scipy {k}: rtol {m['chosen_rtol']:g}, {m['per_variant_s_mean']:.2f} s/variant "
-                  f"({m['per_variant_s_min']:.2f}..{m['per_variant_s_max']:.2f}; CPU {m['per_variant_cpu_s_mean']:.2f} s), "
-                  f"{m['sim_s_per_wall_s']:.2f} sim-s/s")
+            print(
+                f"scipy {k}: rtol {m['chosen_rtol']:g}, {m['per_variant_s_mean']:.2f} s/variant "
+                f"({m['per_variant_s_min']:.2f}..{m['per_variant_s_max']:.2f}; "
+                f"CPU {m['per_variant_cpu_s_mean']:.2f} s), "
+                f"{m['sim_s_per_wall_s']:.2f} sim-s/s"
+            )
     for e in energies:
-        print("  variant {variant} ({pump_cm3_rev:.1f}, {charge_cm3_rev:.1f}) cm3/rev: effcompare {effcompare_shaft_J:.2f} J".format(**e)
-              + "".join(f", {k} {e[f'{k}_shaft_J']:.2f} J ({100 * e[f'{k}_rel_diff']:+.3f} %)"
-                        for k in ok if f"{k}_shaft_J" in e))
-    print(f"cycle length: full/half run {lin['run_ratio_full_over_half']:.2f} (steps {lin['steps_ratio']:.2f}, attempts {lin['attempts_ratio']:.2f}); "
-          f"XLA buffers {b_x / 1024:.1f} KiB/variant")
+        print(
+            "  variant {variant} ({pump_cm3_rev:.1f}, {charge_cm3_rev:.1f}) cm3/rev: effcompare "
+            "{effcompare_shaft_J:.2f} J".format(
+                **e
+            )
+            + "".join(
+                f", {k} {e[f'{k}_shaft_J']:.2f} J ({100 * e[f'{k}_rel_diff']:+.3f} %)"
+                for k in ok
+                if f"{k}_shaft_J" in e
+            )
+        )
+    print(
+        f"cycle length: full/half run {lin['run_ratio_full_over_half']:.2f} (steps {lin['steps_ratio']:.2f}, attempts "
+        f"{lin['attempts_ratio']:.2f}); "
+        f"XLA buffers {b_x / 1024:.1f} KiB/variant"
+    )
     print(f"wrote {json_path} and {out_dir / 'time_per_variant.png'} in {report['total_wall_s']:.0f} s; "
           f"load {report['load_at_end']}")
     code = report["code_at_end"]
@@ -1482,9 +1586,12 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
           + f", model files {code['model_files_sha256']}"
           + ("" if report["summary"]["code_consistent"] else "  WARNING: the model changed during the run"))
     if par.get("ratio_vs_best_scipy") is not None:
-        print(f"one process: {speedup_one:.1f}x; {par['processes']} processes: {par['ratio_vs_best_scipy']:.1f}x "
-              f"({par['per_variant_ms']:.2f} ms/variant, CPU ratio {par.get('cpu_ratio_vs_best_scipy', float('nan')):.1f}x); "
-              f"headline: {headline_path}")
+        print(
+            f"one process: {speedup_one:.1f}x; {par['processes']} processes: {par['ratio_vs_best_scipy']:.1f}x "
+            f"({par['per_variant_ms']:.2f} ms/variant, CPU ratio "
+            f"{par.get('cpu_ratio_vs_best_scipy', float('nan')):.1f}x); "
+            f"headline: {headline_path}"
+        )
     pr = report.get("paired") or {}
     if "ratio_median" in pr:
         print(f"paired (one process, N = {pr['n']}, {len(pr['pairs'])} pairs in turns with scipy "

@@ -126,10 +126,12 @@ def main(argv=None) -> int:
     meta, chain = _hlo_tables(compiled.as_text())
     per = attempts * n  # ns per variant and attempt
     total = sum(kernels.values())
-    print(f"dc_pump {cyc.name}, N = {n} on {devices} device(s): run {wall:.3f} s under the trace, busiest variant "
-          f"{attempts} attempts -> {1e9 * wall / per:.0f} ns wall per variant and attempt; kernels {total / per:.0f} ns "
-          f"thread time ({total / 1e9 / wall:.2f}x the wall: XLA's two threads), {sum(calls.values()) / attempts:.0f} "
-          "kernel calls per attempt")
+    print(
+        f"dc_pump {cyc.name}, N = {n} on {devices} device(s): run {wall:.3f} s under the trace, busiest variant "
+        f"{attempts} attempts -> {1e9 * wall / per:.0f} ns wall per variant and attempt; kernels {total / per:.0f} ns "
+        f"thread time ({total / 1e9 / wall:.2f}x the wall: XLA's two threads), {sum(calls.values()) / attempts:.0f} "
+        "kernel calls per attempt"
+    )
     print("\n-- by kernel (ns per variant and attempt, calls per attempt, output shape, JAX operation) --")
     for k, v in kernels.most_common(args.top):
         shape, op, _ = meta.get(k, ("?", "?", 0))

@@ -164,7 +164,9 @@ def cycle_from_bytes(raw: bytes, *, where: str, path: Path | None = None) -> Cyc
                     f"column '{c}', data row {i - 1}: value '{v.strip()}' is not a number", file=where, key=c
                 ) from None
             if not math.isfinite(x):
-                raise InputError(f"column '{c}', data row {i - 1}: value '{v.strip()}' is not finite", file=where, key=c)
+                raise InputError(
+                    f"column '{c}', data row {i - 1}: value '{v.strip()}' is not finite", file=where, key=c
+                )
             data[c].append(x)
     n = len(data["time_s"])
     if n < 2:
@@ -174,7 +176,8 @@ def cycle_from_bytes(raw: bytes, *, where: str, path: Path | None = None) -> Cyc
     if bad.size:
         k = int(bad[0])
         raise InputError(
-            f"column 'time_s': value {t[k + 1]:g} at data row {k + 2} does not increase after {t[k]:g} (time must be strictly increasing)",
+            f"column 'time_s': value {t[k + 1]:g} at data row {k + 2} does not increase after {t[k]:g} (time must be "
+            "strictly increasing)",
             file=where,
             key="time_s",
         )
@@ -195,7 +198,9 @@ def cycle_from_bytes(raw: bytes, *, where: str, path: Path | None = None) -> Cyc
     default = "one_dof" if not moving.any() else ("three_dof" if moving.all() else "switching")
     mech = header.get("mechanics", default)
     if mech not in MECHANICS:
-        raise InputError(f"header key 'mechanics': value '{mech}' is not one of {', '.join(MECHANICS)}", file=where, key="mechanics")
+        raise InputError(
+            f"header key 'mechanics': value '{mech}' is not one of {', '.join(MECHANICS)}", file=where, key="mechanics"
+        )
     if mech == "three_dof" and np.any(np.abs(speed) < 0.5):
         raise InputError(
             "header key 'mechanics': 'three_dof' needs a travel speed of at least 1.8 km/h at every row "
@@ -206,7 +211,11 @@ def cycle_from_bytes(raw: bytes, *, where: str, path: Path | None = None) -> Cyc
     if "name" not in header:
         raise InputError("header key 'name' is missing (a line '# name: ...')", file=where, key="name")
     if "source" not in header:
-        raise InputError("header key 'source' is missing (a line '# source: ...' saying where the profile comes from)", file=where, key="source")
+        raise InputError(
+            "header key 'source' is missing (a line '# source: ...' saying where the profile comes from)",
+            file=where,
+            key="source",
+        )
     return Cycle(
         name=header["name"],
         source=header["source"],

@@ -246,7 +246,9 @@ def evaluate(limits: Sequence[Limit], metrics: Mapping, ps) -> list[Verdict]:
             continue
         thr = float(lim.threshold_value(get))
         scale = _finite(lim.scale_value(ps, thr))
-        margin = lim.slack(v, thr, scale) if scale and scale > 0 else (math.inf if not lim.broken(v, thr) else -math.inf)
+        margin = (
+            lim.slack(v, thr, scale) if scale and scale > 0 else (math.inf if not lim.broken(v, thr) else -math.inf)
+        )
         broken = bool(lim.broken(v, thr))
         when = _finite(metrics.get(lim.when)) if lim.when else None
         out.append(Verdict(lim, v, thr, float(margin), broken, lim.reason(v, thr, ps, when) if broken else ""))

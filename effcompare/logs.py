@@ -77,7 +77,18 @@ TARGET_UNITS = {
 }
 DEFAULT_INTERVAL = 0.01  # [s]
 DEFAULT_MAX_GAP = 0.1  # [s]
-MAPPING_KEYS = {"log", "name", "source", "mechanics", "resample_interval", "max_gap", "delimiter", "start", "end", "columns"}
+MAPPING_KEYS = {
+    "log",
+    "name",
+    "source",
+    "mechanics",
+    "resample_interval",
+    "max_gap",
+    "delimiter",
+    "start",
+    "end",
+    "columns",
+}
 COLUMN_KEYS = {"column", "unit", "scale", "offset", "constant"}
 
 
@@ -95,7 +106,9 @@ def _read_mapping(path: Path) -> dict:
     unknown = sorted(set(data) - MAPPING_KEYS)
     if unknown:
         raise InputError(
-            f"key '{unknown[0]}' is not a log mapping key (allowed: {', '.join(sorted(MAPPING_KEYS))})", file=where, key=unknown[0]
+            f"key '{unknown[0]}' is not a log mapping key (allowed: {', '.join(sorted(MAPPING_KEYS))})",
+            file=where,
+            key=unknown[0],
         )
     return data
 
@@ -116,7 +129,9 @@ def _linear_unit(unit: str, target: str, where: str, key: str) -> tuple[float, f
     t = parse_unit(target, where=where, key=key)
     if ureg.Quantity(1.0, u).dimensionality != ureg.Quantity(1.0, t).dimensionality:
         raise InputError(
-            f"key '{key}': unit '{unit}' does not fit this column (expected a unit like '{target}')", file=where, key=key
+            f"key '{key}': unit '{unit}' does not fit this column (expected a unit like '{target}')",
+            file=where,
+            key=key,
         )
     zero = ureg.Quantity(0.0, u).to(t).magnitude
     one = ureg.Quantity(1.0, u).to(t).magnitude
@@ -151,7 +166,8 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
     if log is None:
         if "log" not in m:
             raise InputError(
-                "key 'log' is missing: name the log file in the mapping (log = \"run.csv\") or give LOG.csv::MAPPING.toml",
+                "key 'log' is missing: name the log file in the mapping (log = \"run.csv\") or give "
+                "LOG.csv::MAPPING.toml",
                 file=mwhere,
                 key="log",
             )
@@ -160,34 +176,56 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
         lpath = Path(log)
     lwhere = str(lpath)
     if "source" not in m:
-        raise InputError("key 'source' is missing (say where the log comes from: machine, site, date, who)", file=mwhere, key="source")
+        raise InputError(
+            "key 'source' is missing (say where the log comes from: machine, site, date, who)",
+            file=mwhere,
+            key="source",
+        )
     mech = m.get("mechanics")
     if mech is not None and mech not in MECHANICS:
-        raise InputError(f"key 'mechanics': value '{mech}' is not one of {', '.join(MECHANICS)}", file=mwhere, key="mechanics")
+        raise InputError(
+            f"key 'mechanics': value '{mech}' is not one of {', '.join(MECHANICS)}", file=mwhere, key="mechanics"
+        )
     dt = _seconds(m, "resample_interval", DEFAULT_INTERVAL, mwhere)
     max_gap = _seconds(m, "max_gap", DEFAULT_MAX_GAP, mwhere)
     if not dt > 0:
-        raise InputError(f"key 'resample_interval': value {dt:g} s is not allowed, it must be > 0", file=mwhere, key="resample_interval")
+        raise InputError(
+            f"key 'resample_interval': value {dt:g} s is not allowed, it must be > 0",
+            file=mwhere,
+            key="resample_interval",
+        )
     if not max_gap > 0:
-        raise InputError(f"key 'max_gap': value {max_gap:g} s is not allowed, it must be > 0", file=mwhere, key="max_gap")
+        raise InputError(
+            f"key 'max_gap': value {max_gap:g} s is not allowed, it must be > 0", file=mwhere, key="max_gap"
+        )
     delimiter = {"\\t": "\t", "tab": "\t"}.get(str(m.get("delimiter", ",")), str(m.get("delimiter", ",")))
     if len(delimiter) != 1:
-        raise InputError(f"key 'delimiter': value {m['delimiter']!r} is not one character", file=mwhere, key="delimiter")
+        raise InputError(
+            f"key 'delimiter': value {m['delimiter']!r} is not one character", file=mwhere, key="delimiter"
+        )
     cols = m.get("columns")
     if not isinstance(cols, dict):
-        raise InputError("table 'columns' is missing (one [columns.time_s] etc. per cycle column)", file=mwhere, key="columns")
+        raise InputError(
+            "table 'columns' is missing (one [columns.time_s] etc. per cycle column)", file=mwhere, key="columns"
+        )
     for target in cols:
         if target not in TARGET_UNITS:
             raise InputError(
-                f"key 'columns.{target}' is not a cycle column (allowed: {', '.join(TARGET_UNITS)})", file=mwhere, key=f"columns.{target}"
+                f"key 'columns.{target}' is not a cycle column (allowed: {', '.join(TARGET_UNITS)})",
+                file=mwhere,
+                key=f"columns.{target}",
             )
     for req in REQUIRED:
         if req not in cols:
             raise InputError(
-                f"key 'columns.{req}' is missing (required: {', '.join(f'columns.{r}' for r in REQUIRED)})", file=mwhere, key=f"columns.{req}"
+                f"key 'columns.{req}' is missing (required: {', '.join(f'columns.{r}' for r in REQUIRED)})",
+                file=mwhere,
+                key=f"columns.{req}",
             )
     if "constant" in cols["time_s"]:
-        raise InputError("key 'columns.time_s.constant': time must come from a log column", file=mwhere, key="columns.time_s")
+        raise InputError(
+            "key 'columns.time_s.constant': time must come from a log column", file=mwhere, key="columns.time_s"
+        )
 
     header, rows, raw_log = _read_log(lpath, delimiter)
 
@@ -199,17 +237,25 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
             raise InputError(f"key '{key}': expected a table with column and unit, got {c!r}", file=mwhere, key=key)
         bad = sorted(set(c) - COLUMN_KEYS)
         if bad:
-            raise InputError(f"key '{key}.{bad[0]}' is not allowed (allowed: {', '.join(sorted(COLUMN_KEYS))})", file=mwhere, key=key)
+            raise InputError(
+                f"key '{key}.{bad[0]}' is not allowed (allowed: {', '.join(sorted(COLUMN_KEYS))})", file=mwhere, key=key
+            )
         if "unit" not in c:
-            raise InputError(f"key '{key}.unit' is missing (the unit of the column, after scale and offset)", file=mwhere, key=key)
+            raise InputError(
+                f"key '{key}.unit' is missing (the unit of the column, after scale and offset)", file=mwhere, key=key
+            )
         if ("column" in c) == ("constant" in c):
-            raise InputError(f"key '{key}': give either 'column' (the log's column) or 'constant'", file=mwhere, key=key)
+            raise InputError(
+                f"key '{key}': give either 'column' (the log's column) or 'constant'", file=mwhere, key=key
+            )
         nums = {}
         for k in ("scale", "offset", "constant"):
             if k in c:
                 v = c[k]
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                    raise InputError(f"key '{key}.{k}': value {v!r} is not a finite number", file=mwhere, key=f"{key}.{k}")
+                    raise InputError(
+                        f"key '{key}.{k}': value {v!r} is not a finite number", file=mwhere, key=f"{key}.{k}"
+                    )
                 nums[k] = float(v)
         factor, off = _linear_unit(str(c["unit"]), TARGET_UNITS[target], mwhere, f"{key}.unit")
         return c, nums, factor, off
@@ -232,7 +278,9 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
             try:
                 x = float(cell)
             except ValueError:
-                raise InputError(f"column '{name}', data row {i}: value '{cell}' is not a number", file=lwhere, key=name) from None
+                raise InputError(
+                    f"column '{name}', data row {i}: value '{cell}' is not a number", file=lwhere, key=name
+                ) from None
             if not math.isfinite(x):
                 raise InputError(f"column '{name}', data row {i}: value '{cell}' is not finite", file=lwhere, key=name)
             rowno.append(i)
@@ -248,8 +296,10 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
     if back.size:
         k = int(back[0])
         raise InputError(
-            f"column '{tname}' (time): value {_raw_time(rows, header, tname, trows[k + 1])} at data row {trows[k + 1]} does not "
-            f"increase after {_raw_time(rows, header, tname, trows[k])} at data row {trows[k]} (time must be strictly increasing)",
+            f"column '{tname}' (time): value {_raw_time(rows, header, tname, trows[k + 1])} at data row {trows[k + 1]} "
+            "does not "
+            f"increase after {_raw_time(rows, header, tname, trows[k])} at data row {trows[k]} (time must be strictly "
+            "increasing)",
             file=lwhere,
             key=tname,
         )
@@ -269,7 +319,9 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
         if not keep.all():
             r = int(rno[~keep][0])
             raise InputError(
-                f"column '{tname}' (time), data row {r}: the time is empty where '{name}' has a value", file=lwhere, key=tname
+                f"column '{tname}' (time), data row {r}: the time is empty where '{name}' has a value",
+                file=lwhere,
+                key=tname,
             )
         if value.size < 2:
             raise InputError(f"column '{name}' (mapped to {target}) has fewer than two values", file=lwhere, key=name)
@@ -293,14 +345,16 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
             k = int(inside[int(np.argmax(steps))])
             name = str(cols[target]["column"])
             raise InputError(
-                f"column '{name}' (mapped to {target}): no sample between t = {tt[k]:.6g} s and {tt[k + 1]:.6g} s, a gap of "
+                f"column '{name}' (mapped to {target}): no sample between t = {tt[k]:.6g} s and {tt[k + 1]:.6g} s, a "
+                "gap of "
                 f"{tt[k + 1] - tt[k]:.4g} s is longer than max_gap {max_gap:.4g} s (set in {mwhere})",
                 file=lwhere,
                 key=name,
             )
     if not hi - lo >= dt:
         raise InputError(
-            f"the mapped columns overlap only from t = {lo:.6g} s to {hi:.6g} s, shorter than one resample interval ({dt:g} s)",
+            f"the mapped columns overlap only from t = {lo:.6g} s to {hi:.6g} s, shorter than one resample interval "
+            f"({dt:g} s)",
             file=lwhere,
         )
     n = int(math.floor((hi - lo) / dt + 1e-9)) + 1

@@ -226,7 +226,9 @@ def _walk(table: Mapping[str, Any], prefix: str, file: Path, out_p, out_f, out_c
                 description=str(item.get("description", "")),
                 origin=where,
             )
-            out_p[path] = dataclasses.replace(p, value_si=p.check(to_si(value, unit, where=where, key=path), where=where))
+            out_p[path] = dataclasses.replace(
+                p, value_si=p.check(to_si(value, unit, where=where, key=path), where=where)
+            )
         elif "file" in item:
             f = (file.parent / str(item["file"])).resolve()
             if not f.exists():
@@ -251,7 +253,11 @@ def load_param_file(path: str | Path) -> ParamSet:
     data = _read_toml(path)
     meta = data.pop("meta", None)
     if not isinstance(meta, Mapping) or "architecture" not in meta:
-        raise InputError("key 'meta.architecture': missing; the [meta] table must name the architecture", file=str(path), key="meta.architecture")
+        raise InputError(
+            "key 'meta.architecture': missing; the [meta] table must name the architecture",
+            file=str(path),
+            key="meta.architecture",
+        )
     params: dict[str, Param] = {}
     files: dict[str, FileParam] = {}
     choices: dict[str, ChoiceParam] = {}

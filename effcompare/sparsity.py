@@ -114,7 +114,9 @@ def _rule(eqn, ins, n):
         return [d.copy()]
     if name == "slice":
         strides = params["strides"] or (1,) * len(params["start_indices"])
-        idx = tuple(slice(a, b, s) for a, b, s in zip(params["start_indices"], params["limit_indices"], strides, strict=True))
+        idx = tuple(
+            slice(a, b, s) for a, b, s in zip(params["start_indices"], params["limit_indices"], strides, strict=True)
+        )
         return [ins[0][idx].copy()]
     if name == "split":
         axis, out, start = params["axis"], [], 0

@@ -68,7 +68,8 @@ def check_pump(name, t, angle, rpm):
     k = int(np.argmax(rate / limit))
     if rate[k] > limit[k]:
         raise ValueError(
-            f"{name}: articulation rate {rate[k]:.1f} deg/s at t = {t[k]:.2f} s needs more than {PUMP_MARGIN:.0%} of the "
+            f"{name}: articulation rate {rate[k]:.1f} deg/s at t = {t[k]:.2f} s needs more than {PUMP_MARGIN:.0%} of "
+            "the "
             f"{PUMP_DEG_S_PER_RPM * rpm[k]:.1f} deg/s the 18 cm^3/rev pump gives at {rpm[k]:.0f} rpm"
         )
     return float(np.max(rate / (PUMP_DEG_S_PER_RPM * rpm)))
@@ -119,25 +120,32 @@ def short_loading():
         (21.4, -25.0),  # reversing away from the truck
         (25.9, 0.0),    # forward to the pile, straight at the face
     ], rate=20.0, accel=40.0, duration=T)
-    _, n = schedule(2300.0, [(6.0, 2100.0), (11.8, 2400.0), (16.0, 1800.0), (20.8, 2000.0), (25.4, 2100.0), (29.0, 2300.0)],
-                    rate=800.0, accel=3000.0, duration=T)
+    _, n = schedule(2300.0, [(6.0, 2100.0), (11.8, 2400.0), (16.0, 1800.0), (20.8, 2000.0), (25.4, 2100.0),
+                             (29.0, 2300.0)], rate=800.0, accel=3000.0, duration=T)
     _, q = schedule(140.0, [(1.8, 210.0), (5.2, 170.0), (6.8, 130.0), (11.8, 180.0), (15.5, 120.0), (17.6, 60.0),
                             (20.8, 110.0), (25.4, 100.0), (29.0, 140.0)], rate=400.0, accel=4000.0, duration=T)
     write("short_loading", {
         "source": (
             "V/Y truck-loading cycle of about 30 s (domain notes: 27-33 s, Cat and trade press): bucket fill driving "
-            "straight into the pile, reversing while articulating (30 deg), forward to the truck while lifting, arriving "
-            "with about 5 deg of articulation (Cat operator tips), dumping (a 2 deg correction at standstill), reversing "
-            "away articulating the other way (-25 deg), forward to the pile; phase order after Filla (Volvo CE, SICFP 2013) "
-            "and the Cat operator tips. Travel distances about 4 m each way (tires turn at most 1-1.5 turns each way, Cat). "
+            "straight into the pile, reversing while articulating (30 deg), forward to the truck while lifting, "
+            "arriving "
+            "with about 5 deg of articulation (Cat operator tips), dumping (a 2 deg correction at standstill), "
+            "reversing "
+            "away articulating the other way (-25 deg), forward to the pile; phase order after Filla (Volvo CE, SICFP "
+            "2013) "
+            "and the Cat operator tips. Travel distances about 4 m each way (tires turn at most 1-1.5 turns each way, "
+            "Cat). "
             "Every number in the profile (speeds, angles, times, engine speeds and torques) is an assumption chosen to "
             "match those descriptions"
         ),
         "phases": (
             "0-5.5 s fill (5 km/h to the face, 1.5 km/h in the pile, 2300 rpm, 140 then 210 N m); 5.5-7 s breakout "
-            "(170 N m); 7-12 s reverse to -6 km/h, articulate to 30 deg (2100 rpm, 130 N m); 12-17 s forward to 7 km/h, "
-            "articulation to 5 deg, lifting (2400 rpm, 180 N m); 17-21 s dump at standstill (1800 rpm, 60 N m); 21-25.5 s "
-            "reverse to -6 km/h, articulate to -25 deg (2000 rpm, 110 N m); 25.5-30 s forward to 5 km/h, straighten, lower "
+            "(170 N m); 7-12 s reverse to -6 km/h, articulate to 30 deg (2100 rpm, 130 N m); 12-17 s forward to 7 "
+            "km/h, "
+            "articulation to 5 deg, lifting (2400 rpm, 180 N m); 17-21 s dump at standstill (1800 rpm, 60 N m); "
+            "21-25.5 s "
+            "reverse to -6 km/h, articulate to -25 deg (2000 rpm, 110 N m); 25.5-30 s forward to 5 km/h, straighten, "
+            "lower "
             "the bucket (2100 rpm, 100 N m)"
         ),
         "assumption": (
@@ -162,12 +170,16 @@ def lock_to_lock(name, rpm, rate, accel, torque, note):
     one = np.ones_like(t)
     write(name, {
         "source": (
-            f"lock-to-lock steering at standstill at {rpm:.0f} rpm: 0 -> +38 -> -38 -> 0 deg (2 deg short of the +-40 deg "
-            "the cylinder stroke covers, as an operator stops short of the stops; articulation range +-35-45 deg, domain "
-            f"notes), holds 1 s; {note}; the machine stands still on concrete (standstill tire friction of the vehicle file)"
+            f"lock-to-lock steering at standstill at {rpm:.0f} rpm: 0 -> +38 -> -38 -> 0 deg (2 deg short of the +-40 "
+            "deg "
+            "the cylinder stroke covers, as an operator stops short of the stops; articulation range +-35-45 deg, "
+            "domain "
+            f"notes), holds 1 s; {note}; the machine stands still on concrete (standstill tire friction of the vehicle "
+            "file)"
         ),
         "assumption": (
-            f"rate {rate:g} deg/s with corners at {accel:g} deg/s^2, holds, and base torque {torque:g} N m (parasitics: fan, "
+            f"rate {rate:g} deg/s with corners at {accel:g} deg/s^2, holds, and base torque {torque:g} N m "
+            "(parasitics: fan, "
             "alternator, open-centre work hydraulics at standby, converter drag) are ours"
         ),
     }, t, a, 0.0 * one, rpm * one, torque * one, mechanics="one_dof")
@@ -180,7 +192,8 @@ def steady(name, speed, angle, rpm, torque, source, hold=6.0):
     write(name, {
         "source": source,
         "assumption": (
-            f"articulation {angle:g} deg entered at 10 deg/s (corners at 30 deg/s^2), held {hold:g} s; engine {rpm:g} rpm; "
+            f"articulation {angle:g} deg entered at 10 deg/s (corners at 30 deg/s^2), held {hold:g} s; engine {rpm:g} "
+            "rpm; "
             f"base torque {torque:g} N m (rolling resistance 0.03 x 40 kN at {speed:g} km/h through a 70 % efficient "
             "drivetrain, plus parasitics); tire friction: the vehicle's rolling value"
         ),
@@ -204,20 +217,24 @@ def load_and_carry():
         (27.9, -25.0), (33.2, 0.0),                   # reverse turn at the hopper, straighten
         (38.0, -8.0), (40.5, 0.0),                    # the bend on the way back
     ], rate=15.0, accel=40.0, duration=T)
-    _, n = schedule(2300.0, [(5.0, 2100.0), (10.4, 2300.0), (21.0, 1800.0), (27.3, 2100.0), (32.4, 2300.0), (42.4, 2000.0)],
-                    rate=800.0, accel=3000.0, duration=T)
+    _, n = schedule(2300.0, [(5.0, 2100.0), (10.4, 2300.0), (21.0, 1800.0), (27.3, 2100.0), (32.4, 2300.0),
+                             (42.4, 2000.0)], rate=800.0, accel=3000.0, duration=T)
     _, q = schedule(140.0, [(1.6, 210.0), (4.8, 160.0), (6.0, 120.0), (10.4, 170.0), (15.4, 70.0), (21.0, 50.0),
-                            (27.3, 110.0), (32.4, 150.0), (37.3, 55.0), (42.4, 60.0)], rate=400.0, accel=4000.0, duration=T)
+                            (27.3, 110.0), (32.4, 150.0), (37.3, 55.0), (42.4, 60.0)],
+                    rate=400.0, accel=4000.0, duration=T)
     write("load_and_carry", {
         "source": (
-            "load-and-carry: bucket fill at the pile, reverse out turning, carry loaded at 15 km/h about 43 m to a hopper "
+            "load-and-carry: bucket fill at the pile, reverse out turning, carry loaded at 15 km/h about 43 m to a "
+            "hopper "
             "with one bend, dump at standstill, reverse and turn, return empty at 15 km/h with the bend; a common "
             "wheel-loader duty (no public profile is tabulated: the phase order follows the usual descriptions)"
         ),
         "assumption": (
-            "every number is ours: speeds (15 km/h carry: 3rd gear of a compact loader), distances, angles (25 deg turns, "
+            "every number is ours: speeds (15 km/h carry: 3rd gear of a compact loader), distances, angles (25 deg "
+            "turns, "
             "8 deg bends), rates (15 deg/s, corners 40 deg/s^2), engine speeds (1800-2300 rpm) and base torques (fill "
-            "210 N m; accelerating 150-170 N m; cruise 70 N m loaded, 55 N m empty: rolling resistance 0.03 m g through a "
+            "210 N m; accelerating 150-170 N m; cruise 70 N m loaded, 55 N m empty: rolling resistance 0.03 m g "
+            "through a "
             "70 % drivetrain plus parasitics; dump 50 N m)"
         ),
     }, t, a, v, n, q, mechanics="switching")
@@ -226,7 +243,8 @@ def load_and_carry():
 def main():
     short_loading()
     lock_to_lock("lock_to_lock_idle", 800.0, rate=10.0, accel=20.0, torque=30.0,
-                 note="at low idle the 18 cm^3/rev pump gives 14.4 deg/s ideal into the piston side, so the rate is slowed "
+                 note="at low idle the 18 cm^3/rev pump gives 14.4 deg/s ideal into the piston side, so the rate is "
+                      "slowed "
                       "to 10 deg/s (70 %: pump leakage at high pressure and low speed, controller lag)")
     lock_to_lock("lock_to_lock_rated", 2600.0, rate=30.0, accel=40.0, torque=45.0,
                  note="at rated speed the pump gives 46.8 deg/s ideal into the piston side; 30 deg/s (64 %) is a brisk "

@@ -68,10 +68,16 @@ def main():
         "static_loading",
         {
             "name": "static_loading",
-            "source": "reference study section 5.1 (static maneuver: 0 -> +25 -> -25 -> 0 deg at standstill, 1500 rpm, proportional position control). Rates and holds are ours (the paper plots but does not tabulate them); written by scripts/make_paper_cycles.py",
+            "source": "reference study section 5.1 (static maneuver: 0 -> +25 -> -25 -> 0 deg at standstill, 1500 rpm, "
+                      "proportional position control). Rates and holds are ours (the paper plots but does not tabulate "
+                      "them); written by scripts/make_paper_cycles.py",
             "mechanics": "one_dof",
-            "ramps": "22 deg/s, corners rounded at 40 deg/s^2. The 18 cm^3/rev pump at 1500 rpm delivers 27.0 L/min ideal: 27.0 deg/s when it fills the piston side (A, 47.78 cm^2, articulation to the right) and 32.4 deg/s when it fills the rod side (B, 39.74 cm^2, to the left); with about 5 % leakage the slower direction is about 25.6 deg/s, so 22 deg/s leaves a margin of about 14 %",
-            "engine_base_torque": "0 (standstill steering test: no traction, no lifting; machine fuel is the engine's own friction plus steering)",
+            "ramps": "22 deg/s, corners rounded at 40 deg/s^2. The 18 cm^3/rev pump at 1500 rpm delivers 27.0 L/min "
+                     "ideal: 27.0 deg/s when it fills the piston side (A, 47.78 cm^2, articulation to the right) and "
+                     "32.4 deg/s when it fills the rod side (B, 39.74 cm^2, to the left); with about 5 % leakage the "
+                     "slower direction is about 25.6 deg/s, so 22 deg/s leaves a margin of about 14 %",
+            "engine_base_torque": "0 (standstill steering test: no traction, no lifting; machine fuel is the engine's "
+                                  "own friction plus steering)",
         },
         t, a, 0, 1500, 0,
     )
@@ -80,10 +86,14 @@ def main():
         "lane_change_20kmh",
         {
             "name": "lane_change_20kmh",
-            "source": "reference study section 5.2 (dynamic maneuver: +-9 deg articulation at 20 km/h, 1500 rpm, proportional position control). Rate (15 deg/s, corners at 75 deg/s^2) and holds (1.0 s) are ours (assumption): equal holds at +9 and -9 deg bring the heading back, as a lane change does; written by scripts/make_paper_cycles.py",
+            "source": "reference study section 5.2 (dynamic maneuver: +-9 deg articulation at 20 km/h, 1500 rpm, "
+                      "proportional position control). Rate (15 deg/s, corners at 75 deg/s^2) and holds (1.0 s) are "
+                      "ours (assumption): equal holds at +9 and -9 deg bring the heading back, as a lane change does; "
+                      "written by scripts/make_paper_cycles.py",
             "mechanics": "three_dof",
             "tire_friction": "0.45 while rolling (the paper: lower than at standstill; the value is an assumption)",
-            "engine_base_torque": "60 N m (assumption: rolling resistance 0.03 x 40 kN at 20 km/h through a 70 % efficient drivetrain)",
+            "engine_base_torque": "60 N m (assumption: rolling resistance 0.03 x 40 kN at 20 km/h through a 70 % "
+                                  "efficient drivetrain)",
         },
         t, a, 20, 1500, 60, friction=0.45,
     )

@@ -41,7 +41,9 @@ def test_bad_input_exit_2(capsys, argv, fragment):
 
 def test_malformed_cycle_file_exit_2(capsys, tmp_path):
     f = tmp_path / "mine.csv"
-    f.write_text("# name: mine\n# source: test\ntime_s,articulation_cmd_deg,speed_kmh,engine_speed_rpm\n0,0,0,1500\n0,5,0,1500\n")
+    f.write_text(
+        "# name: mine\n# source: test\ntime_s,articulation_cmd_deg,speed_kmh,engine_speed_rpm\n0,0,0,1500\n0,5,0,1500\n"
+    )
     code, _, err = _run(capsys, "simulate", "-a", "dc_pump", "-c", str(f))
     assert code == 2 and str(f) in err and "time_s" in err and "Traceback" not in err
 

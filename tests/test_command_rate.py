@@ -93,7 +93,9 @@ def test_reference_piece_is_the_cycle_up_to_its_segment_end_and_continues_its_li
     np.testing.assert_allclose(np.diff(np.asarray(pc.cmd)[k:]) / np.diff(t[k:]), float(slope), rtol=1e-9, atol=1e-12)
     # the windowed rate inside the segment is the full cycle's (it looks back, never ahead)
     for x in np.linspace(t[k], t[k + 1], 7):
-        assert float(command_rate(pc, jnp.asarray(x), 0.02)) == pytest.approx(float(command_rate(cyc, jnp.asarray(x), 0.02)), abs=1e-12)
+        assert float(command_rate(pc, jnp.asarray(x), 0.02)) == pytest.approx(
+            float(command_rate(cyc, jnp.asarray(x), 0.02)), abs=1e-12
+        )
 
 
 def test_window_zero_lands_on_the_rows_again():

@@ -58,7 +58,9 @@ def test_map_matches_published_shape(engine):
     bsfc = np.where(inside, m.bsfc, np.nan)
     assert 210.0 <= np.nanmin(bsfc) <= 230.0
     i = int(np.argmin(np.abs(m.speed / RPM - 2600)))
-    assert float(np.interp(2600 * RPM, engine.full_load.speed, engine.full_load.torque)) * 2600 * RPM == pytest.approx(55.4e3, rel=1e-3)
+    assert float(np.interp(2600 * RPM, engine.full_load.speed, engine.full_load.torque)) * 2600 * RPM == pytest.approx(
+        55.4e3, rel=1e-3
+    )
     assert float(np.interp(1600 * RPM, engine.full_load.speed, engine.full_load.torque)) == pytest.approx(265.0)
     # no-load (friction + pumping) fuel at low idle: a fraction of a litre per hour, rising with speed
     idle_L_h = m.no_load_fuel()[0] * 3600 / 0.835
@@ -142,7 +144,9 @@ def test_summary_reports_engine_overload(dc_pump):
     integ = {"shaft": 1000.0, "actuator": 600.0, "fuel_steering": 1e-4, "fuel_machine": 2e-3, "tracking_sq": 0.0}
     integ.update({f"loss_{c}": 0.0 for c in CATEGORIES})
     integ["loss_pump_torque"] = 400.0
-    ext = {k: 0.0 for k in ("tracking_max", "peak_pressure", "peak_shaft_power", "peak_motor_current", "peak_bus_power")}
+    ext = {
+        k: 0.0 for k in ("tracking_max", "peak_pressure", "peak_shaft_power", "peak_motor_current", "peak_bus_power")
+    }
     ext["min_low_pressure"] = -25e5
     out = {"integrals": integ, "extrema": dict(ext, engine_overload=-12.0, engine_overload_first=-np.inf),
            "stored_start": 0.0, "stored_end": 0.0, "finite": True, "duration": 10.0}

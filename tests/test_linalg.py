@@ -94,7 +94,9 @@ def test_lanes_solver_equals_lapack_in_a_simulation(dc_pump, lapack_run):
     assert np.all(lanes["solver"]["rejected"] > 0)  # the ramp's corners make the controller reject some
     assert np.all(lanes["solver"]["lu_rejections"] == 0) and np.all(lapack["solver"]["lu_rejections"] == 0)
     for k, v in lapack["integrals"].items():
-        np.testing.assert_allclose(lanes["integrals"][k], v, rtol=1e-9, atol=1e-9 * np.max(np.abs(lapack["integrals"]["shaft"])))
+        np.testing.assert_allclose(
+            lanes["integrals"][k], v, rtol=1e-9, atol=1e-9 * np.max(np.abs(lapack["integrals"]["shaft"]))
+        )
 
 
 def test_failed_solves_reject_and_shrink_the_step(dc_pump, lapack_run, monkeypatch):

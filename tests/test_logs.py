@@ -43,8 +43,14 @@ def native_cycle(path, duration=3.0, dt=0.01):
     speed = np.round(4.0 + 1.0 * t / duration, 3)
     rpm = np.round(1500.0 + 200.0 * t / duration, 1)
     torque = np.round(60.0 + 10.0 * t, 2)
-    lines = ["# name: native", "# source: test", "time_s,articulation_cmd_deg,speed_kmh,engine_speed_rpm,engine_base_torque_Nm"]
-    lines += [f"{a:.2f},{b:.2f},{c:.3f},{d:.1f},{e:.2f}" for a, b, c, d, e in zip(t, ang, speed, rpm, torque, strict=True)]
+    lines = [
+        "# name: native",
+        "# source: test",
+        "time_s,articulation_cmd_deg,speed_kmh,engine_speed_rpm,engine_base_torque_Nm",
+    ]
+    lines += [
+        f"{a:.2f},{b:.2f},{c:.3f},{d:.1f},{e:.2f}" for a, b, c, d, e in zip(t, ang, speed, rpm, torque, strict=True)
+    ]
     path.write_text("\n".join(lines) + "\n")
     return t, ang, speed, rpm, torque
 
@@ -124,23 +130,57 @@ def _shift_time(lines, start, ms):
 @pytest.mark.parametrize(
     "edit_log, edit_map, where, fragment",
     [
-        (lambda ls: _shift_time(ls, 101, 200), None, "run.csv",
-         "column 'ART_RAW' (mapped to articulation_cmd_deg): no sample between t = 124.446 s and 124.656 s, a gap of 0.21 s is longer than max_gap 0.05 s"),
-        (lambda ls: ls[:50] + [ls[51], ls[50]] + ls[52:], None, "run.csv",
-         "column 't_ms' (time): value 123946 at data row 51 does not increase after 123956 at data row 50"),
-        (lambda ls: ls[:30] + [_set(ls[30], 2, "70.0")] + ls[31:], None, "run.csv",
-         "column 'VehSpd' (mapped to speed_kmh): value 70 km/h at data row 30 is outside the allowed range -45 to 60 km/h"),
-        (lambda ls: ls[:10] + [_set(ls[10], 3, 9999)] + ls[11:], None, "run.csv",
-         "value 59.99 deg (raw 9999) at data row 10 is outside the allowed range -50 to 50 deg"),
-        (lambda ls: [ls[0].replace("VehSpd", "Speed")] + ls[1:], None, "run.csv",
-         "column 'VehSpd' (mapped to speed_kmh in"),
-        (lambda ls: ls[:5] + [_set(ls[5], 0, "abc")] + ls[6:], None, "run.csv",
-         "column 'EngSpd', data row 5: value 'abc' is not a number"),
-        (None, lambda m: m.replace("[columns.speed_kmh]", "[columns.tire_friction]"), "map.toml",
-         "key 'columns.speed_kmh' is missing"),
+        (
+            lambda ls: _shift_time(ls, 101, 200),
+            None,
+            "run.csv",
+            "column 'ART_RAW' (mapped to articulation_cmd_deg): no sample between t = 124.446 s and 124.656 s, a gap "
+            "of 0.21 s is longer than max_gap 0.05 s",
+        ),
+        (
+            lambda ls: ls[:50] + [ls[51], ls[50]] + ls[52:],
+            None,
+            "run.csv",
+            "column 't_ms' (time): value 123946 at data row 51 does not increase after 123956 at data row 50",
+        ),
+        (
+            lambda ls: ls[:30] + [_set(ls[30], 2, "70.0")] + ls[31:],
+            None,
+            "run.csv",
+            "column 'VehSpd' (mapped to speed_kmh): value 70 km/h at data row 30 is outside the allowed range -45 to "
+            "60 km/h",
+        ),
+        (
+            lambda ls: ls[:10] + [_set(ls[10], 3, 9999)] + ls[11:],
+            None,
+            "run.csv",
+            "value 59.99 deg (raw 9999) at data row 10 is outside the allowed range -50 to 50 deg",
+        ),
+        (
+            lambda ls: [ls[0].replace("VehSpd", "Speed")] + ls[1:],
+            None,
+            "run.csv",
+            "column 'VehSpd' (mapped to speed_kmh in",
+        ),
+        (
+            lambda ls: ls[:5] + [_set(ls[5], 0, "abc")] + ls[6:],
+            None,
+            "run.csv",
+            "column 'EngSpd', data row 5: value 'abc' is not a number",
+        ),
+        (
+            None,
+            lambda m: m.replace("[columns.speed_kmh]", "[columns.tire_friction]"),
+            "map.toml",
+            "key 'columns.speed_kmh' is missing",
+        ),
         (None, lambda m: m.replace('unit = "km/h"', 'unit = "bar"'), "map.toml", "unit 'bar' does not fit"),
-        (None, lambda m: m.replace('source = "test: the native cycle written as a CAN export"\n', ""), "map.toml",
-         "key 'source' is missing"),
+        (
+            None,
+            lambda m: m.replace('source = "test: the native cycle written as a CAN export"\n', ""),
+            "map.toml",
+            "key 'source' is missing",
+        ),
         (None, lambda m: "sample_rate = 100\n" + m, "map.toml", "key 'sample_rate' is not a log mapping key"),
         (None, lambda m: m.replace('log = "run.csv"', 'log = "nope.csv"'), "nope.csv", "log file does not exist"),
     ],
@@ -168,7 +208,10 @@ def test_log_simulates_like_native(pair, dc_pump):
     native, _, mapping = pair
     arch, ps = dc_pump
     opts = SolverOptions(record=False)  # same arch, same shapes: one compile serves both
-    rows = [study.simulate_case(study.Case("dc_pump", arch, ps, c), opts)[0] for c in (load_cycle(native), resolve_cycle(str(mapping)))]
+    rows = [
+        study.simulate_case(study.Case("dc_pump", arch, ps, c), opts)[0]
+        for c in (load_cycle(native), resolve_cycle(str(mapping)))
+    ]
     a, b = rows
     assert a["status"] == b["status"] == "ok", (a["reason"], b["reason"])
     for k, v in a.items():

@@ -46,7 +46,9 @@ def test_bunched_rows_fall_back_to_the_binary_search_and_odd_spacing_still_match
     t = np.concatenate([[0.0, 1.0, 1.001, 1.002, 1.003, 3.0], 3.0 + np.cumsum(rng.uniform(0.01, 0.5, 40))])
     bins, rate = row_lookup(t)
     assert bins is not None and rate > 0
-    cyc = dataclasses.replace(CycleArrays(*(jnp.asarray(t),) * 6, jnp.asarray(t[-1])), bins=jnp.asarray(bins), bin_rate=jnp.asarray(rate))
+    cyc = dataclasses.replace(
+        CycleArrays(*(jnp.asarray(t),) * 6, jnp.asarray(t[-1])), bins=jnp.asarray(bins), bin_rate=jnp.asarray(rate)
+    )
     xs = _probe_times(t, rng)
     np.testing.assert_array_equal(_index(cyc, xs), _searchsorted(t, xs))
     # more rows at one time than a bin may hold, or rows closer than the bins allow: no lookup

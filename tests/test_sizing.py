@@ -75,7 +75,9 @@ def test_pump_just_too_small_is_infeasible_just_large_enough_is_feasible(hand_sw
 def test_sweep_row_reproduces_alone(hand_sweep, ramp_cycle):
     _, _, sweep, _ = hand_sweep
     row = sweep.iloc[1]
-    case = study.resolve_case("dc_pump", str(ramp_cycle), {"pump.displacement": f"{float(row['pump.displacement']) * 1e6!r} cm^3/rev"})
+    case = study.resolve_case(
+        "dc_pump", str(ramp_cycle), {"pump.displacement": f"{float(row['pump.displacement']) * 1e6!r} cm^3/rev"}
+    )
     alone, _, _ = study.simulate_case(case)  # as ``compare`` runs it: steps on every output sample
     same, _, _ = study.simulate_case(case, SolverOptions(record=False))  # with the sweep's solver settings
     for k in ("shaft_energy_J", "actuator_work_J", "loss_pump_torque_J", "loss_charge_J", "fuel_g", "tracking_max_deg"):

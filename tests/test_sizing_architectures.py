@@ -101,8 +101,13 @@ def test_valve_hydrostatic_ls_preset_ls_pump(tmp_path, slow_ramp):
 @pytest.mark.slow
 def test_dc_pump_pump_and_charge_pump(tmp_path, slow_ramp):
     # without the low-pressure accumulator, which carries a short ramp's differential flow alone
-    _, sweep, man = _size(tmp_path, "dc_pump", slow_ramp, ["pump.displacement=6:14:2", "charge_pump.displacement=0.1:6:2"],
-                          ["--set", "low_pressure.accumulator_volume=0"])
+    _, sweep, man = _size(
+        tmp_path,
+        "dc_pump",
+        slow_ramp,
+        ["pump.displacement=6:14:2", "charge_pump.displacement=0.1:6:2"],
+        ["--set", "low_pressure.accumulator_volume=0"],
+    )
     _check(sweep, man, [
         ({"pump.displacement": 6 * CC, "charge_pump.displacement": 6 * CC}, "infeasible", "tracking error"),
         ({"pump.displacement": 14 * CC, "charge_pump.displacement": 0.1 * CC}, "infeasible", "low pressure fell"),
@@ -155,14 +160,23 @@ def test_plugin_declares_its_own_limit(tmp_path, slow_ramp, monkeypatch):
             sizing_axes = (SizingAxis("limits.shaft_power", 0.5, 2.0, 3),)
     '''))
     toml = (ARCHITECTURE_DIR / "electric.toml").read_text()
-    toml = toml.replace('architecture = "electric"', 'architecture = "capped_drive"').replace('name = "electric"', 'name = "capped_drive"')
-    toml = toml.replace('include = ["vehicle_compact_loader.toml"]', f'include = [{str(ARCHITECTURE_DIR / "vehicle_compact_loader.toml")!r}]')
-    toml = toml.replace("[limits]\n", '[limits]\nshaft_power = { value = 6.0, unit = "kW", source = "test", positive = true }\n')
+    toml = toml.replace('architecture = "electric"', 'architecture = "capped_drive"').replace(
+        'name = "electric"', 'name = "capped_drive"'
+    )
+    toml = toml.replace(
+        'include = ["vehicle_compact_loader.toml"]',
+        f"include = [{str(ARCHITECTURE_DIR / 'vehicle_compact_loader.toml')!r}]",
+    )
+    toml = toml.replace(
+        "[limits]\n", '[limits]\nshaft_power = { value = 6.0, unit = "kW", source = "test", positive = true }\n'
+    )
     (tmp_path / "capped_drive.toml").write_text(toml)
     dist = tmp_path / "effcompare_plugin_limits-0.1.dist-info"
     dist.mkdir()
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: effcompare-plugin-limits\nVersion: 0.1\n")
-    (dist / "entry_points.txt").write_text("[effcompare.architectures]\ncapped_drive = effcompare_plugin_limits:CappedDrive\n")
+    (dist / "entry_points.txt").write_text(
+        "[effcompare.architectures]\ncapped_drive = effcompare_plugin_limits:CappedDrive\n"
+    )
     monkeypatch.syspath_prepend(str(tmp_path))
     importlib.invalidate_caches()
     monkeypatch.setattr(registry, "_ENTRY_POINTS_LOADED", False)
@@ -213,7 +227,11 @@ def test_limit_reason_margin_and_threshold_sum():
     bad = dict(ok, peak_pressure_bar=relief + 2.0)
     reasons, margin, limit = check(arch.all_limits, bad, ps)
     assert limit == "relief" and margin == pytest.approx(-2.0 / relief)
-    assert len(reasons) == 1 and "relief.cracking + low_pressure.relief_cracking" in reasons[0] and "2.0 bar over" in reasons[0]
+    assert (
+        len(reasons) == 1
+        and "relief.cracking + low_pressure.relief_cracking" in reasons[0]
+        and "2.0 bar over" in reasons[0]
+    )
     assert check(arch.all_limits, dict(ok, peak_pressure_bar=relief), ps)[0]  # reaching the opening pressure
     # vectorised: one row per variant, a swept threshold moves with its variant
     rows = pd.DataFrame([ok, bad, dict(ok, min_low_pressure_bar=float("nan"))])

@@ -132,7 +132,9 @@ def test_grad_of_shaft_energy_wrt_displacement_is_finite(dc_pump):
     assert float(g) == pytest.approx(fd, rel=2e-2)
 
 
-@pytest.mark.skipif(len(jax.devices()) < 2, reason="one device: nothing to split over (effcompare asks for one per core)")
+@pytest.mark.skipif(
+    len(jax.devices()) < 2, reason="one device: nothing to split over (effcompare asks for one per core)"
+)
 def test_a_batch_split_over_devices_equals_the_batch_on_one(dc_pump):
     """simulate.run splits a batch over the devices (jax.shard_map, each share in its own loop),
     padding an odd batch: the variants come back in order, with the results of one device's run

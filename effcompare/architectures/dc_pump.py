@@ -196,7 +196,9 @@ class DCPump(Architecture):
         # --- charge pump and low-pressure relief
         cp = p.charge_pump
         q_cp = cp.displacement * omega - cp.leakage * plp
-        t_cp = cp.displacement * plp + cp.displacement * sabs(plp, 1e3) * (1.0 / cp.hm_efficiency - 1.0) + cp.drag_torque
+        t_cp = (
+            cp.displacement * plp + cp.displacement * sabs(plp, 1e3) * (1.0 / cp.hm_efficiency - 1.0) + cp.drag_torque
+        )
         lpr = p.low_pressure
         q_lp_relief = relief_flow(plp, 0.0, cracking=lpr.relief_cracking, gain=lpr.relief_gain, eps=num.relief_rounding)
 

@@ -176,14 +176,27 @@ class Electric(Architecture):
             unit="V",
             what="the voltage the drive can apply",
             share=VOLTAGE_HEADROOM,
-            consequence="(back-EMF plus resistive drop: the motor cannot reach the speed the cycle asks at this bus voltage)",
+            consequence="(back-EMF plus resistive drop: the motor cannot reach the speed the cycle asks at this bus "
+                        "voltage)",
         ),
     )
     sizing_axes = (
-        SizingAxis("motor.torque_constant", 0.5, 2.0, 5, limits=("motor_current", "motor_voltage"),
-                   note="the winding: fewer turns need more current for the torque, more turns more voltage for the speed"),
-        SizingAxis("screw.lead", 0.5, 2.0, 5, limits=("motor_current", "motor_voltage"),
-                   note="the lead trades motor torque (long lead) against motor speed (short lead)"),
+        SizingAxis(
+            "motor.torque_constant",
+            0.5,
+            2.0,
+            5,
+            limits=("motor_current", "motor_voltage"),
+            note="the winding: fewer turns need more current for the torque, more turns more voltage for the speed",
+        ),
+        SizingAxis(
+            "screw.lead",
+            0.5,
+            2.0,
+            5,
+            limits=("motor_current", "motor_voltage"),
+            note="the lead trades motor torque (long lead) against motor speed (short lead)",
+        ),
     )
 
     def __init__(self, paramset):

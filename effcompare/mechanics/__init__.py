@@ -14,4 +14,14 @@ from .union import Union
 MODELS = {"one_dof": Standstill(), "three_dof": Travelling(), "switching": Switching()}
 UNION = Union()  # one instance: compiled programs are cached per mechanics object
 
-__all__ = ["Inputs", "Mechanics", "Standstill", "Switching", "Travelling", "Union", "MODELS", "UNION", "actuator_kinematics"]
+__all__ = [
+    "Inputs",
+    "Mechanics",
+    "Standstill",
+    "Switching",
+    "Travelling",
+    "Union",
+    "MODELS",
+    "UNION",
+    "actuator_kinematics",
+]

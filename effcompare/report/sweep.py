@@ -149,16 +149,29 @@ def build_sweep_report(run_dir) -> dict:
     bounds = info.get("axis_bounds") or []
     for axis in dict.fromkeys(b["axis"] for b in bounds):
         rows = [b for b in bounds if b["axis"] == axis]
-        lines += [f"## {rows[0]['bound'].capitalize()} `{axis}` that keeps {', '.join(f'`{x}`' for x in rows[0]['limits'])}", ""]
+        lines += [
+            f"## {rows[0]['bound'].capitalize()} `{axis}` that keeps {', '.join(f'`{x}`' for x in rows[0]['limits'])}",
+            "",
+        ]
         for b in rows:
             fixed = ", ".join(f"{k} = {x:g}" for k, x in b["fixed"].items()) or "all variants"
             lines.append(f"- {fixed}: " + (b["value"] if b["value"] is not None else "none in the grid"))
         lines.append("")
     lines += ["## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figs] + [""]
-    lines += ["## Variants", "", sweep.head(200).to_markdown(index=False) if hasattr(sweep, "to_markdown") and _has_tabulate() else "See sweep.csv.", ""]
+    lines += [
+        "## Variants",
+        "",
+        sweep.head(200).to_markdown(index=False)
+        if hasattr(sweep, "to_markdown") and _has_tabulate()
+        else "See sweep.csv.",
+        "",
+    ]
     md = "\n".join(lines)
     (run_dir / "report.md").write_text(md, encoding="utf-8")
-    html = ["<html><head><meta charset='utf-8'><title>Sizing sweep</title><style>body{font-family:sans-serif;max-width:60em;margin:auto}</style></head><body>"]
+    html = [
+        "<html><head><meta charset='utf-8'><title>Sizing "
+        "sweep</title><style>body{font-family:sans-serif;max-width:60em;margin:auto}</style></head><body>"
+    ]
     for line in lines:
         if line.startswith("!["):
             name = line.split("(figures/")[1].rstrip(")")

@@ -29,8 +29,13 @@ def test_entry_point_plugin_is_loaded(tmp_path, monkeypatch):
             default_params = Path({str(tmp_path / "demo_pump.toml")!r})
     '''))
     toml = (ARCHITECTURE_DIR / "dc_pump.toml").read_text()
-    toml = toml.replace('architecture = "dc_pump"', 'architecture = "demo_pump"').replace('name = "dc_pump"', 'name = "demo_pump"')
-    toml = toml.replace('include = ["vehicle_compact_loader.toml"]', f'include = [{str(ARCHITECTURE_DIR / "vehicle_compact_loader.toml")!r}]')
+    toml = toml.replace('architecture = "dc_pump"', 'architecture = "demo_pump"').replace(
+        'name = "dc_pump"', 'name = "demo_pump"'
+    )
+    toml = toml.replace(
+        'include = ["vehicle_compact_loader.toml"]',
+        f"include = [{str(ARCHITECTURE_DIR / 'vehicle_compact_loader.toml')!r}]",
+    )
     toml = toml.replace('file = "data/', f'file = "{ARCHITECTURE_DIR}/data/')
     (tmp_path / "demo_pump.toml").write_text(toml)
     dist = tmp_path / "effcompare_plugin_demo-0.1.dist-info"

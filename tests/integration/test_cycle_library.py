@@ -167,10 +167,15 @@ def test_weighted_mix_of_two_cycles(library_runs):
 
     a, _, _ = library_runs[("dc_pump", "short_loading")]
     b, _, _ = library_runs[("dc_pump", "lock_to_lock_idle")]
-    w = study.parse_weights(["short_loading=0.8", "lock_to_lock_idle=0.2"], {"short_loading": "short_loading", "lock_to_lock_idle": "lock_to_lock_idle"})
+    w = study.parse_weights(
+        ["short_loading=0.8", "lock_to_lock_idle=0.2"],
+        {"short_loading": "short_loading", "lock_to_lock_idle": "lock_to_lock_idle"},
+    )
     (mix,) = study.weighted_mix_rows([a, b], w)
     assert mix["cycle"] == study.MIX_CYCLE and mix["duration_s"] == 3600.0
-    assert mix["machine_fuel_L_per_h"] == pytest.approx(0.8 * a["machine_fuel_L_per_h"] + 0.2 * b["machine_fuel_L_per_h"])
+    assert mix["machine_fuel_L_per_h"] == pytest.approx(
+        0.8 * a["machine_fuel_L_per_h"] + 0.2 * b["machine_fuel_L_per_h"]
+    )
     assert mix["fuel_L"] == pytest.approx(mix["fuel_L_per_h"], rel=1e-9)  # one working hour
     assert mix["shaft_energy_J"] == pytest.approx(
         0.8 * 3600 / a["duration_s"] * a["shaft_energy_J"] + 0.2 * 3600 / b["duration_s"] * b["shaft_energy_J"]
@@ -186,7 +191,12 @@ def test_weights_parse_like_size():
     assert study.parse_weights(None, names) is None
     w = study.parse_weights(["a=3", "path/c.csv=1"], names)
     assert w == pytest.approx({"a": 3 / (3 + 1 / 3 + 1), "b": (1 / 3) / (3 + 1 / 3 + 1), "c": 1 / (3 + 1 / 3 + 1)})
-    for bad, frag in (("a", "CYCLE=SHARE"), ("d=1", "not one of the chosen cycles"), ("a=x", "not a number"), ("a=-1", ">= 0")):
+    for bad, frag in (
+        ("a", "CYCLE=SHARE"),
+        ("d=1", "not one of the chosen cycles"),
+        ("a=x", "not a number"),
+        ("a=-1", ">= 0"),
+    ):
         with pytest.raises(InputError, match=frag):
             study.parse_weights([bad], names)
 
@@ -194,7 +204,9 @@ def test_weights_parse_like_size():
 def test_compare_rejects_a_bad_weight_before_running(capsys):
     from effcompare.cli import main
 
-    rc = main(["compare", "-a", "dc_pump", "-c", "static_loading", "-c", "short_loading", "--weight", "lane_change_20kmh=1"])
+    rc = main(
+        ["compare", "-a", "dc_pump", "-c", "static_loading", "-c", "short_loading", "--weight", "lane_change_20kmh=1"]
+    )
     assert rc == 2
     err = capsys.readouterr().err
     assert "lane_change_20kmh" in err and "not one of the chosen cycles" in err and "Traceback" not in err
