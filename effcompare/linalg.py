@@ -1,17 +1,18 @@
 """Small dense linear solves for the Rosenbrock step, laid out for a batch of design variants.
 
 The adaptive step factors one n x n matrix W = I - gamma h J per variant and solves with it
-six times (RODAS4, the default; ROS2 twice, RODAS3 four times; n = 4 to 15). Under ``jax.vmap`` XLA's CPU LU (LAPACK
-getrf called once per matrix, then a gather for the permutation and two batched triangular
-solves) cost about 4 us per variant and step, more than the Jacobian (benchmarks/README.md). Here the batch axis is moved last, so that
-every matrix entry is one vector over the variants: the elimination is n - 1 masked rank-one
-updates of the whole (n, n, variants) array, the substitutions n^2 vector multiply-adds
-(factor and four solves 2.1 us per variant at n = 12, N = 256; 3.9 us with the elimination as
-n^3/3 separate scalar operations, which XLA fused into many small loops). The factors stay that
-way: every entry of the LU is its own vector over the variants, which the solves read in
-place, and the norms are chains of elementwise maxima (session 10: XLA's
-per-kernel profile of a dc_pump sweep at N = 1024 put the transposes and reductions of the
-earlier layout at 2.7 us of an attempt's ~10 us of thread time; 6-9 % off the sweep's run time).
+six times (RODAS4, the default; ROS2 twice, RODAS3 four times; n = 4 to 15). Under ``jax.vmap``
+XLA's CPU LU (LAPACK getrf called once per matrix, then a gather for the permutation and two
+batched triangular solves) costs about 4 us per variant and step, more than the Jacobian
+(docs/solver.md). Here the batch axis is moved last, so that every matrix entry is one vector
+over the variants: the elimination is n - 1 masked rank-one updates of the whole (n, n, variants)
+array, the substitutions n^2 vector multiply-adds (factor and four solves 2.1 us per variant at
+n = 12, N = 256; 3.9 us with the elimination as n^3/3 separate scalar operations, which XLA
+fuses into many small loops). The factors stay that way: every entry of the LU is its own vector
+over the variants, which the solves read in place, and the norms are chains of elementwise
+maxima (factors kept variant-first, as LAPACK's are, would be transposed variants-last again in
+every solve: in a per-kernel profile of a dc_pump sweep at N = 1024 those transposes and
+reductions took 2.7 us of an attempt's ~10 us of thread time).
 
 Elimination without row exchanges. W = I - gamma h J on the scaled state is close to the identity
 for small steps and dominated by its diagonal where the hydraulic nodes are stiff, but nothing
@@ -25,9 +26,9 @@ vector, n^2 multiply-adds once per factorisation. A variant whose bound exceeds
 or whose factors are not finite, rejects the step and retries with a quarter of it (``simulate``):
 as h -> 0, W -> I, and for gamma h ||J|| < 1/2 W is diagonally dominant, where elimination without
 row exchanges is backward stable. The retries are counted per variant (``solver.lu_rejections``).
-Until session 11 each of the six solves of a step checked its own residual (b - W x against the
-same 1e-10, n^2 more multiply-adds per solve): the check of a stage cost two thirds of the stage's
-evaluation of the model (dc_pump sweep profile, AMD EPYC VM).
+Why one check per factorisation and not a residual check per solve (b - W x against the same
+1e-10, n^2 more multiply-adds per solve): in a dc_pump sweep profile such a check cost two thirds
+of a stage's evaluation of the model.
 
 Not differentiable in reverse mode (``custom_vmap``); the fixed-step method, which
 ``size --refine`` differentiates, keeps ``jax.scipy.linalg``.
@@ -50,8 +51,8 @@ def _growth_limit(dtype, n: int) -> float:
     benchmarks/bench_sweep.py) 1e-10 is below the roundoff; there the tolerance is 2^-10
     (1e-3, 8,000 float32 roundoffs, a growth of 450 at n = 12): the unpivoted growth of
     well-conditioned matrices reaches ~100 (tests/test_linalg.py's random W = I + 0.3 N(0, 1):
-    up to 110), and 64 eps, the residual check's float32 tolerance before session 11, would
-    allow a growth of 4."""
+    up to 110), and 64 eps (a per-solve residual tolerance in float32) would allow a growth
+    of 4."""
     u = float(jnp.finfo(dtype).eps) / 2.0
     gamma = 3 * n * u / (1.0 - 3 * n * u)
     tol = BACKWARD_ERROR_TOL if jnp.dtype(dtype) == jnp.float64 else 2.0**-10
@@ -145,8 +146,8 @@ def _factor_vmap(axis_size, in_batched, w):
         return out, jax.tree_util.tree_map(lambda _: False, out)
     # The elimination runs with the variants last, and its result stays that way: each entry of
     # the factors is its own vector over the variants, batched along its only axis, which the
-    # solves read in place. Until session 10 the factors went back variant-first as two (n, n)
-    # matrices per variant and each of the six solves of a step moved them variants-last again.
+    # solves read in place. Returning them variant-first (two (n, n) matrices per variant) would
+    # make each of the six solves of a step move them variants-last again.
     out = _factors(jnp.moveaxis(w, 0, -1))
     return out, jax.tree_util.tree_map(lambda _: True, out)
 

@@ -3,13 +3,14 @@
 Closed circuit: a variable pump/motor (four quadrants) whose ports are connected by two lines
 to the piston side (node 1, "A") and rod side (node 2, "B") of the steering cylinder. Two
 pilot-operated check valves connect each side to a low-pressure node kept near 25 bar by a
-fixed charge pump, a low-pressure relief and (optionally, volume 0 = none) a gas accumulator; relief valves protect both cylinder sides (to the
-low-pressure node). A servovalve (2nd order, eq. 16) strokes the swash plate; a proportional
-controller on articulation angle sets the displacement (section 5), with our feedforward of the
-command rate (``control.feedforward``). The command rate is the command's change over the last
-``control.rate_window`` (20 ms; ``simulate.command_rate``): continuous, where the slope of the
-table's linear interpolation jumps at every row and kicked the servovalve at every row of a
-rounded corner (the rate until session 9; ``rate_window = 0`` gives it back).
+fixed charge pump, a low-pressure relief and (optionally, volume 0 = none) a gas accumulator;
+relief valves protect both cylinder sides (to the low-pressure node). A servovalve (2nd order,
+eq. 16) strokes the swash plate; a proportional controller on articulation angle sets the
+displacement (section 5), with our feedforward of the command rate (``control.feedforward``).
+The command rate is the command's change over the last ``control.rate_window`` (20 ms;
+``simulate.command_rate``): continuous, where the slope of the table's linear interpolation jumps
+at every row and kicks the servovalve at every row of a rounded corner (``rate_window = 0``
+selects that slope).
 
 Sign: beta > 0 makes the pump deliver into side A (extends the actuator, articulation to the
 right); a positive (left) articulation is made with beta < 0 and rod-side pressure.

@@ -31,11 +31,10 @@ Circuit (domain notes, "Baseline: valve-controlled hydrostatic steering")::
   the deflection stop and cannot turn the wheel past it; when he is not steering he lets go and
   the centring springs return the spool to neutral. The commanded rate is the slope of the
   table's linear interpolation (no ``control.rate_window``: a staircase that jumps at every row),
-  so adaptive steps land on every cycle row. Tried in session 9 and not taken: the rate
-  differentiated over 20 ms as dc_pump's controller does moved short_loading's shaft energy by
-  +7 % (throttling 42.1 -> 45.9 kJ, actuator 1,741 -> 1,689 J): this operator model reacts
-  strongly to the rate's shape (why was not investigated; its release of the wheel is a
-  threshold on the rate).
+  so adaptive steps land on every cycle row. Not used here: the rate differentiated over 20 ms,
+  as dc_pump's controller does, moves short_loading's shaft energy by +7 % (throttling 42.1 ->
+  45.9 kJ, actuator 1,741 -> 1,689 J): this operator model reacts strongly to the rate's shape
+  (not investigated; its release of the wheel is a threshold on the rate).
 * Cylinder, friction, lines, mechanics: as dc_pump (same parameter paths).
 
 Sign: theta > 0 (wheel to the left) feeds the rod side B: positive articulation (left).

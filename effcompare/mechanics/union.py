@@ -1,9 +1,9 @@
 """Several mechanics models in one program: each cycle of a batch picks its own.
 
 A comparison runs every architecture on cycles of different mechanics (a standstill cycle on the
-1-DOF model, a lane change on the 3-DOF model, a loading cycle on the switching model). Each
-(architecture, mechanics) pair used to be its own compiled program, and compiling is most of a
-short comparison's time. ``Union`` carries the union of the models' states and a selector per
+1-DOF model, a lane change on the 3-DOF model, a loading cycle on the switching model). One
+program per (architecture, mechanics) pair would compile up to three programs per architecture,
+and compiling is most of a short comparison's time. ``Union`` carries the union of the models' states and a selector per
 cycle (``Inputs.mechanics``, from ``CycleArrays.mechanics``), so that one program per
 architecture runs all of its cycles in one vmapped call.
 
