@@ -22,16 +22,16 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
   per-variant time on the sample.
 * the N = 1024 grid (quick: 16) on one process per core at once (``run_parts``: what
   ``effcompare size --workers 2`` does on 2 cores, each process with cores / processes CPU
-  devices). The headline is the path ``size --workers auto`` takes: since session 10 one process,
-  its batch split over one CPU device per core (``simulate.batch_devices``); the processes'
+  devices). The headline is the path ``size --workers auto`` takes: one process, its batch split
+  over one CPU device per core (``simulate.batch_devices``); the processes'
   ratio is kept beside it.
 * linearity in cycle length (N = 256, quick 16, on the first half of static_loading, run in the
   same process by the whole cycle's compiled program: padded, it holds its end state), and the
   speed knobs at N = 64 (full run only), each against the default (adaptive RODAS4 crossing the
-  cycle rows under error control, steps at most 50 ms, one vmapped call): the earlier defaults
-  (session 8's staircase command rate with steps on every row and at most 20 ms; landing on the
-  rows; the 20 ms cap; landing on every output sample too, session 7; ROS2 adaptive; ROS2 at a
-  fixed 0.5 ms step), no step cap, the RODAS3 scheme, two host threads
+  cycle rows under error control, steps at most 50 ms, one vmapped call): the alternatives (the
+  table's slope as command rate with steps on every row and at most 20 ms; landing on the rows;
+  a 20 ms cap; landing on every output sample too; adaptive ROS2; ROS2 at a fixed 0.5 ms step),
+  no step cap, the RODAS3 scheme, two host threads
   (experimental), a looser and a tighter tolerance (with the
   shaft-energy change they cost), float32 (experimental, with the shaft-energy change it costs),
   XLA CPU single-threading flags, and the default once more after them (the drift over the knobs).
@@ -155,7 +155,7 @@ def code_state(exclude: tuple[str, ...] = ("effcompare/report/",)) -> dict:
             return ""
 
     # the same paths as the hash (an uncommitted change to the excluded report package is not a
-    # model change: the console used to say "uncommitted model changes" for it)
+    # model change)
     dirty = git("status", "--porcelain", "--", "effcompare", "architectures", "duty_cycles", "tests/reference.py",
                 *(f":(exclude){x}" for x in exclude))
     return {"git_head": git("rev-parse", "--short", "HEAD"), "git_dirty": dirty.splitlines(),
@@ -270,13 +270,13 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     # what simulate.run does: the batch split over the devices (one per core, EFFCOMPARE_DEVICES)
     # unless host threads split it, and the "auto" linear solver for each device's share
     devices = batch_devices(-(-len(pump) // threads)) if threads == 1 else 1
-    # ... in calls of at most MAX_LANES_PER_DEVICE variants per device (chunk_batch, session 11)
+    # ... in calls of at most MAX_LANES_PER_DEVICE variants per device (chunk_batch)
     opts = opts.for_batch(lanes_per_device(len(pump), devices) if threads == 1 else -(-len(pump) // threads))
     batch, nb = broadcast_batch(
         ps.tree(), {"pump.displacement": cm3rev_to_si(pump), "charge_pump.displacement": cm3rev_to_si(charge)}
     )
     # the whole cycle and the part of it the cycle-length figure runs in the whole's program share
-    # the row lookup's shape too (CycleArrays' bins, session 11)
+    # the row lookup's shape too (CycleArrays' bins)
     rows = full.time.size if opts.method == "adaptive" else None
     bins = max(CycleArrays.from_cycle(make_cycle(f), rows).bins.shape[0] for f in (1.0, LINEARITY_FRACTION))
     ca = CycleArrays.from_cycle(cyc, rows, bins=bins)
@@ -338,7 +338,7 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
         "duration_s": cyc.duration,
         "solver": opts.describe(),
         "threads": threads if threads > 1 else 1,
-        "calls_in_sequence": len(parts) if threads == 1 else 1,  # chunk_batch's calls (session 11)
+        "calls_in_sequence": len(parts) if threads == 1 else 1,  # chunk_batch's calls
         "devices": devices,
         "jax_devices_available": len(jax.devices()),
         "variants_per_thread": int(np.shape(jax.tree_util.tree_leaves(parts[0])[0])[0]),  # per call
@@ -822,22 +822,27 @@ def speed_probe() -> dict:
             "xla_s": best(lambda: kern(x0).block_until_ready()), "load": load()}
 
 
-def machine_info() -> dict:
-    model = ""
+def _memory_gib() -> float | None:
+    """Total memory of the machine [GiB], or None where the OS does not say."""
     try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+        return round(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30, 1)
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def machine_info() -> dict:
+    """The machine, described generically (architecture, cores, memory): the figures compare
+    across machines of the same description; the CPU's model name is not recorded."""
     import jax
     import scipy
 
+    nproc = os.cpu_count()
+    mem = _memory_gib()
     return {
-        "nproc": os.cpu_count(),
+        "nproc": nproc,
         "sched_affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-        "cpu_model": model,
+        "cpu": f"{platform.machine()}, {nproc} cores" + (f", {mem:g} GiB memory" if mem is not None else ""),
+        "memory_GiB": mem,
         "python": platform.python_version(),
         "platform": platform.platform(),
         "jax": jax.__version__,
@@ -1170,34 +1175,33 @@ def main(argv=None):
             log(f"skipping knob {name}: {knobs[name]}")
             return True
 
-        # what each change bought: the previous defaults one at a time, and the accuracy knob
+        # what each alternative costs or buys against the default, one at a time, and the accuracy knob
         variants = {
-            "staircase_rate_session8": (
+            "staircase_rate": (
                 {"set": {"control.rate_window": 0.0}, "solver": {"land_on_rows": True, "max_step": 0.02}},
-                "session 8's model and default: the controller's command rate is the "
-                "table's slope (control.rate_window = 0: a staircase that jumps at every "
-                "row), steps land on every cycle row, at most 20 ms long (a model change "
-                "as well as a solver one: the shaft change is the model's)",
+                "the table's slope as command rate (control.rate_window = 0: a staircase "
+                "that jumps at every row), steps on every cycle row, at most 20 ms long (a "
+                "model change as well as a solver one: the shaft change is the model's)",
             ),
             "land_on_rows": (
                 {"solver": {"land_on_rows": True}},
                 "steps land on every cycle row (the continuous command rate kinks there and at the rows + 20 ms)",
             ),
-            "max_step_20ms": ({"solver": {"max_step": 0.02}}, "steps at most 20 ms long (session 8's cap)"),
+            "max_step_20ms": ({"solver": {"max_step": 0.02}}, "steps at most 20 ms long"),
             "land_on_samples": (
                 {"solver": {"land_on_samples": True}},
-                "the default before session 8: steps land on every 10 ms output sample too, "
+                "steps land on every 10 ms output sample too, "
                 "not only on the cycle rows (more steps: a natural step between 10 and 20 ms "
                 "became 10 ms, one of 7 ms two steps, 7 and 3 ms)",
             ),
             "no_max_step": (
                 {"solver": {"max_step": 1e9}},
                 "no cap on the step (default 50 ms); one variant at a time on dc_pump short_loading "
-                "0.033 % off a rtol 1e-7 solve where the 50 ms cap gives 0.0035 % (session 9)",
+                "0.033 % off a rtol 1e-7 solve where the 50 ms cap gives 0.0035 %",
             ),
             "ros2": (
                 {"solver": {"scheme": "ros2"}},
-                "ROS2 (order 2, trapezoidal rule for the integrals), the default before session 7, at the "
+                "ROS2 (order 2, trapezoidal rule for the integrals) at the "
                 "same rtol = atol = 1e-3: 2.4x the attempts, ten times the energy error on most cycles "
                 "(simulate.py's docstring)",
             ),
@@ -1208,13 +1212,13 @@ def main(argv=None):
             ),
             "fixed_step_0.5ms": (
                 {"solver": {"method": "fixed"}},
-                "the default before session 2: ROS2 at a fixed 0.5 ms step (same LU, same single call)",
+                "ROS2 at a fixed 0.5 ms step (same LU, same single call)",
             ),
             "one_device": (
                 {"env": {"EFFCOMPARE_DEVICES": "1"}},
-                "one CPU device: the whole batch in one vmapped loop on one device, the default "
-                "before session 10 (now the batch is split over one device per core, each share "
-                "in its own loop at the same time: jax.shard_map, simulate._compiled)",
+                "one CPU device: the whole batch in one vmapped loop on one device (the default "
+                "splits the batch over one device per core, each share in its own loop at the "
+                "same time: jax.shard_map, simulate._compiled)",
             ),
             "host_threads_2_experimental": (
                 {"threads": 2},
@@ -1382,7 +1386,7 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     # XLA's buffers, fitted within one linear-solve path (N < 128 run the smaller LAPACK program,
     # N >= 128 the batch-vectorised one: two programs, two lines); the path with more sizes is the
     # summary's, and needs at least two sizes (else the fit falls back to every size, said so)
-    # ... against the variants of one call: since session 11 a batch above MAX_LANES_PER_DEVICE x
+    # ... against the variants of one call: a batch above MAX_LANES_PER_DEVICE x
     # devices runs in sequential calls of one compiled program (simulate.chunk_batch), whose
     # buffers are those of one call
     per_call = [s.get("variants_per_thread", s["n"]) for s in sweeps]
@@ -1451,7 +1455,7 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     par = report.get("processes") or {}
     # the headline is what `effcompare size --workers auto` runs: one worker per core that the
     # process's devices leave (sizing.workers): one process where its batch is split over a device
-    # per core (session 10), one process per core where it runs on one device
+    # per core, one process per core where it runs on one device
     cores = _cores()
     one_proc_devices = by_n[head_n].get("devices", 1)
     auto_workers = max(1, cores // max(1, one_proc_devices))
@@ -1483,9 +1487,9 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
         "speedup_definition": (
             "best scipy per-variant wall / effcompare per-variant run wall (compile excluded), "
             "effcompare as `effcompare size` runs a sweep on this machine by default "
-            "(--workers auto: one process whose batch is split over one CPU device per core "
-            "since session 10; before it one worker process per core, `processes`, which is "
-            "still measured beside it with cores / processes devices each). The "
+            "(--workers auto: one process whose batch is split over one CPU device per core; "
+            "one worker process per core, `processes`, is measured beside it with "
+            "cores / processes devices each). The "
             "scipy loop is the plain one-variant-after-another loop (one process)"
         ),
         "speedup_cpu_time": head.get(f"cpu_ratio_vs_{best_name}") if best_name else None,

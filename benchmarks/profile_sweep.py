@@ -15,10 +15,9 @@ The figures are thread time: XLA runs independent kernels on its two threads at 
 add up to more than the wall time (the ratio is printed). The trace itself slows the run by
 ~10-30 %. ``--devices 1`` (default): one device, the whole batch in one loop, which is where the
 kernels of one loop are seen; effcompare's default splits a batch over one device per core.
-Session 10 used this (then as scratch scripts) to find the linear algebra's transposes and
-reductions, session 11 the cycle table's binary searches, the Jacobian's tangents fused into a
-gather, and the per-solve residual checks (benchmarks/README.md, the top-level README's
-"Speed"). Nothing is asserted.
+It is how the linear algebra's transposes and reductions, the cycle table's binary searches,
+the Jacobian's tangents fused into a gather and the per-solve residual checks were found
+(docs/solver.md says what replaced them). Nothing is asserted.
 """
 
 from __future__ import annotations
