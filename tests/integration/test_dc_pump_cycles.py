@@ -139,7 +139,7 @@ def test_tolerance_tightening_converges(run_case):
             assert np.abs(t1.articulation_deg - t2.articulation_deg).max() < 0.1
         # the tighter run takes more steps: the error control is doing the work. Counted beyond the
         # landings on the 10 ms output samples, which a recorded run takes whatever the tolerance:
-        # since session 9 (continuous command rate, no landing on the rows) static_loading takes
+        # with the windowed command rate (no landing on the rows) static_loading takes
         # 1,176 steps at 1e-3 and 1,346 at 1e-4 over its 1,120 samples (56 against 226 beyond them)
         floor = math.ceil(r1["duration_s"] / 0.01 - 1e-9)
         tight = run_case("dc_pump", cycle, solver={"rtol": 1e-4, "atol": 1e-4})[0]["solver_steps"]

@@ -3,16 +3,17 @@
 The reference (tests/reference.py) integrates the same right-hand side with Radau at
 rtol = 1e-8, the energy integrals as quadrature states under the same error control, restarting
 at every cycle row. The requirement checked here is the issue's "within 0.5 % in every energy
-category" with the default solver (SolverOptions(): adaptive RODAS4, rtol = atol = 1e-3; ROS2,
-the default before session 7 and still an option, too, on static_loading):
+category" with the default solver (SolverOptions(): adaptive RODAS4, rtol = atol = 1e-3; the ROS2
+option too, on static_loading):
 
 * every loss category whose reference magnitude is more than 1 % of the shaft energy: within
   0.5 % of itself; the smaller ones (a fraction of a percent of the shaft energy, where 0.5 % of
   the category is below what any balance resolves): within 0.5 % of the shaft energy, absolute;
 * shaft energy and actuator work: within 0.5 % of themselves;
 * articulation angle within 0.1 deg at every decimated sample time of the run;
-* a sweep's settings (``SolverOptions(record=False)``: steps on the cycle rows only, at most
-  20 ms, no time series): the same energy requirement (the angle has no samples to compare).
+* a sweep's settings (``SolverOptions(record=False)``: no time series, steps landing on no sample
+  and crossing the cycle rows under error control, at most 50 ms): the same energy requirement
+  (the angle has no samples to compare).
 
 Whole cycles, not truncated windows: measured here (2 cores shared with other work), the Radau
 rtol = 1e-8 reference takes 22-32 s on static_loading (10.6 s, 288 pieces) and 30-39 s on
@@ -86,10 +87,10 @@ def test_truncate_cycle_is_the_same_cycle():
 @pytest.fixture(scope="module")
 def static_loading():
     # ROS2 at rtol = atol = 3e-4: at the default 1e-3 its first-order error estimate lets 1.2 % through
-    # in the pump's volumetric loss (2,046 J against 2,023; 6 % of the shaft energy) since session 9,
-    # when the command rate became continuous and the steps stopped landing on the rows (1,981
-    # attempts; landing on the rows 2,034 J, 0.55 %); the rows of the staircase rate had kept its
-    # steps short (4,232 attempts). 3e-4: 2,027 J (+0.21 %), 3,307 attempts; RODAS4 at 1e-3 2,022.65
+    # in the pump's volumetric loss (2,046 J against 2,023; 6 % of the shaft energy) with the rows
+    # crossed (1,981 attempts; landing on the rows 2,034 J, 0.55 %; with the table's slope as
+    # command rate the rows keep its steps short, 4,232 attempts). 3e-4: 2,027 J (+0.21 %), 3,307
+    # attempts; RODAS4 at 1e-3 2,022.65
     return _solve("static_loading", also=SolverOptions(scheme="ros2", rtol=3e-4, atol=3e-4))
 
 
@@ -178,16 +179,16 @@ def test_sweep_settings_match_reference(which, request):
 
 @pytest.mark.slow
 def test_lane_change_matches_reference(lane_change):
-    # Measured (this commit's model): FAILS at the default dt = 5e-4 s. Shaft -0.69 %, pump_torque
-    # -0.94 %, throttling -4.8 %, friction -3.5 %, actuator -7.9 % (a small net: -27 J), angle
-    # 0.62 deg (first over 0.1 deg at t = 1.42 s). It starts at the load reversal during the
-    # ramp to +9 deg (t = 1.34-1.37 s), where the check valves switch sides: the reference (and
-    # Radau down to rtol 1e-3, on the first 2.5 s) lets check valve A close and side A take the load, with the
-    # valves then alternating until about 2 s; ROS2 at dt >= 2.5e-4 s keeps A open and loads
-    # side B (at 5e-4 s the lift of valve B even goes to -0.64 mm, a non-physical undershoot).
-    # dt = 2e-4, 1.6e-4, 1.25e-4, 6.25e-5 s all agree with the reference (shaft within 4e-6,
-    # every category within 5e-4 of itself, angle within 0.0015 deg). Halving dt once is not
-    # enough. The run's own energy balance closes to 6e-6 of the shaft energy on the wrong branch.
+    # The lane change's load reversal during the ramp to +9 deg (t = 1.34-1.37 s), where the check
+    # valves switch sides, is the sensitive point: the reference (and Radau down to rtol 1e-3, on
+    # the first 2.5 s) lets check valve A close and side A take the load, with the valves then
+    # alternating until about 2 s. ROS2 at a fixed step of 2.5e-4 s or more keeps A open and loads
+    # side B (another branch; the run's own energy balance still closes to 6e-6 of the shaft
+    # energy): at 5e-4 s shaft -0.69 %, pump_torque -0.94 %, throttling -4.8 %, friction -3.5 %,
+    # actuator -7.9 % (a small net: -27 J), angle 0.62 deg off (first over 0.1 deg at t = 1.42 s),
+    # and the lift of valve B goes to -0.64 mm, a non-physical undershoot. dt = 2e-4, 1.6e-4,
+    # 1.25e-4, 6.25e-5 s and the adaptive default agree with the reference (at the fixed steps:
+    # shaft within 4e-6, every category within 5e-4 of itself, angle within 0.0015 deg).
     _check(lane_change)
 
 
