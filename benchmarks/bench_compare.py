@@ -33,6 +33,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_sweep import code_state, machine_info  # noqa: E402
+
 TARGET_COLD_S = 60.0
 _CACHE_ENV = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
               "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES")
@@ -111,8 +112,14 @@ def main(argv=None):
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     cache = tempfile.mkdtemp(prefix="effcompare_jaxcache_")
-    report = {"benchmark": "effcompare compare end to end", "machine": machine_info(),
-              "target_cold_s": TARGET_COLD_S, "load_at_start": load(), "code_at_start": code_state(exclude=()), "runs": []}
+    report = {
+        "benchmark": "effcompare compare end to end",
+        "machine": machine_info(),
+        "target_cold_s": TARGET_COLD_S,
+        "load_at_start": load(),
+        "code_at_start": code_state(exclude=()),
+        "runs": [],
+    }
     try:
         plan = ([("plain_cold", None)] if args.plain_cold else []) + [("cold", cache), ("warm", cache)]
         for label, cdir in plan:

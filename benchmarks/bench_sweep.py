@@ -22,16 +22,16 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
   per-variant time on the sample.
 * the N = 1024 grid (quick: 16) on one process per core at once (``run_parts``: what
   ``effcompare size --workers 2`` does on 2 cores, each process with cores / processes CPU
-  devices). The headline is the path ``size --workers auto`` takes: since session 10 one process,
-  its batch split over one CPU device per core (``simulate.batch_devices``); the processes'
+  devices). The headline is the path ``size --workers auto`` takes: one process, its batch split
+  over one CPU device per core (``simulate.batch_devices``); the processes'
   ratio is kept beside it.
 * linearity in cycle length (N = 256, quick 16, on the first half of static_loading, run in the
   same process by the whole cycle's compiled program: padded, it holds its end state), and the
   speed knobs at N = 64 (full run only), each against the default (adaptive RODAS4 crossing the
-  cycle rows under error control, steps at most 50 ms, one vmapped call): the earlier defaults
-  (session 8's staircase command rate with steps on every row and at most 20 ms; landing on the
-  rows; the 20 ms cap; landing on every output sample too, session 7; ROS2 adaptive; ROS2 at a
-  fixed 0.5 ms step), no step cap, the RODAS3 scheme, two host threads
+  cycle rows under error control, steps at most 50 ms, one vmapped call): the alternatives (the
+  table's slope as command rate with steps on every row and at most 20 ms; landing on the rows;
+  a 20 ms cap; landing on every output sample too; adaptive ROS2; ROS2 at a fixed 0.5 ms step),
+  no step cap, the RODAS3 scheme, two host threads
   (experimental), a looser and a tighter tolerance (with the
   shaft-energy change they cost), float32 (experimental, with the shaft-energy change it costs),
   XLA CPU single-threading flags, and the default once more after them (the drift over the knobs).
@@ -155,7 +155,7 @@ def code_state(exclude: tuple[str, ...] = ("effcompare/report/",)) -> dict:
             return ""
 
     # the same paths as the hash (an uncommitted change to the excluded report package is not a
-    # model change: the console used to say "uncommitted model changes" for it)
+    # model change)
     dirty = git("status", "--porcelain", "--", "effcompare", "architectures", "duty_cycles", "tests/reference.py",
                 *(f":(exclude){x}" for x in exclude))
     return {"git_head": git("rev-parse", "--short", "HEAD"), "git_dirty": dirty.splitlines(),
@@ -241,8 +241,18 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     import numpy as np
 
     from effcompare.params import broadcast_batch
-    from effcompare.simulate import (CycleArrays, SolverOptions, _compiled, batch_devices, call_batched, chunk_batch,
-                                     host_threads, lanes_per_device, pad_batch, split_batch)
+    from effcompare.simulate import (
+        CycleArrays,
+        SolverOptions,
+        _compiled,
+        batch_devices,
+        call_batched,
+        chunk_batch,
+        host_threads,
+        lanes_per_device,
+        pad_batch,
+        split_batch,
+    )
 
     cyc = make_cycle(fraction)
     full = make_cycle()
@@ -260,13 +270,13 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     # what simulate.run does: the batch split over the devices (one per core, EFFCOMPARE_DEVICES)
     # unless host threads split it, and the "auto" linear solver for each device's share
     devices = batch_devices(-(-len(pump) // threads)) if threads == 1 else 1
-    # ... in calls of at most MAX_LANES_PER_DEVICE variants per device (chunk_batch, session 11)
+    # ... in calls of at most MAX_LANES_PER_DEVICE variants per device (chunk_batch)
     opts = opts.for_batch(lanes_per_device(len(pump), devices) if threads == 1 else -(-len(pump) // threads))
     batch, nb = broadcast_batch(
         ps.tree(), {"pump.displacement": cm3rev_to_si(pump), "charge_pump.displacement": cm3rev_to_si(charge)}
     )
     # the whole cycle and the part of it the cycle-length figure runs in the whole's program share
-    # the row lookup's shape too (CycleArrays' bins, session 11)
+    # the row lookup's shape too (CycleArrays' bins)
     rows = full.time.size if opts.method == "adaptive" else None
     bins = max(CycleArrays.from_cycle(make_cycle(f), rows).bins.shape[0] for f in (1.0, LINEARITY_FRACTION))
     ca = CycleArrays.from_cycle(cyc, rows, bins=bins)
@@ -295,7 +305,12 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     mem = {}
     try:
         ma = compiled.memory_analysis()
-        for k in ("argument_size_in_bytes", "output_size_in_bytes", "temp_size_in_bytes", "generated_code_size_in_bytes"):
+        for k in (
+            "argument_size_in_bytes",
+            "output_size_in_bytes",
+            "temp_size_in_bytes",
+            "generated_code_size_in_bytes",
+        ):
             mem[k] = int(getattr(ma, k))
     except Exception as exc:  # not every backend reports it
         mem["error"] = repr(exc)
@@ -323,7 +338,7 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
         "duration_s": cyc.duration,
         "solver": opts.describe(),
         "threads": threads if threads > 1 else 1,
-        "calls_in_sequence": len(parts) if threads == 1 else 1,  # chunk_batch's calls (session 11)
+        "calls_in_sequence": len(parts) if threads == 1 else 1,  # chunk_batch's calls
         "devices": devices,
         "jax_devices_available": len(jax.devices()),
         "variants_per_thread": int(np.shape(jax.tree_util.tree_leaves(parts[0])[0])[0]),  # per call
@@ -588,7 +603,7 @@ class ScipyLoop:
         bounds, pieces = [(a, b) for a, b, _ in self.split], self.pieces
         if whole:
             bounds, pieces = [(float(self.tgrid[0]), self.duration)], [self.cyc]
-        for k, ((ta, tb), pc) in enumerate(zip(bounds, pieces)):
+        for k, ((ta, tb), pc) in enumerate(zip(bounds, pieces, strict=True)):
             def fun(t, zz, pc=pc):
                 if max_wall is not None and time.perf_counter() - started > max_wall:
                     raise RuntimeError(f"{method} rtol {rtol:g}: stopped after {max_wall:.0f} s (time cap)")
@@ -707,7 +722,7 @@ def scipy_study(ref_n, ref_shaft, sample_idx, methods, ladder, log, cap_s=30.0):
         method, whole = name.split("_")[0], name.endswith("_whole")
         attempts = []
 
-        def one(i, rtol, cap):
+        def one(i, rtol, cap, method=method, whole=whole, attempts=attempts, name=name):
             ld = load()
             try:
                 r = loop.solve(pump[i], charge[i], method, rtol, whole=whole, max_wall=cap)
@@ -749,7 +764,8 @@ def scipy_study(ref_n, ref_shaft, sample_idx, methods, ladder, log, cap_s=30.0):
         out["methods"][name] = {
             "chosen_rtol": chosen,
             "whole_interval": whole,
-            "atol": "rtol x state scale (pressures 1e7 Pa, ...); integrals: rtol x tests/reference.py's typical magnitudes",
+            "atol": "rtol x state scale (pressures 1e7 Pa, ...); integrals: rtol x tests/reference.py's typical "
+                    "magnitudes",
             "per_variant_s_mean": sum(walls) / len(walls),
             "per_variant_s_min": min(walls),
             "per_variant_s_max": max(walls),
@@ -806,22 +822,27 @@ def speed_probe() -> dict:
             "xla_s": best(lambda: kern(x0).block_until_ready()), "load": load()}
 
 
-def machine_info() -> dict:
-    model = ""
+def _memory_gib() -> float | None:
+    """Total memory of the machine [GiB], or None where the OS does not say."""
     try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+        return round(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30, 1)
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def machine_info() -> dict:
+    """The machine, described generically (architecture, cores, memory): the figures compare
+    across machines of the same description; the CPU's model name is not recorded."""
     import jax
     import scipy
 
+    nproc = os.cpu_count()
+    mem = _memory_gib()
     return {
-        "nproc": os.cpu_count(),
+        "nproc": nproc,
         "sched_affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-        "cpu_model": model,
+        "cpu": f"{platform.machine()}, {nproc} cores" + (f", {mem:g} GiB memory" if mem is not None else ""),
+        "memory_GiB": mem,
         "python": platform.python_version(),
         "platform": platform.platform(),
         "jax": jax.__version__,
@@ -834,7 +855,7 @@ def linfit(xs, ys):
     n = len(xs)
     mx, my = sum(xs) / n, sum(ys) / n
     sxx = sum((x - mx) ** 2 for x in xs)
-    b = sum((x - mx) * (y - my) for x, y in zip(xs, ys)) / sxx if sxx else float("nan")
+    b = sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True)) / sxx if sxx else float("nan")
     return my - b * mx, b
 
 
@@ -847,7 +868,9 @@ def make_plot(path, sweeps, scipy_methods, quick, par=None):
     ns = [s["n"] for s in sweeps]
     fig, ax = plt.subplots(figsize=(7, 4.5))
     ax.loglog(ns, [s["run_s"] / s["n"] for s in sweeps], "o-", label="effcompare vmap: run / N")
-    ax.loglog(ns, [(s["run_s"] + s["compile_s"]) / s["n"] for s in sweeps], "s--", label="effcompare: (compile + run) / N")
+    ax.loglog(
+        ns, [(s["run_s"] + s["compile_s"]) / s["n"] for s in sweeps], "s--", label="effcompare: (compile + run) / N"
+    )
     if par and par.get("per_variant_ms"):
         ax.loglog([par["n"]], [par["per_variant_ms"] / 1e3], "*", ms=12,
                   label=f"effcompare on {par['processes']} processes at once: run / N")
@@ -873,8 +896,12 @@ def make_plot(path, sweeps, scipy_methods, quick, par=None):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true",
-                    help="fewer variants (N = 1, 16; 2 scipy samples, whole-cycle solves on 3 rungs; no knobs): about a minute on 2 cores")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="fewer variants (N = 1, 16; 2 scipy samples, whole-cycle solves on 3 rungs; no knobs): about a minute on "
+             "2 cores",
+    )
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "results"), help="output folder")
     ap.add_argument("--budget", type=float, default=None,
                     help="wall-clock budget [s] (full run default 1440; run it under timeout 1500): the last sweep "
@@ -988,7 +1015,7 @@ def main(argv=None):
         log(f"effcompare N = {ref_n} on {cores} processes at once  load {load()}")
         try:
             par = run_parts(ref_n, cores, timeout=max(120, left()))
-            mism = max(abs(a / b - 1.0) for a, b in zip(par["shaft_J"], by_n[ref_n]["shaft_J"]))
+            mism = max(abs(a / b - 1.0) for a, b in zip(par["shaft_J"], by_n[ref_n]["shaft_J"], strict=True))
             par["shaft_max_rel_diff_vs_one_process"] = mism
             par.pop("shaft_J")
             log(f"  run {par['run_s']:.2f} s, {par['per_variant_ms']:.2f} ms/variant (one process: "
@@ -1006,10 +1033,24 @@ def main(argv=None):
     full_ = by_n[lin_n]
     report["cycle_length_linearity"] = {
         "n": lin_n,
-        "full": {"duration_s": full_["duration_s"], "steps": full_["steps"], "attempts": full_["attempts"], "run_s": full_["run_s"],
-                 "run_cpu_s": full_["run_cpu_s"], "compile_s": full_["compile_s"], "load": full_["load_after"]},
-        "half": {"duration_s": half["duration_s"], "steps": half["steps"], "attempts": half["attempts"], "run_s": half["run_s"],
-                 "run_cpu_s": half["run_cpu_s"], "compile_s": half["compile_s"], "load": half["load_after"]},
+        "full": {
+            "duration_s": full_["duration_s"],
+            "steps": full_["steps"],
+            "attempts": full_["attempts"],
+            "run_s": full_["run_s"],
+            "run_cpu_s": full_["run_cpu_s"],
+            "compile_s": full_["compile_s"],
+            "load": full_["load_after"],
+        },
+        "half": {
+            "duration_s": half["duration_s"],
+            "steps": half["steps"],
+            "attempts": half["attempts"],
+            "run_s": half["run_s"],
+            "run_cpu_s": half["run_cpu_s"],
+            "compile_s": half["compile_s"],
+            "load": half["load_after"],
+        },
         "run_ratio_full_over_half": full_["run_s"] / half["run_s"],
         "run_cpu_ratio_full_over_half": full_["run_cpu_s"] / half["run_cpu_s"],
         "steps_ratio": full_["steps"] / half["steps"],
@@ -1020,8 +1061,11 @@ def main(argv=None):
                 "linear means run_ratio ~ attempts_ratio. Compile time does not grow with the cycle (the "
                 "step is one loop body)",
     }
-    log(f"  full {full_['run_s']:.2f} s vs half {half['run_s']:.2f} s (steps ratio "
-        f"{full_['steps'] / half['steps']:.2f}, attempts ratio {full_['attempts'] / half['attempts']:.2f})  load {half['load_after']}")
+    log(
+        f"  full {full_['run_s']:.2f} s vs half {half['run_s']:.2f} s (steps ratio "
+        f"{full_['steps'] / half['steps']:.2f}, attempts ratio {full_['attempts'] / half['attempts']:.2f})  load "
+        f"{half['load_after']}"
+    )
     save()
 
     # ---- scipy loop ----
@@ -1108,9 +1152,19 @@ def main(argv=None):
         else:  # the knobs' own baseline: default settings at knob_n, in a fresh process
             log(f"knob baseline (default settings) at N = {knob_n}  load {load()}")
             base = run_child({"n": knob_n, "return_shaft": True}, timeout=max(60, left()))["main"]
-        knobs.update({"n": knob_n, "baseline": {"solver": base["solver"], "threads": base["threads"], "run_s": base["run_s"],
-                                                 "steps_accepted_mean": base["steps_accepted_mean"],
-                                                 "compile_s": base["compile_s"], "load": base["load_after"]}})
+        knobs.update(
+            {
+                "n": knob_n,
+                "baseline": {
+                    "solver": base["solver"],
+                    "threads": base["threads"],
+                    "run_s": base["run_s"],
+                    "steps_accepted_mean": base["steps_accepted_mean"],
+                    "compile_s": base["compile_s"],
+                    "load": base["load_after"],
+                },
+            }
+        )
         shaft0 = base["shaft_J"]
         need = 1.5 * (base["compile_s"] + base["run_s"] + base["import_s"]) + 20
 
@@ -1121,48 +1175,65 @@ def main(argv=None):
             log(f"skipping knob {name}: {knobs[name]}")
             return True
 
-        # what each change bought: the previous defaults one at a time, and the accuracy knob
+        # what each alternative costs or buys against the default, one at a time, and the accuracy knob
         variants = {
-            "staircase_rate_session8": ({"set": {"control.rate_window": 0.0},
-                                         "solver": {"land_on_rows": True, "max_step": 0.02}},
-                                        "session 8's model and default: the controller's command rate is the "
-                                        "table's slope (control.rate_window = 0: a staircase that jumps at every "
-                                        "row), steps land on every cycle row, at most 20 ms long (a model change "
-                                        "as well as a solver one: the shaft change is the model's)"),
-            "land_on_rows": ({"solver": {"land_on_rows": True}},
-                             "steps land on every cycle row (the continuous command rate kinks there and at the "
-                             "rows + 20 ms)"),
-            "max_step_20ms": ({"solver": {"max_step": 0.02}}, "steps at most 20 ms long (session 8's cap)"),
-            "land_on_samples": ({"solver": {"land_on_samples": True}},
-                                "the default before session 8: steps land on every 10 ms output sample too, "
-                                "not only on the cycle rows (more steps: a natural step between 10 and 20 ms "
-                                "became 10 ms, one of 7 ms two steps, 7 and 3 ms)"),
-            "no_max_step": ({"solver": {"max_step": 1e9}},
-                            "no cap on the step (default 50 ms); one variant at a time on dc_pump short_loading "
-                            "0.033 % off a rtol 1e-7 solve where the 50 ms cap gives 0.0035 % (session 9)"),
-            "ros2": ({"solver": {"scheme": "ros2"}},
-                     "ROS2 (order 2, trapezoidal rule for the integrals), the default before session 7, at the "
-                     "same rtol = atol = 1e-3: 2.4x the attempts, ten times the energy error on most cycles "
-                     "(simulate.py's docstring)"),
-            "rodas3": ({"solver": {"scheme": "rodas3"}},
-                       "RODAS3 (order 3, Simpson's rule for the integrals) at the same rtol = atol = 1e-3: fewer "
-                       "steps, but less accurate on small states (simulate.py's docstring)"),
-            "fixed_step_0.5ms": ({"solver": {"method": "fixed"}},
-                                 "the default before session 2: ROS2 at a fixed 0.5 ms step (same LU, same single call)"),
-            "one_device": ({"env": {"EFFCOMPARE_DEVICES": "1"}},
-                           "one CPU device: the whole batch in one vmapped loop on one device, the default "
-                           "before session 10 (now the batch is split over one device per core, each share "
-                           "in its own loop at the same time: jax.shard_map, simulate._compiled)"),
-            "host_threads_2_experimental": ({"threads": 2},
-                                            "EFFCOMPARE_THREADS=2: the batch in two parts on two host threads "
-                                            "(deadlocks now and then: a 150 s timeout records it)"),
+            "staircase_rate": (
+                {"set": {"control.rate_window": 0.0}, "solver": {"land_on_rows": True, "max_step": 0.02}},
+                "the table's slope as command rate (control.rate_window = 0: a staircase "
+                "that jumps at every row), steps on every cycle row, at most 20 ms long (a "
+                "model change as well as a solver one: the shaft change is the model's)",
+            ),
+            "land_on_rows": (
+                {"solver": {"land_on_rows": True}},
+                "steps land on every cycle row (the continuous command rate kinks there and at the rows + 20 ms)",
+            ),
+            "max_step_20ms": ({"solver": {"max_step": 0.02}}, "steps at most 20 ms long"),
+            "land_on_samples": (
+                {"solver": {"land_on_samples": True}},
+                "steps land on every 10 ms output sample too, "
+                "not only on the cycle rows (more steps: a natural step between 10 and 20 ms "
+                "became 10 ms, one of 7 ms two steps, 7 and 3 ms)",
+            ),
+            "no_max_step": (
+                {"solver": {"max_step": 1e9}},
+                "no cap on the step (default 50 ms); one variant at a time on dc_pump short_loading "
+                "0.033 % off a rtol 1e-7 solve where the 50 ms cap gives 0.0035 %",
+            ),
+            "ros2": (
+                {"solver": {"scheme": "ros2"}},
+                "ROS2 (order 2, trapezoidal rule for the integrals) at the "
+                "same rtol = atol = 1e-3: 2.4x the attempts, ten times the energy error on most cycles "
+                "(simulate.py's docstring)",
+            ),
+            "rodas3": (
+                {"solver": {"scheme": "rodas3"}},
+                "RODAS3 (order 3, Simpson's rule for the integrals) at the same rtol = atol = 1e-3: fewer "
+                "steps, but less accurate on small states (simulate.py's docstring)",
+            ),
+            "fixed_step_0.5ms": (
+                {"solver": {"method": "fixed"}},
+                "ROS2 at a fixed 0.5 ms step (same LU, same single call)",
+            ),
+            "one_device": (
+                {"env": {"EFFCOMPARE_DEVICES": "1"}},
+                "one CPU device: the whole batch in one vmapped loop on one device (the default "
+                "splits the batch over one device per core, each share in its own loop at the "
+                "same time: jax.shard_map, simulate._compiled)",
+            ),
+            "host_threads_2_experimental": (
+                {"threads": 2},
+                "EFFCOMPARE_THREADS=2: the batch in two parts on two host threads "
+                "(deadlocks now and then: a 150 s timeout records it)",
+            ),
             "rtol_3e-3": ({"solver": {"rtol": 3e-3, "atol": 3e-3}}, "looser error control: speed against accuracy"),
             "rtol_1e-4": ({"solver": {"rtol": 1e-4, "atol": 1e-4}}, "tighter error control"),
-            "float32": ({"float32": True},
-                        "EXPERIMENTAL, benchmark only: the whole program in single precision (jax_enable_x64 "
-                        "switched off in the child after effcompare's import: every array float32, no float64 "
-                        "left in the program), same solver settings; the linear solves' residual check at 64 eps "
-                        "(effcompare/linalg.py)"),
+            "float32": (
+                {"float32": True},
+                "EXPERIMENTAL, benchmark only: the whole program in single precision (jax_enable_x64 "
+                "switched off in the child after effcompare's import: every array float32, no float64 "
+                "left in the program), same solver settings; the linear solves' residual check at 64 eps "
+                "(effcompare/linalg.py)",
+            ),
         }
         for name, (extra, what) in variants.items():
             if no_time(name):
@@ -1175,16 +1246,25 @@ def main(argv=None):
             except (RuntimeError, subprocess.TimeoutExpired) as exc:
                 knobs[name] = {"error": str(exc)[-500:]}
                 continue
-            rel = [a / b - 1.0 for a, b in zip(r["shaft_J"], shaft0)]
+            rel = [a / b - 1.0 for a, b in zip(r["shaft_J"], shaft0, strict=True)]
             knobs[name] = {
-                "what": what, "spec": extra, "solver": r["solver"], "threads": r["threads"], "devices": r.get("devices"),
-                "steps_accepted_mean": r["steps_accepted_mean"], "steps_rejected_mean": r["steps_rejected_mean"],
-                "run_s": r["run_s"], "compile_s": r["compile_s"],
+                "what": what,
+                "spec": extra,
+                "solver": r["solver"],
+                "threads": r["threads"],
+                "devices": r.get("devices"),
+                "steps_accepted_mean": r["steps_accepted_mean"],
+                "steps_rejected_mean": r["steps_rejected_mean"],
+                "run_s": r["run_s"],
+                "compile_s": r["compile_s"],
                 "default_over_this_run_time": r["run_s"] / base["run_s"],
                 "speedup_vs_default": base["run_s"] / r["run_s"],
                 "shaft_rel_change_vs_default_max_abs": max(abs(x) for x in rel),
                 "shaft_rel_change_vs_default_mean": sum(rel) / len(rel),
-                "all_finite": r["all_finite"], "dtype": r.get("dtype"), "load": r["load_after"]}
+                "all_finite": r["all_finite"],
+                "dtype": r.get("dtype"),
+                "load": r["load_after"],
+            }
             log(f"  run {r['run_s']:.2f} s (default {base['run_s']:.2f} s), shaft change max "
                 f"{100 * knobs[name]['shaft_rel_change_vs_default_max_abs']:.4f} %  load {r['load_after']}")
             save()
@@ -1245,9 +1325,11 @@ def add_sweep(args) -> int:
     print(f"effcompare N = {n} (fresh process), added to {out_dir / 'benchmark.json'}  load {ld}", flush=True)
     timeout = args.budget if args.budget is not None else 1400.0
     s = run_child({"n": n, "repeat": 1}, timeout=timeout)["main"]
-    print(f"  compile {s['compile_s']:.2f} s, run {s['run_s']:.3f} s, {s['run_per_variant_ms']:.2f} ms/variant, "
-          f"peak RSS {s['peak_rss_process_MB']:.0f} MB (run +{s['run_rss_increment_MB']:.1f} MB)  load {s['load_after']}",
-          flush=True)
+    print(
+        f"  compile {s['compile_s']:.2f} s, run {s['run_s']:.3f} s, {s['run_per_variant_ms']:.2f} ms/variant, "
+        f"peak RSS {s['peak_rss_process_MB']:.0f} MB (run +{s['run_rss_increment_MB']:.1f} MB)  load {s['load_after']}",
+        flush=True,
+    )
     s["added_later"] = {"command": " ".join([Path(sys.executable).name, "benchmarks/bench_sweep.py"] + sys.argv[1:]),
                         "load_before": ld}
     sweeps = [x for x in report["effcompare"] if x["n"] != n] + [s]
@@ -1304,12 +1386,12 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     # XLA's buffers, fitted within one linear-solve path (N < 128 run the smaller LAPACK program,
     # N >= 128 the batch-vectorised one: two programs, two lines); the path with more sizes is the
     # summary's, and needs at least two sizes (else the fit falls back to every size, said so)
-    # ... against the variants of one call: since session 11 a batch above MAX_LANES_PER_DEVICE x
+    # ... against the variants of one call: a batch above MAX_LANES_PER_DEVICE x
     # devices runs in sequential calls of one compiled program (simulate.chunk_batch), whose
     # buffers are those of one call
     per_call = [s.get("variants_per_thread", s["n"]) for s in sweeps]
     paths: dict = {}
-    for x, y, sw in zip(per_call, xla_tot, sweeps):
+    for x, y, sw in zip(per_call, xla_tot, sweeps, strict=True):
         paths.setdefault(sw["solver"].get("linear_solver", "?"), []).append((x, y))
     fits = {}
     for path, pts in paths.items():
@@ -1320,22 +1402,26 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     main_path = max(fits, key=lambda k: (len(fits[k]["n"]), max(fits[k]["n"]))) if fits else None
     if main_path is not None:
         a_x, b_x = fits[main_path]["intercept_bytes"], fits[main_path]["bytes_per_variant"]
-        fit_pts = [(x, y) for x, y, sw in zip(per_call, xla_tot, sweeps) if sw["solver"].get("linear_solver", "?") == main_path]
+        fit_pts = [
+            (x, y)
+            for x, y, sw in zip(per_call, xla_tot, sweeps, strict=True)
+            if sw["solver"].get("linear_solver", "?") == main_path
+        ]
     else:
         a_x, b_x = linfit(per_call, xla_tot)
-        fit_pts = list(zip(per_call, xla_tot))
+        fit_pts = list(zip(per_call, xla_tot, strict=True))
     a_i, b_i = linfit(xs, [s["run_rss_increment_MB"] for s in sweeps])
     a_p, b_p = linfit(xs, [s["peak_rss_process_MB"] for s in sweeps])
     report["memory_linearity"] = {
-        "xla_buffers_bytes": dict(zip(map(str, xs), xla_tot)),
-        "variants_per_call": dict(zip(map(str, xs), per_call)),
+        "xla_buffers_bytes": dict(zip(map(str, xs), xla_tot, strict=True)),
+        "variants_per_call": dict(zip(map(str, xs), per_call, strict=True)),
         "xla_buffers_fit": {"intercept_bytes": a_x, "bytes_per_variant": b_x, "n": [x for x, _ in fit_pts],
                             "linear_solver": main_path or "every size (no path has two sizes)",
                             "max_rel_residual": max(abs(y - (a_x + b_x * x)) / y for x, y in fit_pts)},
         "xla_buffers_fit_by_linear_solver": fits,
-        "run_rss_increment_MB": dict(zip(map(str, xs), [s["run_rss_increment_MB"] for s in sweeps])),
+        "run_rss_increment_MB": dict(zip(map(str, xs), [s["run_rss_increment_MB"] for s in sweeps], strict=True)),
         "run_rss_increment_fit_MB": {"intercept": a_i, "per_variant": b_i},
-        "peak_rss_process_MB": dict(zip(map(str, xs), [s["peak_rss_process_MB"] for s in sweeps])),
+        "peak_rss_process_MB": dict(zip(map(str, xs), [s["peak_rss_process_MB"] for s in sweeps], strict=True)),
         "peak_rss_process_fit_MB": {"intercept": a_p, "per_variant": b_p},
         "note": "the process peak is dominated by the JAX runtime and the XLA compiler (a fixed few hundred MB); "
                 "the run's own memory (state, integrals and one step's Jacobian/LU per variant) is what grows with N",
@@ -1369,7 +1455,7 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     par = report.get("processes") or {}
     # the headline is what `effcompare size --workers auto` runs: one worker per core that the
     # process's devices leave (sizing.workers): one process where its batch is split over a device
-    # per core (session 10), one process per core where it runs on one device
+    # per core, one process per core where it runs on one device
     cores = _cores()
     one_proc_devices = by_n[head_n].get("devices", 1)
     auto_workers = max(1, cores // max(1, one_proc_devices))
@@ -1390,40 +1476,58 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
         "best_scipy_rtol": ok[best_name]["chosen_rtol"] if ok else None,
         "best_scipy_per_variant_s": best_t,
         "headline_n": head_n,
-        "headline_note": ("ratio at N = 1024" if head_n == 1024 else
-                          f"--quick: ratio at the largest N measured ({head_n}), NOT at 1024"),
+        "headline_note": (
+            "ratio at N = 1024"
+            if head_n == 1024
+            else f"--quick: ratio at the largest N measured ({head_n}), NOT at 1024"
+        ),
         "speedup_vs_scipy": speedup,
         "speedup_path": headline_path,
         "speedup_vs_scipy_one_process": speedup_one,
-        "speedup_definition": ("best scipy per-variant wall / effcompare per-variant run wall (compile excluded), "
-                               "effcompare as `effcompare size` runs a sweep on this machine by default "
-                               "(--workers auto: one process whose batch is split over one CPU device per core "
-                               "since session 10; before it one worker process per core, `processes`, which is "
-                               "still measured beside it with cores / processes devices each). The "
-                               "scipy loop is the plain one-variant-after-another loop (one process)"),
+        "speedup_definition": (
+            "best scipy per-variant wall / effcompare per-variant run wall (compile excluded), "
+            "effcompare as `effcompare size` runs a sweep on this machine by default "
+            "(--workers auto: one process whose batch is split over one CPU device per core; "
+            "one worker process per core, `processes`, is measured beside it with "
+            "cores / processes devices each). The "
+            "scipy loop is the plain one-variant-after-another loop (one process)"
+        ),
         "speedup_cpu_time": head.get(f"cpu_ratio_vs_{best_name}") if best_name else None,
-        "speedup_cpu_time_note": ("the same ratio on CPU seconds (user + system, all threads) instead of wall. "
-                                  "Caveat: the scipy process's CPU includes JAX's runtime threads around every "
-                                  "callback (its CPU exceeds its wall), which inflates this ratio; the wall ratio "
-                                  "is the headline"),
+        "speedup_cpu_time_note": (
+            "the same ratio on CPU seconds (user + system, all threads) instead of wall. "
+            "Caveat: the scipy process's CPU includes JAX's runtime threads around every "
+            "callback (its CPU exceeds its wall), which inflates this ratio; the wall ratio "
+            "is the headline"
+        ),
         "speedup_incl_compile": head.get(f"ratio_vs_{best_name}_incl_compile") if best_name else None,
         "speedup_vs_scipy_paired_one_process": (report.get("paired") or {}).get("ratio_median"),
-        "speedup_vs_scipy_paired_range": ([report["paired"]["ratio_min"], report["paired"]["ratio_max"]]
-                                          if "ratio_min" in (report.get("paired") or {}) else None),
-        "speedup_paired_note": ("one process at N = 1024 (the grid of the headline), the sweep and the best scipy "
-                                "method on the same sampled variants measured in turns (`paired`): the median of the "
-                                "pairs' ratios, and their range"),
+        "speedup_vs_scipy_paired_range": (
+            [report["paired"]["ratio_min"], report["paired"]["ratio_max"]]
+            if "ratio_min" in (report.get("paired") or {})
+            else None
+        ),
+        "speedup_paired_note": (
+            "one process at N = 1024 (the grid of the headline), the sweep and the best scipy "
+            "method on the same sampled variants measured in turns (`paired`): the median of the "
+            "pairs' ratios, and their range"
+        ),
         "energies_side_by_side": energies,
         "energy_tolerance_rel": ENERGY_TOL,
         "targets_vs_measured": {
-            "per_variant_speedup_at_1024 >= 300": {"measured": speedup,
-                                                   "met": bool(speedup >= 300) if head_n == 1024 else None},
+            "per_variant_speedup_at_1024 >= 300": {
+                "measured": speedup,
+                "met": bool(speedup >= 300) if head_n == 1024 else None,
+            },
             "jit_compile_s < 30": {"measured_max": compile_max, "met": compile_max < 30},
-            "memory_linear_in_variants": {"xla_bytes_per_variant": b_x,
-                                          "max_rel_residual": report["memory_linearity"]["xla_buffers_fit"]["max_rel_residual"]},
-            "cost_linear_in_cycle_length": {"run_ratio_full_over_half": lin["run_ratio_full_over_half"],
-                                            "steps_ratio": lin["steps_ratio"],
-                                            "attempts_ratio": lin["attempts_ratio"]},
+            "memory_linear_in_variants": {
+                "xla_bytes_per_variant": b_x,
+                "max_rel_residual": report["memory_linearity"]["xla_buffers_fit"]["max_rel_residual"],
+            },
+            "cost_linear_in_cycle_length": {
+                "run_ratio_full_over_half": lin["run_ratio_full_over_half"],
+                "steps_ratio": lin["steps_ratio"],
+                "attempts_ratio": lin["attempts_ratio"],
+            },
         },
     }
     eff_to = "after_processes" if par.get("per_variant_ms") else "after_sweeps"  # the headline's phase ends
@@ -1456,15 +1560,29 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
         if m.get("chosen_rtol") is None:
             print(f"scipy {k}: no tolerance on the ladder met {100 * ENERGY_TOL:g} %")
         else:
-            print(f"scipy {k}: rtol {m['chosen_rtol']:g}, {m['per_variant_s_mean']:.2f} s/variant "
-                  f"({m['per_variant_s_min']:.2f}..{m['per_variant_s_max']:.2f}; CPU {m['per_variant_cpu_s_mean']:.2f} s), "
-                  f"{m['sim_s_per_wall_s']:.2f} sim-s/s")
+            print(
+                f"scipy {k}: rtol {m['chosen_rtol']:g}, {m['per_variant_s_mean']:.2f} s/variant "
+                f"({m['per_variant_s_min']:.2f}..{m['per_variant_s_max']:.2f}; "
+                f"CPU {m['per_variant_cpu_s_mean']:.2f} s), "
+                f"{m['sim_s_per_wall_s']:.2f} sim-s/s"
+            )
     for e in energies:
-        print("  variant {variant} ({pump_cm3_rev:.1f}, {charge_cm3_rev:.1f}) cm3/rev: effcompare {effcompare_shaft_J:.2f} J".format(**e)
-              + "".join(f", {k} {e[f'{k}_shaft_J']:.2f} J ({100 * e[f'{k}_rel_diff']:+.3f} %)"
-                        for k in ok if f"{k}_shaft_J" in e))
-    print(f"cycle length: full/half run {lin['run_ratio_full_over_half']:.2f} (steps {lin['steps_ratio']:.2f}, attempts {lin['attempts_ratio']:.2f}); "
-          f"XLA buffers {b_x / 1024:.1f} KiB/variant")
+        print(
+            "  variant {variant} ({pump_cm3_rev:.1f}, {charge_cm3_rev:.1f}) cm3/rev: effcompare "
+            "{effcompare_shaft_J:.2f} J".format(
+                **e
+            )
+            + "".join(
+                f", {k} {e[f'{k}_shaft_J']:.2f} J ({100 * e[f'{k}_rel_diff']:+.3f} %)"
+                for k in ok
+                if f"{k}_shaft_J" in e
+            )
+        )
+    print(
+        f"cycle length: full/half run {lin['run_ratio_full_over_half']:.2f} (steps {lin['steps_ratio']:.2f}, attempts "
+        f"{lin['attempts_ratio']:.2f}); "
+        f"XLA buffers {b_x / 1024:.1f} KiB/variant"
+    )
     print(f"wrote {json_path} and {out_dir / 'time_per_variant.png'} in {report['total_wall_s']:.0f} s; "
           f"load {report['load_at_end']}")
     code = report["code_at_end"]
@@ -1472,9 +1590,12 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
           + f", model files {code['model_files_sha256']}"
           + ("" if report["summary"]["code_consistent"] else "  WARNING: the model changed during the run"))
     if par.get("ratio_vs_best_scipy") is not None:
-        print(f"one process: {speedup_one:.1f}x; {par['processes']} processes: {par['ratio_vs_best_scipy']:.1f}x "
-              f"({par['per_variant_ms']:.2f} ms/variant, CPU ratio {par.get('cpu_ratio_vs_best_scipy', float('nan')):.1f}x); "
-              f"headline: {headline_path}")
+        print(
+            f"one process: {speedup_one:.1f}x; {par['processes']} processes: {par['ratio_vs_best_scipy']:.1f}x "
+            f"({par['per_variant_ms']:.2f} ms/variant, CPU ratio "
+            f"{par.get('cpu_ratio_vs_best_scipy', float('nan')):.1f}x); "
+            f"headline: {headline_path}"
+        )
     pr = report.get("paired") or {}
     if "ratio_median" in pr:
         print(f"paired (one process, N = {pr['n']}, {len(pr['pairs'])} pairs in turns with scipy "

@@ -15,10 +15,9 @@ The figures are thread time: XLA runs independent kernels on its two threads at 
 add up to more than the wall time (the ratio is printed). The trace itself slows the run by
 ~10-30 %. ``--devices 1`` (default): one device, the whole batch in one loop, which is where the
 kernels of one loop are seen; effcompare's default splits a batch over one device per core.
-Session 10 used this (then as scratch scripts) to find the linear algebra's transposes and
-reductions, session 11 the cycle table's binary searches, the Jacobian's tangents fused into a
-gather, and the per-solve residual checks (benchmarks/README.md, the top-level README's
-"Speed"). Nothing is asserted.
+It is how the linear algebra's transposes and reductions, the cycle table's binary searches,
+the Jacobian's tangents fused into a gather and the per-solve residual checks were found
+(docs/solver.md says what replaced them). Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -83,10 +82,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     os.environ["EFFCOMPARE_DEVICES"] = str(args.devices)
 
+    import bench_sweep as bench
     import jax
     import numpy as np
 
-    import bench_sweep as bench
     from effcompare.architectures.registry import resolve_architecture
     from effcompare.mechanics import MODELS
     from effcompare.params import broadcast_batch
@@ -126,11 +125,13 @@ def main(argv=None) -> int:
     meta, chain = _hlo_tables(compiled.as_text())
     per = attempts * n  # ns per variant and attempt
     total = sum(kernels.values())
-    print(f"dc_pump {cyc.name}, N = {n} on {devices} device(s): run {wall:.3f} s under the trace, busiest variant "
-          f"{attempts} attempts -> {1e9 * wall / per:.0f} ns wall per variant and attempt; kernels {total / per:.0f} ns "
-          f"thread time ({total / 1e9 / wall:.2f}x the wall: XLA's two threads), {sum(calls.values()) / attempts:.0f} "
-          "kernel calls per attempt")
-    print(f"\n-- by kernel (ns per variant and attempt, calls per attempt, output shape, JAX operation) --")
+    print(
+        f"dc_pump {cyc.name}, N = {n} on {devices} device(s): run {wall:.3f} s under the trace, busiest variant "
+        f"{attempts} attempts -> {1e9 * wall / per:.0f} ns wall per variant and attempt; kernels {total / per:.0f} ns "
+        f"thread time ({total / 1e9 / wall:.2f}x the wall: XLA's two threads), {sum(calls.values()) / attempts:.0f} "
+        "kernel calls per attempt"
+    )
+    print("\n-- by kernel (ns per variant and attempt, calls per attempt, output shape, JAX operation) --")
     for k, v in kernels.most_common(args.top):
         shape, op, _ = meta.get(k, ("?", "?", 0))
         print(f"{v / per:7.0f}  {calls[k] / attempts:6.1f}  {k[:36]:36s} {shape[:24]:24s} {op[-60:]}")

@@ -19,8 +19,8 @@ import dataclasses
 import hashlib
 import math
 import os
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 
 import numpy as np
 
@@ -188,7 +188,7 @@ def cycle_from_bytes(raw: bytes, *, where: str, path: Path | None = None) -> Cyc
             raise InputError(
                 f"data row {i - 1} has {len(row)} fields, the header has {len(columns)}", file=where, key=f"row {i - 1}"
             )
-        for c, v in zip(columns, row):
+        for c, v in zip(columns, row, strict=True):
             try:
                 x = float(v)
             except ValueError:
@@ -196,7 +196,9 @@ def cycle_from_bytes(raw: bytes, *, where: str, path: Path | None = None) -> Cyc
                     f"column '{c}', data row {i - 1}: value '{v.strip()}' is not a number", file=where, key=c
                 ) from None
             if not math.isfinite(x):
-                raise InputError(f"column '{c}', data row {i - 1}: value '{v.strip()}' is not finite", file=where, key=c)
+                raise InputError(
+                    f"column '{c}', data row {i - 1}: value '{v.strip()}' is not finite", file=where, key=c
+                )
             data[c].append(x)
     n = len(data["time_s"])
     if n < 2:
@@ -206,7 +208,8 @@ def cycle_from_bytes(raw: bytes, *, where: str, path: Path | None = None) -> Cyc
     if bad.size:
         k = int(bad[0])
         raise InputError(
-            f"column 'time_s': value {t[k + 1]:g} at data row {k + 2} does not increase after {t[k]:g} (time must be strictly increasing)",
+            f"column 'time_s': value {t[k + 1]:g} at data row {k + 2} does not increase after {t[k]:g} (time must be "
+            "strictly increasing)",
             file=where,
             key="time_s",
         )
@@ -227,7 +230,9 @@ def cycle_from_bytes(raw: bytes, *, where: str, path: Path | None = None) -> Cyc
     default = "one_dof" if not moving.any() else ("three_dof" if moving.all() else "switching")
     mech = header.get("mechanics", default)
     if mech not in MECHANICS:
-        raise InputError(f"header key 'mechanics': value '{mech}' is not one of {', '.join(MECHANICS)}", file=where, key="mechanics")
+        raise InputError(
+            f"header key 'mechanics': value '{mech}' is not one of {', '.join(MECHANICS)}", file=where, key="mechanics"
+        )
     if mech == "three_dof" and np.any(np.abs(speed) < 0.5):
         raise InputError(
             "header key 'mechanics': 'three_dof' needs a travel speed of at least 1.8 km/h at every row "
@@ -238,7 +243,11 @@ def cycle_from_bytes(raw: bytes, *, where: str, path: Path | None = None) -> Cyc
     if "name" not in header:
         raise InputError("header key 'name' is missing (a line '# name: ...')", file=where, key="name")
     if "source" not in header:
-        raise InputError("header key 'source' is missing (a line '# source: ...' saying where the profile comes from)", file=where, key="source")
+        raise InputError(
+            "header key 'source' is missing (a line '# source: ...' saying where the profile comes from)",
+            file=where,
+            key="source",
+        )
     return Cycle(
         name=header["name"],
         source=header["source"],

@@ -26,8 +26,9 @@ import hashlib
 import math
 import os
 import tomllib
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -123,7 +124,7 @@ class ParamSet:
     def choice(self, path: str) -> str:
         return self.choices[path].value
 
-    def with_overrides(self, overrides: Mapping[str, Any], *, where: str = "--set") -> "ParamSet":
+    def with_overrides(self, overrides: Mapping[str, Any], *, where: str = "--set") -> ParamSet:
         """Copy with parameters replaced.
 
         Values are strings with a unit (``"22 cm^3/rev"``), bare numbers in the unit ``list``
@@ -154,7 +155,7 @@ class ParamSet:
             params[path] = dataclasses.replace(p, value_si=p.check(value_si, where=where), origin=where)
         return dataclasses.replace(self, params=params, choices=choices)
 
-    def tree(self) -> "ParamTree":
+    def tree(self) -> ParamTree:
         """The numeric parameters as a ParamTree of float64 scalars."""
         return ParamTree({k: jnp.asarray(v.value_si, dtype=jnp.float64) for k, v in self.params.items()})
 
@@ -410,7 +411,9 @@ def _walk(table: Mapping[str, Any], prefix: str, file: Path, out_p, out_f, out_c
                 description=str(item.get("description", "")),
                 origin=where,
             )
-            out_p[path] = dataclasses.replace(p, value_si=p.check(to_si(value, unit, where=where, key=path), where=where))
+            out_p[path] = dataclasses.replace(
+                p, value_si=p.check(to_si(value, unit, where=where, key=path), where=where)
+            )
         elif "file" in item:
             f = (file.parent / str(item["file"])).resolve()
             if not f.exists():
@@ -435,7 +438,11 @@ def load_param_file(path: str | Path) -> ParamSet:
     data = _read_toml(path)
     meta = data.pop("meta", None)
     if not isinstance(meta, Mapping) or "architecture" not in meta:
-        raise InputError("key 'meta.architecture': missing; the [meta] table must name the architecture", file=str(path), key="meta.architecture")
+        raise InputError(
+            "key 'meta.architecture': missing; the [meta] table must name the architecture",
+            file=str(path),
+            key="meta.architecture",
+        )
     params: dict[str, Param] = {}
     files: dict[str, FileParam] = {}
     choices: dict[str, ChoiceParam] = {}
@@ -500,7 +507,7 @@ class ParamTree:
     def flat(self) -> dict[str, Any]:
         return dict(self._flat)
 
-    def replace(self, **updates) -> "ParamTree":
+    def replace(self, **updates) -> ParamTree:
         flat = dict(self._flat)
         for k, v in updates.items():
             key = k.replace("__", ".")
@@ -509,7 +516,7 @@ class ParamTree:
             flat[key] = v
         return ParamTree(flat, self._prefix)
 
-    def replace_paths(self, updates: Mapping[str, Any]) -> "ParamTree":
+    def replace_paths(self, updates: Mapping[str, Any]) -> ParamTree:
         flat = dict(self._flat)
         for k, v in updates.items():
             if k not in flat:
@@ -524,7 +531,7 @@ class ParamTree:
     @classmethod
     def tree_unflatten(cls, aux, children):
         keys, prefix = aux
-        return cls(dict(zip(keys, children)), prefix)
+        return cls(dict(zip(keys, children, strict=True)), prefix)
 
 
 def broadcast_batch(tree: ParamTree, overrides: Mapping[str, np.ndarray]) -> tuple[ParamTree, int]:

@@ -46,7 +46,9 @@ def test_bunched_rows_fall_back_to_the_binary_search_and_odd_spacing_still_match
     t = np.concatenate([[0.0, 1.0, 1.001, 1.002, 1.003, 3.0], 3.0 + np.cumsum(rng.uniform(0.01, 0.5, 40))])
     bins, rate = row_lookup(t)
     assert bins is not None and rate > 0
-    cyc = dataclasses.replace(CycleArrays(*(jnp.asarray(t),) * 6, jnp.asarray(t[-1])), bins=jnp.asarray(bins), bin_rate=jnp.asarray(rate))
+    cyc = dataclasses.replace(
+        CycleArrays(*(jnp.asarray(t),) * 6, jnp.asarray(t[-1])), bins=jnp.asarray(bins), bin_rate=jnp.asarray(rate)
+    )
     xs = _probe_times(t, rng)
     np.testing.assert_array_equal(_index(cyc, xs), _searchsorted(t, xs))
     # more rows at one time than a bin may hold, or rows closer than the bins allow: no lookup
@@ -65,9 +67,9 @@ def test_inputs_through_the_lookup_are_the_binary_searchs_bitwise():
         fast, plain = CycleArrays.from_cycle(c), CycleArrays.from_cycle(c, bins=None)
         assert fast.bins is not None and plain.bins is None
         xs = jnp.asarray(_probe_times(np.asarray(fast.time), rng))
-        a = jax.jit(jax.vmap(lambda x: inputs_at(fast, x, p, mech)))(xs)
-        b = jax.jit(jax.vmap(lambda x: inputs_at(plain, x, p, mech)))(xs)
-        for u, v in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        a = jax.jit(jax.vmap(lambda x, c=fast, m=mech: inputs_at(c, x, p, m)))(xs)
+        b = jax.jit(jax.vmap(lambda x, c=plain, m=mech: inputs_at(c, x, p, m)))(xs)
+        for u, v in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
             np.testing.assert_array_equal(np.asarray(u), np.asarray(v), err_msg=name)
 
 
@@ -77,7 +79,7 @@ def test_stacked_cycles_share_one_lookup_shape():
     assert stacked.bins.shape[0] == 3 and stacked.time.shape[0] == 3
     rng = np.random.default_rng(4)
     for k in range(3):
-        one = jax.tree_util.tree_map(lambda a: a[k], stacked)
+        one = jax.tree_util.tree_map(lambda a, k=k: a[k], stacked)
         t = np.asarray(one.time)
         xs = _probe_times(t, rng)
         np.testing.assert_array_equal(_index(one, xs), _searchsorted(t, xs))

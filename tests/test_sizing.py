@@ -28,7 +28,7 @@ def ramp_cycle(tmp_path_factory):
     # one long ramp to -40 deg at 25 deg/s, corners rounded at 40 deg/s^2 as the built-in cycles
     t, a = gen.profile([(0, 0.3), (-40, 0.8)], rate=RATE, accel=40.0)
     f = tmp_path_factory.mktemp("cyc") / "ramp_right.csv"
-    rows = "\n".join(f"{ti:.6f},{ai:.6f},0,1500,0" for ti, ai in zip(t, a))
+    rows = "\n".join(f"{ti:.6f},{ai:.6f},0,1500,0" for ti, ai in zip(t, a, strict=True))
     f.write_text(
         "# name: ramp_right\n# source: test: one long ramp to the right at 25 deg/s\n# mechanics: one_dof\n"
         "time_s,articulation_cmd_deg,speed_kmh,engine_speed_rpm,engine_base_torque_Nm\n" + rows + "\n"
@@ -75,7 +75,9 @@ def test_pump_just_too_small_is_infeasible_just_large_enough_is_feasible(hand_sw
 def test_sweep_row_reproduces_alone(hand_sweep, ramp_cycle):
     _, _, sweep, _ = hand_sweep
     row = sweep.iloc[1]
-    case = study.resolve_case("dc_pump", str(ramp_cycle), {"pump.displacement": f"{float(row['pump.displacement']) * 1e6!r} cm^3/rev"})
+    case = study.resolve_case(
+        "dc_pump", str(ramp_cycle), {"pump.displacement": f"{float(row['pump.displacement']) * 1e6!r} cm^3/rev"}
+    )
     alone, _, _ = study.simulate_case(case)  # as ``compare`` runs it: steps on every output sample
     same, _, _ = study.simulate_case(case, SolverOptions(record=False))  # with the sweep's solver settings
     for k in ("shaft_energy_J", "actuator_work_J", "loss_pump_torque_J", "loss_charge_J", "fuel_g", "tracking_max_deg"):

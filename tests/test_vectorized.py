@@ -17,7 +17,9 @@ def _short_static(t_end=2.0):
     """First 2 s of static_loading (the ramp up), to keep CI fast."""
     c = resolve_cycle("static_loading")
     keep = c.time < t_end
-    cut = lambda a: np.append(a[keep], np.interp(t_end, c.time, a))
+    def cut(a):
+        return np.append(a[keep], np.interp(t_end, c.time, a))
+
     return dataclasses.replace(
         c, time=np.append(c.time[keep], t_end), articulation_cmd=cut(c.articulation_cmd), speed=cut(c.speed),
         engine_speed=cut(c.engine_speed), base_torque=cut(c.base_torque), tire_friction=cut(c.tire_friction),
@@ -130,7 +132,9 @@ def test_grad_of_shaft_energy_wrt_displacement_is_finite(dc_pump):
     assert float(g) == pytest.approx(fd, rel=2e-2)
 
 
-@pytest.mark.skipif(len(jax.devices()) < 2, reason="one device: nothing to split over (effcompare asks for one per core)")
+@pytest.mark.skipif(
+    len(jax.devices()) < 2, reason="one device: nothing to split over (effcompare asks for one per core)"
+)
 def test_a_batch_split_over_devices_equals_the_batch_on_one(dc_pump):
     """simulate.run splits a batch over the devices (jax.shard_map, each share in its own loop),
     padding an odd batch: the variants come back in order, with the results of one device's run

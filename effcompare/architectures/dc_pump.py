@@ -3,13 +3,14 @@
 Closed circuit: a variable pump/motor (four quadrants) whose ports are connected by two lines
 to the piston side (node 1, "A") and rod side (node 2, "B") of the steering cylinder. Two
 pilot-operated check valves connect each side to a low-pressure node kept near 25 bar by a
-fixed charge pump, a low-pressure relief and (optionally, volume 0 = none) a gas accumulator; relief valves protect both cylinder sides (to the
-low-pressure node). A servovalve (2nd order, eq. 16) strokes the swash plate; a proportional
-controller on articulation angle sets the displacement (section 5), with our feedforward of the
-command rate (``control.feedforward``). The command rate is the command's change over the last
-``control.rate_window`` (20 ms; ``simulate.command_rate``): continuous, where the slope of the
-table's linear interpolation jumps at every row and kicked the servovalve at every row of a
-rounded corner (the rate until session 9; ``rate_window = 0`` gives it back).
+fixed charge pump, a low-pressure relief and (optionally, volume 0 = none) a gas accumulator;
+relief valves protect both cylinder sides (to the low-pressure node). A servovalve (2nd order,
+eq. 16) strokes the swash plate; a proportional controller on articulation angle sets the
+displacement (section 5), with our feedforward of the command rate (``control.feedforward``).
+The command rate is the command's change over the last ``control.rate_window`` (20 ms;
+``simulate.command_rate``): continuous, where the slope of the table's linear interpolation jumps
+at every row and kicks the servovalve at every row of a rounded corner (``rate_window = 0``
+selects that slope).
 
 Sign: beta > 0 makes the pump deliver into side A (extends the actuator, articulation to the
 right); a positive (left) articulation is made with beta < 0 and rod-side pressure.
@@ -43,8 +44,8 @@ from ..components.hydraulics import (
 )
 from ..components.loss_map import eval_loss_polynomial, fit_loss_polynomial, load_loss_map
 from ..components.smooth import sabs, spos
-from ..mechanics import Inputs, actuator_kinematics
 from ..limits import Limit, SizingAxis
+from ..mechanics import Inputs, actuator_kinematics
 from .base import Architecture, Evaluation, tracking_reasons, zero_losses  # noqa: F401  (tracking_reasons: for plug-in authors)
 
 BAR = 1e5
@@ -196,7 +197,9 @@ class DCPump(Architecture):
         # --- charge pump and low-pressure relief
         cp = p.charge_pump
         q_cp = cp.displacement * omega - cp.leakage * plp
-        t_cp = cp.displacement * plp + cp.displacement * sabs(plp, 1e3) * (1.0 / cp.hm_efficiency - 1.0) + cp.drag_torque
+        t_cp = (
+            cp.displacement * plp + cp.displacement * sabs(plp, 1e3) * (1.0 / cp.hm_efficiency - 1.0) + cp.drag_torque
+        )
         lpr = p.low_pressure
         q_lp_relief = relief_flow(plp, 0.0, cracking=lpr.relief_cracking, gain=lpr.relief_gain, eps=num.relief_rounding)
 

@@ -31,11 +31,10 @@ Circuit (domain notes, "Baseline: valve-controlled hydrostatic steering")::
   the deflection stop and cannot turn the wheel past it; when he is not steering he lets go and
   the centring springs return the spool to neutral. The commanded rate is the slope of the
   table's linear interpolation (no ``control.rate_window``: a staircase that jumps at every row),
-  so adaptive steps land on every cycle row. Tried in session 9 and not taken: the rate
-  differentiated over 20 ms as dc_pump's controller does moved short_loading's shaft energy by
-  +7 % (throttling 42.1 -> 45.9 kJ, actuator 1,741 -> 1,689 J): this operator model reacts
-  strongly to the rate's shape (why was not investigated; its release of the wheel is a
-  threshold on the rate).
+  so adaptive steps land on every cycle row. Not used here: the rate differentiated over 20 ms,
+  as dc_pump's controller does, moves short_loading's shaft energy by +7 % (throttling 42.1 ->
+  45.9 kJ, actuator 1,741 -> 1,689 J): this operator model reacts strongly to the rate's shape
+  (not investigated; its release of the wheel is a threshold on the rate).
 * Cylinder, friction, lines, mechanics: as dc_pump (same parameter paths).
 
 Sign: theta > 0 (wheel to the left) feeds the rod side B: positive articulation (left).
@@ -83,8 +82,8 @@ from ..components.valves import (
     soft_limit,
     spool_area,
 )
-from ..mechanics import Inputs, actuator_kinematics
 from ..limits import Limit, SizingAxis
+from ..mechanics import Inputs, actuator_kinematics
 from .base import Architecture, Evaluation, zero_losses
 from .dc_pump import cylinder_areas
 
@@ -228,7 +227,7 @@ class ValveHydrostatic(Architecture):
         the cylinder's piston leakage having equalised them. What the smooth laws add to this
         settles within the first tenth of a second of a run.
         """
-        pv, su = p.priority_valve, p.steering_unit
+        pv = p.priority_valve
         omega = p.pump.speed_ratio * inp.engine_speed
         cd = pv.discharge_coefficient
         k_of = lambda a: cd * a * math.sqrt(2.0) / jnp.sqrt(p.fluid.density)  # noqa: E731

@@ -1,9 +1,9 @@
 """Several mechanics models in one program: each cycle of a batch picks its own.
 
 A comparison runs every architecture on cycles of different mechanics (a standstill cycle on the
-1-DOF model, a lane change on the 3-DOF model, a loading cycle on the switching model). Each
-(architecture, mechanics) pair used to be its own compiled program, and compiling is most of a
-short comparison's time. ``Union`` carries the union of the models' states and a selector per
+1-DOF model, a lane change on the 3-DOF model, a loading cycle on the switching model). One
+program per (architecture, mechanics) pair would compile up to three programs per architecture,
+and compiling is most of a short comparison's time. ``Union`` carries the union of the models' states and a selector per
 cycle (``Inputs.mechanics``, from ``CycleArrays.mechanics``), so that one program per
 architecture runs all of its cycles in one vmapped call.
 
@@ -43,7 +43,7 @@ class Union(Mechanics):
         self.places = tuple(tuple(UNION_STATES.index(s) for s in m.state_names) for m in self.models)
         scales = {}
         for m in self.models:
-            for s, v in zip(m.state_names, m.state_scale):
+            for s, v in zip(m.state_names, m.state_scale, strict=True):
                 if scales.setdefault(s, v) != v:
                     raise ValueError(f"mechanics {m.name}: state {s} scale {v} differs from {scales[s]}")
         self.state_scale = tuple(scales[s] for s in UNION_STATES)
@@ -54,7 +54,7 @@ class Union(Mechanics):
 
     def _scatter(self, k, values):
         out = [jnp.zeros_like(values[0])] * len(UNION_STATES)
-        for i, v in zip(self.places[k], values):
+        for i, v in zip(self.places[k], values, strict=True):
             out[i] = v
         return jnp.stack(out)
 
