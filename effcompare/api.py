@@ -20,8 +20,9 @@ import dataclasses
 import math
 import os
 import sys
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterable, Mapping, Sequence, Union
+from typing import TYPE_CHECKING, Any, Union
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -209,7 +210,7 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
                 key=unknown[0],
             )
     spellings = {}
-    for ref, case in zip(cycle_refs, cases):  # the first architecture's cases, in cycle order
+    for ref, case in zip(cycle_refs, cases, strict=False):  # the first architecture's cases, in cycle order
         if isinstance(ref, (str, os.PathLike)):
             spellings[os.fspath(ref)] = case.cycle.name
         spellings[case.cycle.name] = case.cycle.name
@@ -222,13 +223,15 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
         file=sys.stderr,
         flush=True,
     )
-    for case, (row, frame, _) in zip(cases, study.simulate_cases(cases, options, n_workers)):
-        print(f"effcompare: {case.arch_label} on {case.cycle.name} ({case.cycle.duration:.1f} s simulated)", file=sys.stderr)
+    for case, (row, frame, _) in zip(cases, study.simulate_cases(cases, options, n_workers), strict=False):
+        print(f"effcompare: {case.arch_label} on {case.cycle.name} ({case.cycle.duration:.1f} s simulated)",
+              file=sys.stderr)
         rows.append(row)
         series[(case.arch_label, case.cycle.name)] = frame
         print(
-            f"  {row['status']:10s} shaft {row['shaft_energy_J'] / 1e3:8.2f} kJ  actuator {row['actuator_work_J'] / 1e3:8.2f} kJ  "
-            f"fuel {row['fuel_g']:7.2f} g  machine {row['machine_fuel_L_per_h']:6.2f} L/h  residual {row['balance_residual_rel']:+.2e}"
+            f"  {row['status']:10s} shaft {row['shaft_energy_J'] / 1e3:8.2f} kJ  "
+            f"actuator {row['actuator_work_J'] / 1e3:8.2f} kJ  fuel {row['fuel_g']:7.2f} g  "
+            f"machine {row['machine_fuel_L_per_h']:6.2f} L/h  residual {row['balance_residual_rel']:+.2e}"
             + (f"  ({row['reason']})" if row["reason"] else ""),
             file=sys.stderr,
         )
@@ -268,8 +271,12 @@ def _report(out_dir: Path) -> None:
     build_report(out_dir)
 
 
-def simulate(architecture: ArchitectureRef, cycle: CycleRef, overrides: Mapping[str, Any] | None = None,
-             options: SolverOptions | Mapping[str, Any] | None = None) -> Run:
+def simulate(
+    architecture: ArchitectureRef,
+    cycle: CycleRef,
+    overrides: Mapping[str, Any] | None = None,
+    options: SolverOptions | Mapping[str, Any] | None = None,
+) -> Run:
     """One architecture on one cycle (``effcompare simulate``).
 
     ``overrides``: {PATH: value}, a string with a unit (``"14 cm^3/rev"``) or a number in the unit
@@ -278,13 +285,19 @@ def simulate(architecture: ArchitectureRef, cycle: CycleRef, overrides: Mapping[
     """
     argv = ["effcompare.simulate", _ref_label(architecture), _ref_label(cycle)]
     cmp = run_matrix([architecture], [cycle], overrides, _options(options), argv=argv)
-    (key, frame), = cmp.timeseries.items()
+    ((key, frame),) = cmp.timeseries.items()
     return Run(summary=cmp.summary.iloc[0], timeseries=frame, manifest=cmp.manifest, _comparison=cmp)
 
 
-def compare(architectures: Sequence[ArchitectureRef] | None = None, cycles: Sequence[CycleRef] | None = None,
-            overrides: Mapping[str, Any] | None = None, weights: Mapping[str, float] | None = None, *,
-            options: SolverOptions | Mapping[str, Any] | None = None, workers: int | str = 1) -> Comparison:
+def compare(
+    architectures: Sequence[ArchitectureRef] | None = None,
+    cycles: Sequence[CycleRef] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    weights: Mapping[str, float] | None = None,
+    *,
+    options: SolverOptions | Mapping[str, Any] | None = None,
+    workers: int | str = 1,
+) -> Comparison:
     """Every architecture on every cycle (``effcompare compare``); the cycles of one architecture
     run in one batch.
 
@@ -320,7 +333,8 @@ def _grid_axes(grid: Mapping[str, Any], ps) -> dict:
     for path, spec in grid.items():
         if path not in ps.params:
             raise InputError(
-                f"key '{path}': no such numeric parameter for architecture '{ps.architecture}'{_suggest(path, ps.params)}",
+                f"key '{path}': no such numeric parameter for architecture '{ps.architecture}'"
+                f"{_suggest(path, ps.params)}",
                 file="grid",
                 key=path,
             )
@@ -335,8 +349,12 @@ def _grid_axes(grid: Mapping[str, Any], ps) -> dict:
         if isinstance(spec, (str, bytes)) or not isinstance(spec, Iterable):
             spec = [spec]
         spec = list(spec) if not isinstance(spec, tuple) else spec
-        if isinstance(spec, tuple) and len(spec) == 3 and isinstance(spec[2], (int, np.integer)) \
-                and not isinstance(spec[2], bool):
+        if (
+            isinstance(spec, tuple)
+            and len(spec) == 3
+            and isinstance(spec[2], (int, np.integer))
+            and not isinstance(spec[2], bool)
+        ):
             if spec[2] < 1:
                 raise InputError(f"grid '{path}': num {spec[2]} must be a whole number >= 1", file="grid", key=path)
             values = np.linspace(si(spec[0]), si(spec[1]), int(spec[2]))
@@ -352,11 +370,20 @@ def _grid_axes(grid: Mapping[str, Any], ps) -> dict:
     return axes
 
 
-def size(architecture: ArchitectureRef, cycles: Sequence[CycleRef] | CycleRef,
-         grid: Mapping[str, Any] | None = None, overrides: Mapping[str, Any] | None = None,
-         weights: Mapping[str, float] | None = None, *, options: SolverOptions | Mapping[str, Any] | None = None,
-         chunk: int = 256, workers: int | str = 1, scheduler: str | None = None, refine: bool = False,
-         output: str | os.PathLike | None = None) -> Sweep:
+def size(
+    architecture: ArchitectureRef,
+    cycles: Sequence[CycleRef] | CycleRef,
+    grid: Mapping[str, Any] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    weights: Mapping[str, float] | None = None,
+    *,
+    options: SolverOptions | Mapping[str, Any] | None = None,
+    chunk: int = 256,
+    workers: int | str = 1,
+    scheduler: str | None = None,
+    refine: bool = False,
+    output: str | os.PathLike | None = None,
+) -> Sweep:
     """A design sweep (``effcompare size``): the product of the grid's axes on every cycle.
 
     ``grid``: {PATH: values} or {PATH: (start, stop, num)}, values as strings with units or numbers
@@ -381,9 +408,20 @@ def size(architecture: ArchitectureRef, cycles: Sequence[CycleRef] | CycleRef,
     from .sizing import size as run_size
 
     argv = ["effcompare.size", _ref_label(architecture), *map(_ref_label, cycles)]
-    result = run_size(architecture, list(cycles), axes, dict(overrides or {}), _weight_items(weights), solver,
-                      chunk=chunk, n_workers=workers, scheduler=scheduler, refine_best=refine,
-                      out_dir=Path(output) if output is not None else None, argv=argv)
+    result = run_size(
+        architecture,
+        list(cycles),
+        axes,
+        dict(overrides or {}),
+        _weight_items(weights),
+        solver,
+        chunk=chunk,
+        n_workers=workers,
+        scheduler=scheduler,
+        refine_best=refine,
+        out_dir=Path(output) if output is not None else None,
+        argv=argv,
+    )
     best = result["best"]
     return Sweep(
         sweep=result["frame"],

@@ -34,7 +34,9 @@ def _parse_sets(items):
     out = {}
     for item in items or []:
         if "=" not in item:
-            raise InputError(f"--set '{item}' is not of the form PATH=VALUE (e.g. pump.displacement=\"22 cm^3/rev\")", key="--set")
+            raise InputError(
+                f"--set '{item}' is not of the form PATH=VALUE (e.g. pump.displacement=\"22 cm^3/rev\")", key="--set"
+            )
         k, v = item.split("=", 1)
         out[k.strip()] = v.strip()
     return out
@@ -144,38 +146,78 @@ def cmd_size(args):
         sets[k.strip()] = v.strip()
     solver = {k: v for k, v in dataclasses.asdict(solver_options(args, record=False)).items() if k != "record"}
     out_dir = Path(args.output) if args.output else None
-    result = size(args.architecture, list(args.cycle), list(args.grid or []), sets, list(args.weight or []), solver,
-                  chunk=args.chunk, n_workers=args.workers, scheduler=args.scheduler, refine_best=args.refine,
-                  out_dir=out_dir, new_dir=out_dir is None, argv=sys.argv)
+    result = size(
+        args.architecture,
+        list(args.cycle),
+        list(args.grid or []),
+        sets,
+        list(args.weight or []),
+        solver,
+        chunk=args.chunk,
+        n_workers=args.workers,
+        scheduler=args.scheduler,
+        refine_best=args.refine,
+        out_dir=out_dir,
+        new_dir=out_dir is None,
+        argv=sys.argv,
+    )
     print(str(result["out_dir"]))
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="effcompare", description="Energy-efficiency comparison of wheel-loader steering architectures.")
+    ap = argparse.ArgumentParser(
+        prog="effcompare", description="Energy-efficiency comparison of wheel-loader steering architectures."
+    )
     sub = ap.add_subparsers(dest="command", required=True)
     p = sub.add_parser("list", help="architectures, duty cycles, every parameter path with unit, default and source")
     p.add_argument("-a", "--architecture", action="append", help="only this architecture's parameters")
     p.set_defaults(func=cmd_list)
 
     def common(p):
-        p.add_argument("--set", action="append", metavar="PATH=VALUE", help='override a parameter, e.g. pump.displacement="22 cm^3/rev"')
+        p.add_argument(
+            "--set",
+            action="append",
+            metavar="PATH=VALUE",
+            help='override a parameter, e.g. pump.displacement="22 cm^3/rev"',
+        )
         p.add_argument("-o", "--output", metavar="DIR", help="output folder (default: a new folder under results/)")
-        p.add_argument("--solver", choices=("adaptive", "fixed"), default="adaptive",
-                       help="RODAS4 with error control (default) or ROS2 at a fixed step --dt")
-        p.add_argument("--rtol", type=float, default=None,
-                       help="adaptive: relative (and scaled absolute) tolerance (default 1e-3)")
-        p.add_argument("--dt", type=float, default=None,
-                       help="fixed: the integrator step [s]; adaptive: the first step (default 5e-4)")
+        p.add_argument(
+            "--solver",
+            choices=("adaptive", "fixed"),
+            default="adaptive",
+            help="RODAS4 with error control (default) or ROS2 at a fixed step --dt",
+        )
+        p.add_argument(
+            "--rtol", type=float, default=None, help="adaptive: relative (and scaled absolute) tolerance (default 1e-3)"
+        )
+        p.add_argument(
+            "--dt",
+            type=float,
+            default=None,
+            help="fixed: the integrator step [s]; adaptive: the first step (default 5e-4)",
+        )
 
     p = sub.add_parser("simulate", help="one architecture on one cycle")
     p.add_argument("-a", "--architecture", required=True)
-    p.add_argument("-c", "--cycle", required=True, help="a built-in cycle, a cycle file, or a measured log: MAPPING.toml or LOG.csv::MAPPING.toml")
+    p.add_argument(
+        "-c",
+        "--cycle",
+        required=True,
+        help="a built-in cycle, a cycle file, or a measured log: MAPPING.toml or LOG.csv::MAPPING.toml",
+    )
     common(p)
     p.set_defaults(func=cmd_simulate)
-    p = sub.add_parser("compare", help="architecture x cycle matrix (default: every architecture on the default cycles)")
+    p = sub.add_parser(
+        "compare", help="architecture x cycle matrix (default: every architecture on the default cycles)"
+    )
     p.add_argument("-a", "--architecture", action="append")
-    p.add_argument("-c", "--cycle", action="append", help="a built-in cycle, a cycle file, or a measured log: MAPPING.toml or LOG.csv::MAPPING.toml")
+    p.add_argument(
+        "-c",
+        "--cycle",
+        action="append",
+        help="a built-in cycle, a cycle file, or a measured log: MAPPING.toml or LOG.csv::MAPPING.toml",
+    )
     p.add_argument(
         "--weight",
         action="append",
@@ -195,9 +237,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("size", help="design sweep over a grid of parameters")
     p.add_argument("-a", "--architecture", required=True)
     p.add_argument("-c", "--cycle", action="append", required=True)
-    p.add_argument("--grid", action="append", metavar="PATH=START:STOP:NUM",
-                   help="a swept parameter (repeat for more axes); default: the architecture's sizing axes "
-                   "(as 'effcompare list' shows them) around its parameter file's values")
+    p.add_argument(
+        "--grid",
+        action="append",
+        metavar="PATH=START:STOP:NUM",
+        help="a swept parameter (repeat for more axes); default: the architecture's sizing axes "
+        "(as 'effcompare list' shows them) around its parameter file's values",
+    )
     p.add_argument("--weight", action="append", metavar="CYCLE=SHARE", help="share of a working hour per cycle")
     p.add_argument("--chunk", type=int, default=256, help="variants per vmapped batch")
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (default: in-process)")
@@ -209,7 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
         "that the CPU devices leave, at most one per chunk; each chunk is split over the process's devices, "
         "one per core by default, so auto is one process; 1 runs in this process)",
     )
-    p.add_argument("--refine", action="store_true", help="refine the best grid point by gradients through the simulation")
+    p.add_argument(
+        "--refine", action="store_true", help="refine the best grid point by gradients through the simulation"
+    )
     common(p)
     p.set_defaults(func=cmd_size)
     p = sub.add_parser("report", help="rebuild figures and report from the files in DIR")

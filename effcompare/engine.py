@@ -74,7 +74,7 @@ def fuel_rate(omega, brake_power, p):
     return (e.friction_torque * omega + spos(brake_power, 50.0)) / denom
 
 
-def steering_fuel_rates(omega, base_torque, steering_power, p, engine: "Engine | None" = None):
+def steering_fuel_rates(omega, base_torque, steering_power, p, engine: Engine | None = None):
     """(fuel due to steering, fuel of the whole machine) [kg/s] (Willans line when no engine)."""
     if engine is not None:
         return engine.steering_fuel_rates(omega, base_torque, steering_power, p)
@@ -120,14 +120,20 @@ def _read_table(path: Path, required: tuple[str, ...], what: str) -> tuple[dict[
     idx = [columns.index(c) for c in required]
     for i, row in enumerate(rows[1:], start=1):
         if len(row) != len(columns):
-            raise InputError(f"data row {i} has {len(row)} fields, the header has {len(columns)}", file=where, key=f"row {i}")
-        for c, k in zip(required, idx):
+            raise InputError(
+                f"data row {i} has {len(row)} fields, the header has {len(columns)}", file=where, key=f"row {i}"
+            )
+        for c, k in zip(required, idx, strict=False):
             try:
                 x = float(row[k])
             except ValueError:
-                raise InputError(f"column '{c}', data row {i}: value '{row[k].strip()}' is not a number", file=where, key=c) from None
+                raise InputError(
+                    f"column '{c}', data row {i}: value '{row[k].strip()}' is not a number", file=where, key=c
+                ) from None
             if not math.isfinite(x):
-                raise InputError(f"column '{c}', data row {i}: value '{row[k].strip()}' is not finite", file=where, key=c)
+                raise InputError(
+                    f"column '{c}', data row {i}: value '{row[k].strip()}' is not finite", file=where, key=c
+                )
             data[c].append(x)
     return header, {c: np.asarray(v, dtype=float) for c, v in data.items()}
 
@@ -164,10 +170,15 @@ def load_bsfc_map(path: str | Path) -> BsfcMap:
     torques = np.unique(t_nm)
     if speeds.size < 2 or torques.size < 2:
         raise InputError(
-            f"needs at least 2 distinct engine speeds and 2 torques (found {speeds.size} and {torques.size})", file=where
+            f"needs at least 2 distinct engine speeds and 2 torques (found {speeds.size} and {torques.size})",
+            file=where,
         )
     if speeds[0] <= 0:
-        raise InputError(f"column 'engine_speed_rpm': value {speeds[0]:g} is not allowed, speeds must be > 0", file=where, key="engine_speed_rpm")
+        raise InputError(
+            f"column 'engine_speed_rpm': value {speeds[0]:g} is not allowed, speeds must be > 0",
+            file=where,
+            key="engine_speed_rpm",
+        )
     if torques[0] <= 0:
         raise InputError(
             f"column 'torque_Nm': value {torques[0]:g} is not allowed, map torques must be > 0 "
@@ -180,17 +191,20 @@ def load_bsfc_map(path: str | Path) -> BsfcMap:
     if bad.size:
         k = int(bad[0])
         raise InputError(
-            f"column 'bsfc_g_per_kWh': value {b[k]:g} at data row {k + 1} is outside the plausible range {lo:g} to {hi:g} g/kWh",
+            f"column 'bsfc_g_per_kWh': value {b[k]:g} at data row {k + 1} is outside the plausible range "
+            f"{lo:g} to {hi:g} g/kWh",
             file=where,
             key="bsfc_g_per_kWh",
         )
     grid = np.full((speeds.size, torques.size), np.nan)
     si = np.searchsorted(speeds, n_rpm)
     ti = np.searchsorted(torques, t_nm)
-    for k, (i, j) in enumerate(zip(si, ti)):
+    for k, (i, j) in enumerate(zip(si, ti, strict=False)):
         if not np.isnan(grid[i, j]):
             raise InputError(
-                f"data row {k + 1}: the point {n_rpm[k]:g} rpm, {t_nm[k]:g} N m appears twice", file=where, key=f"row {k + 1}"
+                f"data row {k + 1}: the point {n_rpm[k]:g} rpm, {t_nm[k]:g} N m appears twice",
+                file=where,
+                key=f"row {k + 1}",
             )
         grid[i, j] = b[k]
     missing = np.argwhere(np.isnan(grid))
@@ -208,8 +222,8 @@ def load_bsfc_map(path: str | Path) -> BsfcMap:
     if np.any(f0 <= 0):
         i = int(np.nonzero(f0 <= 0)[0][0])
         raise InputError(
-            f"at {speeds[i]:g} rpm the two lowest torque rows extrapolate to a fuel rate of {f0[i] * 3.6e6:.4g} g/h at zero "
-            "torque, which must be > 0 (check the light-load BSFC values)",
+            f"at {speeds[i]:g} rpm the two lowest torque rows extrapolate to a fuel rate of {f0[i] * 3.6e6:.4g} g/h "
+            "at zero torque, which must be > 0 (check the light-load BSFC values)",
             file=where,
             key="bsfc_g_per_kWh",
         )
@@ -249,7 +263,11 @@ def load_full_load_curve(path: str | Path) -> FullLoadCurve:
         )
     if np.any(t < 0):
         k = int(np.nonzero(t < 0)[0][0])
-        raise InputError(f"column 'full_load_torque_Nm': value {t[k]:g} at data row {k + 1} is negative", file=where, key="full_load_torque_Nm")
+        raise InputError(
+            f"column 'full_load_torque_Nm': value {t[k]:g} at data row {k + 1} is negative",
+            file=where,
+            key="full_load_torque_Nm",
+        )
     return FullLoadCurve(n * RPM, t, where, header.get("source", ""))
 
 
@@ -259,9 +277,13 @@ class Engine:
 
     def __init__(self, model: str, bsfc_map: BsfcMap | None = None, full_load: FullLoadCurve | None = None):
         if model not in MODELS:
-            raise InputError(f"key 'engine.model': value '{model}' is not one of {', '.join(MODELS)}", key="engine.model")
+            raise InputError(
+                f"key 'engine.model': value '{model}' is not one of {', '.join(MODELS)}", key="engine.model"
+            )
         if model == "bsfc_map" and bsfc_map is None:
-            raise InputError("key 'engine.bsfc_map': engine.model is 'bsfc_map' but no map file is given", key="engine.bsfc_map")
+            raise InputError(
+                "key 'engine.bsfc_map': engine.model is 'bsfc_map' but no map file is given", key="engine.bsfc_map"
+            )
         self.model = model
         self.map = bsfc_map
         self.full_load = full_load
@@ -400,7 +422,8 @@ _MAP_HEADER = {
         "rated power; marginal BSFC 184-206 g/kWh below 60 % load (domain notes: Willans 186-209); zero-torque fuel "
         "(extrapolated from the two lowest rows: friction and pumping) 0.54 L/h at 800 rpm, 2.9 L/h at 2600 rpm"
     ),
-    "region": "points above the full-load curve (engine_full_load_55kw.csv) are the formula extrapolated: reached only in reported overload",
+    "region": "points above the full-load curve (engine_full_load_55kw.csv) are the formula extrapolated: "
+    "reached only in reported overload",
 }
 
 _FULL_LOAD_HEADER = {

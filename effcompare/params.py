@@ -193,7 +193,7 @@ def tracing():
 class _RecordedParams(collections.abc.Mapping):
     """``ParamSet.params`` as a :class:`BuildView` hands it out: every read is recorded."""
 
-    def __init__(self, view: "BuildView"):
+    def __init__(self, view: BuildView):
         self._view = view
 
     def __getitem__(self, path: str) -> Param:
@@ -287,7 +287,7 @@ class BuildView:
     def params(self) -> Mapping[str, Param]:
         return _RecordedParams(self)
 
-    def tree(self) -> "ParamTree":
+    def tree(self) -> ParamTree:
         for path in self._ps.params:
             self._read_param(path)
         return self._ps.tree()

@@ -190,7 +190,7 @@ class SolverOptions:
             return jnp.logical_not(window > 0.0)
         return bool(np.all(np.asarray(window) <= 0.0))
 
-    def for_batch(self, n: int) -> "SolverOptions":
+    def for_batch(self, n: int) -> SolverOptions:
         """These options with ``linear_solver="auto"`` resolved for a batch of ``n`` variants."""
         if self.linear_solver != "auto":
             return self
@@ -209,29 +209,40 @@ class SolverOptions:
             return {
                 "method": {
                     "rodas4": "RODAS4 (6-stage, order 4, L-stable, stiffly accurate Rosenbrock method), adaptive "
-                              "step: error estimate against the embedded third-order solution",
+                    "step: error estimate against the embedded third-order solution",
                     "rodas3": "RODAS3 (4-stage, order 3, L-stable, stiffly accurate Rosenbrock method), adaptive "
-                              "step: error estimate against the embedded second-order solution",
+                    "step: error estimate against the embedded second-order solution",
                     "ros2": "ROS2 (2-stage L-stable linearly implicit Rosenbrock method), adaptive step: error "
-                            "estimate against the embedded first-order solution",
-                }[self.scheme] + (
-                    ", steps land on every output sample" if self.record or self.land_on_samples
-                    else ", steps land on no output sample (no time series)") + (
-                    {True: " and on every cycle row", False: ", cycle rows crossed under error control",
-                     None: ", on the cycle rows where the command rate jumps there (no control.rate_window, "
-                           "or a window of 0), crossing them under error control where it is continuous"}[self.land_on_rows]),
+                    "estimate against the embedded first-order solution",
+                }[self.scheme]
+                + (
+                    ", steps land on every output sample"
+                    if self.record or self.land_on_samples
+                    else ", steps land on no output sample (no time series)"
+                )
+                + (
+                    {
+                        True: " and on every cycle row",
+                        False: ", cycle rows crossed under error control",
+                        None: ", on the cycle rows where the command rate jumps there (no control.rate_window, "
+                        "or a window of 0), crossing them under error control where it is continuous",
+                    }[self.land_on_rows]
+                ),
                 "max_step_s": self.max_step,
                 "rtol": self.rtol,
                 "atol_scaled_state": self.atol,
                 "first_step_s": self.dt,
                 "min_step_s": self.dt_min,
-                "jacobian": "exact, forward mode, " + (
-                    "one tangent per colour of its structural sparsity pattern" if self.sparse_jacobian
-                    else "one tangent per state and one for time"),
+                "jacobian": "exact, forward mode, "
+                + (
+                    "one tangent per colour of its structural sparsity pattern"
+                    if self.sparse_jacobian
+                    else "one tangent per state and one for time"
+                ),
                 "output_interval_s": self.output_interval,
                 "linear_solver": {
-                    "auto": f"auto: elimination vectorised over the batch (backward-error-checked) from {LANES_MIN_BATCH} "
-                    "variants, LAPACK's pivoted LU below",
+                    "auto": "auto: elimination vectorised over the batch (backward-error-checked) from "
+                    f"{LANES_MIN_BATCH} variants, LAPACK's pivoted LU below",
                     "lanes": "elimination vectorised over the batch, backward-error-checked (effcompare/linalg.py)",
                     "lapack": "LAPACK's partially pivoted LU (jax.scipy.linalg)",
                 }[self.linear_solver],
@@ -291,8 +302,7 @@ class CycleArrays:
     bin_rate: Any = None
 
     @classmethod
-    def from_cycle(cls, cycle, rows: int | None = None, mechanics: int = 0,
-                   bins: int | None = 0) -> "CycleArrays":
+    def from_cycle(cls, cycle, rows: int | None = None, mechanics: int = 0, bins: int | None = 0) -> CycleArrays:
         """``rows``: pad to that many rows; ``bins``: the row lookup's bins, at least that many
         (cycles run by one compiled program share its shape: ``stack``); None: no row lookup
         (the binary search)."""
@@ -308,11 +318,17 @@ class CycleArrays:
             cols = [np.concatenate([c, np.repeat(c[-1:], pad)]) for c in cols]
         index, rate = (None, None) if bins is None else row_lookup(t, bins)
         f = jnp.asarray
-        return cls(f(t), *(f(c) for c in cols), f(float(cycle.duration)), jnp.asarray(int(mechanics), dtype=jnp.int32),
-                   None if index is None else jnp.asarray(index, dtype=jnp.int32), None if index is None else f(rate))
+        return cls(
+            f(t),
+            *(f(c) for c in cols),
+            f(float(cycle.duration)),
+            jnp.asarray(int(mechanics), dtype=jnp.int32),
+            None if index is None else jnp.asarray(index, dtype=jnp.int32),
+            None if index is None else f(rate),
+        )
 
     @classmethod
-    def for_program(cls, cycle, mechanics: int = 0) -> "CycleArrays":
+    def for_program(cls, cycle, mechanics: int = 0) -> CycleArrays:
         """The cycle as ``run`` passes it to a compiled program: padded to ``program_rows`` rows and
         at least as many row-lookup bins, so that cycles of one mechanics model and size class
         share one program (the padded rows lie after the cycle's end and are never reached; the
@@ -321,22 +337,32 @@ class CycleArrays:
         return cls.from_cycle(cycle, rows, mechanics, bins=rows)
 
     @classmethod
-    def stack(cls, cycles, mechanics=None, rows: int | None = None) -> "CycleArrays":
+    def stack(cls, cycles, mechanics=None, rows: int | None = None) -> CycleArrays:
         """Several cycles as one CycleArrays with a leading cycle axis (padded to the most rows, or
         ``rows`` and at least as many row-lookup bins, the row lookups to the largest shapes), for
         a call vmapped over cycles."""
         min_bins = 0 if rows is None else rows
         rows = max(c.time.size for c in cycles) if rows is None else rows
         mechanics = mechanics or [0] * len(cycles)
-        own = [cls.from_cycle(c, rows, k, min_bins) for c, k in zip(cycles, mechanics)]
+        own = [cls.from_cycle(c, rows, k, min_bins) for c, k in zip(cycles, mechanics, strict=False)]
         # one that falls back to the binary search: all do (one program)
         bins = None if any(a.bins is None for a in own) else max(a.bins.shape[0] for a in own)
-        arrays = [cls.from_cycle(c, rows, k, bins) for c, k in zip(cycles, mechanics)]
+        arrays = [cls.from_cycle(c, rows, k, bins) for c, k in zip(cycles, mechanics, strict=False)]
         return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *arrays)
 
     def tree_flatten(self):
-        return (self.time, self.cmd, self.speed, self.engine_speed, self.base_torque, self.friction, self.duration,
-                self.mechanics, self.bins, self.bin_rate), None
+        return (
+            self.time,
+            self.cmd,
+            self.speed,
+            self.engine_speed,
+            self.base_torque,
+            self.friction,
+            self.duration,
+            self.mechanics,
+            self.bins,
+            self.bin_rate,
+        ), None
 
     @classmethod
     def tree_unflatten(cls, aux, children):
@@ -447,7 +473,9 @@ def command_rate(cyc: CycleArrays, t, window, i=None):
     if window is None:
         return slope
     w = jnp.where(window > 0.0, window, 1.0)
-    windowed = (_interp_at(i, t, cyc.time, cyc.cmd) - _interp_at(_interp_index(cyc, t - w), t - w, cyc.time, cyc.cmd)) / w
+    windowed = (
+        _interp_at(i, t, cyc.time, cyc.cmd) - _interp_at(_interp_index(cyc, t - w), t - w, cyc.time, cyc.cmd)
+    ) / w
     return jnp.where(window > 0.0, windowed, slope)  # 0: the table's slope (before session 9)
 
 
@@ -471,7 +499,6 @@ def inputs_at(cyc: CycleArrays, t, p, mechanics: Mechanics) -> Inputs:
         tire_friction=mu,
         mechanics=cyc.mechanics,
     )
-
 
 
 def _system(arch, mech: Mechanics, p, cyc: CycleArrays):
@@ -658,6 +685,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
     g = jax.jit(g)
     z0 = jnp.concatenate([y0 / scale, jnp.zeros(1 + nq)])
     if options.sparse_jacobian:  # one tangent per colour of the structural pattern (sparsity.py)
+
         def rhs(z, p, cyc):
             return augmented(_system(arch, mech, p, cyc))(z)[0]
 
@@ -673,19 +701,23 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             u_t = r_t,   (I - gh J_xx) u_x = r_x + gh J_xt u_t,   u_Q = r_Q + gh (J_Qx u_x + J_Qt u_t)."""
         w = eye - gh * jac[:m, :m]
         jt = gh * jac[:m, m]
-        jq = gh * jac[m + 1:, :m + 1]
+        jq = gh * jac[m + 1 :, : m + 1]
         if options.method == "fixed" or options.linear_solver != "lanes":  # LAPACK's pivoted LU
             # (the fixed step is differentiated by size --refine: custom_vmap has no reverse mode)
-            lu = jsl.lu_factor(w)
-            solve_x = lambda r: (jsl.lu_solve(lu, r), jnp.asarray(True))
+            lu_pivoted = jsl.lu_factor(w)
+
+            def solve_x(r):
+                return jsl.lu_solve(lu_pivoted, r), jnp.asarray(True)
         else:
-            lu = linalg.factor(w)  # batch-vectorised elimination, backward-error-checked (effcompare/linalg.py)
-            solve_x = lambda r: linalg.solve(lu, r)
+            lu_lanes = linalg.factor(w)  # batch-vectorised elimination, backward-error-checked (effcompare/linalg.py)
+
+            def solve_x(r):
+                return linalg.solve(lu_lanes, r)
 
         def solve(r):
             ux, ok = solve_x(r[:m] + jt * r[m])
-            uxt = jnp.concatenate([ux, r[m:m + 1]])
-            uq = r[m + 1:] + jnp.dot(jq, uxt, precision=jax.lax.Precision.HIGHEST)
+            uxt = jnp.concatenate([ux, r[m : m + 1]])
+            uq = r[m + 1 :] + jnp.dot(jq, uxt, precision=jax.lax.Precision.HIGHEST)
             return jnp.concatenate([uxt, uq]), ok
 
         return solve
@@ -727,8 +759,15 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             return carry, (aux["signals"] if options.record else None)
 
         (z_end, ext), series = jax.lax.scan(sample, (z0, jnp.stack([ext0[k] for k in ekeys])), None, length=n_out)
-        stats = {"steps": jnp.asarray(n_out * per), "rejected": jnp.asarray(0), "min_step": h, "max_step": h,
-                 "stalled_at": jnp.asarray(jnp.nan), "stalled": jnp.asarray(False), "lu_rejections": jnp.asarray(0)}
+        stats = {
+            "steps": jnp.asarray(n_out * per),
+            "rejected": jnp.asarray(0),
+            "min_step": h,
+            "max_step": h,
+            "stalled_at": jnp.asarray(jnp.nan),
+            "stalled": jnp.asarray(False),
+            "lu_rejections": jnp.asarray(0),
+        }
         alive = jnp.asarray(True)
     else:
         factor = float(getattr(arch, "tolerance_factor", 1.0))
@@ -756,7 +795,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             ext = jnp.fmax(ext, evec(aux0["signals"]))  # at z: an accepted point
             sc = atol + rtol * jnp.maximum(jnp.abs(z[:m]), jnp.abs(z_new[:m]))
             en_x = jnp.sqrt(jnp.sum(weights * jnp.square(err[:m] / sc)) / jnp.sum(weights))
-            en = jnp.maximum(en_x, energy_error(err[m + 1:], z_new[m + 1:] - z[m + 1:], hh))
+            en = jnp.maximum(en_x, energy_error(err[m + 1 :], z_new[m + 1 :] - z[m + 1 :], hh))
             finite = jnp.all(jnp.isfinite(z_new)) & jnp.isfinite(en)
             en = jnp.where(finite, en, jnp.inf)
             # a factorisation that failed its backward-error check rejects the step (quartered below:
@@ -794,9 +833,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             _, (_, aux) = g(carry[0])
             t_target = jnp.where(k >= n_own - 1, duration, (k + 1) * interval)
             c = carry + (jnp.asarray(0),)
-            c = jax.lax.while_loop(
-                lambda c: c[3] & (c[0][m] < t_target - _T_EPS), lambda c: attempt(c, t_target), c
-            )
+            c = jax.lax.while_loop(lambda c: c[3] & (c[0][m] < t_target - _T_EPS), lambda c: attempt(c, t_target), c)
             return c[:-1], (aux["signals"] if options.record else None)
 
         def whole(c):
@@ -818,12 +855,19 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
                 k_new = k + 1 if land else jnp.minimum(jnp.floor((t + _T_EPS) / interval).astype(k.dtype), n_own - 1)
                 return c[:-1] + (jnp.where(reached, 0, c[-1]), jnp.where(reached, k_new, k))
 
-            c = jax.lax.while_loop(lambda c: c[3] & (c[0][m] < duration - _T_EPS), body,
-                                   c + (jnp.asarray(0), jnp.asarray(0)))
+            c = jax.lax.while_loop(
+                lambda c: c[3] & (c[0][m] < duration - _T_EPS), body, c + (jnp.asarray(0), jnp.asarray(0))
+            )
             return c[:-2]
 
-        st0 = {"steps": jnp.asarray(0), "rejected": jnp.asarray(0), "min_step": jnp.asarray(jnp.inf),
-               "max_step": jnp.asarray(0.0), "stalled_at": jnp.asarray(jnp.nan), "lu_rejections": jnp.asarray(0)}
+        st0 = {
+            "steps": jnp.asarray(0),
+            "rejected": jnp.asarray(0),
+            "min_step": jnp.asarray(jnp.inf),
+            "max_step": jnp.asarray(0.0),
+            "stalled_at": jnp.asarray(jnp.nan),
+            "lu_rejections": jnp.asarray(0),
+        }
         h0 = jnp.asarray(float(options.dt))
         carry0 = (z0, jnp.stack([ext0[k] for k in ekeys]), h0, jnp.asarray(True), st0)
         if options.record:
@@ -865,15 +909,19 @@ def _energy_error(rkeys, rtol, atol):
     its own increment (+ ``atol`` x ``FUEL_RATE_SCALE`` x h). The largest ratio counts."""
     energy = np.array([k in ("shaft", "actuator") or k.startswith("loss_") for k in rkeys])
     fuel = np.array([k.startswith("fuel_") for k in rkeys])
-    unknown = [k for k in rkeys if not (k in ("shaft", "actuator") or k.startswith("loss_") or k.startswith("fuel_")
-                                        or k in _UNCONTROLLED)]
+    unknown = [
+        k
+        for k in rkeys
+        if not (k in ("shaft", "actuator") or k.startswith("loss_") or k.startswith("fuel_") or k in _UNCONTROLLED)
+    ]
     if unknown:
         raise ValueError(f"integrals with no error scale: {unknown}")
 
     def norm(err, delta, h):
         throughput = jnp.sum(jnp.where(energy, jnp.abs(delta), 0.0))
-        sc = jnp.where(energy, rtol * throughput + atol * ENERGY_RATE_SCALE * h,
-                       rtol * jnp.abs(delta) + atol * FUEL_RATE_SCALE * h)
+        sc = jnp.where(
+            energy, rtol * throughput + atol * ENERGY_RATE_SCALE * h, rtol * jnp.abs(delta) + atol * FUEL_RATE_SCALE * h
+        )
         ratio = jnp.where(energy | fuel, jnp.abs(err) / sc, 0.0)
         return jnp.max(ratio)
 
@@ -953,8 +1001,13 @@ def _compiled(arch, mech, options, n_out, per, batched, over_cycles=False, devic
             mesh = Mesh(np.array(jax.devices()[:devices]), ("variants",))
             # check_vma=False: the loop's carries start as constants and become per-variant
             # values, which the replication checker would have to be told about one by one
-            fn = jax.shard_map(fn, mesh=mesh, in_specs=(PartitionSpec("variants"), PartitionSpec()),
-                               out_specs=PartitionSpec("variants"), check_vma=False)
+            fn = jax.shard_map(
+                fn,
+                mesh=mesh,
+                in_specs=(PartitionSpec("variants"), PartitionSpec()),
+                out_specs=PartitionSpec("variants"),
+                check_vma=False,
+            )
     if over_cycles:
         fn = jax.vmap(fn, in_axes=(None, 0))
     return jit(fn)
@@ -1026,7 +1079,7 @@ def split_batch(params, threads: int):
     t = max(1, min(threads, n))
     m = -(-n // t)
     padded = pad_batch(params, t)  # t * m variants
-    return [jax.tree_util.tree_map(lambda a, i=i: np.asarray(a)[i * m:(i + 1) * m], padded) for i in range(t)], n
+    return [jax.tree_util.tree_map(lambda a, i=i: np.asarray(a)[i * m : (i + 1) * m], padded) for i in range(t)], n
 
 
 # A batch runs in sequential calls of at most this many variants per device (``chunk_batch``).
@@ -1042,7 +1095,8 @@ def lanes_per_device(n: int, devices: int = 1) -> int:
     ``SolverOptions.for_batch`` chooses the linear solver by): n over the fewest calls of at most
     ``MAX_LANES_PER_DEVICE`` per device, rounded up."""
     calls = max(1, -(-n // (MAX_LANES_PER_DEVICE * devices)))
-    return -(-(-(-n // calls)) // devices)
+    per_call = -(-n // calls)  # ceiling divisions
+    return -(-per_call // devices)
 
 
 def chunk_batch(params, devices: int = 1):
@@ -1054,7 +1108,7 @@ def chunk_batch(params, devices: int = 1):
     k = -(-n // m)
     idx = np.minimum(np.arange(k * m), n - 1)
     padded = jax.tree_util.tree_map(lambda a: np.asarray(a)[idx], params) if k * m != n else params
-    return [jax.tree_util.tree_map(lambda a, i=i: np.asarray(a)[i * m:(i + 1) * m], padded) for i in range(k)], n
+    return [jax.tree_util.tree_map(lambda a, i=i: np.asarray(a)[i * m : (i + 1) * m], padded) for i in range(k)], n
 
 
 def call_batched(jitted, params, cyc, threads: int | None = None, compiled=None, devices: int = 1):
@@ -1147,7 +1201,9 @@ def run_cycles(arch, mech, params, cycles, options: SolverOptions = SolverOption
         if union:
             na = r["final_state"].shape[0] - len(mech.state_names)
             own = MODELS[c.mechanics].state_names
-            r["final_state"] = np.concatenate([r["final_state"][:na], r["final_state"][na:][[mech.state_names.index(s) for s in own]]])
+            r["final_state"] = np.concatenate(
+                [r["final_state"][:na], r["final_state"][na:][[mech.state_names.index(s) for s in own]]]
+            )
             if "series" in r and c.mechanics != "switching":  # the signal only the switching model has
                 r["series"].pop("travel_weight", None)
         if "series" in r:  # this cycle's samples, then its end

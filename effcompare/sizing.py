@@ -32,7 +32,6 @@ parameters. Without ``--grid`` the grid is the architecture's declared sizing ax
 from __future__ import annotations
 
 import dataclasses
-
 import hashlib
 import itertools
 import json
@@ -61,7 +60,8 @@ def parse_grid(items, ps) -> dict[str, np.ndarray]:
             from .params import _suggest
 
             raise InputError(
-                f"key '{path}': no such numeric parameter for architecture '{ps.architecture}'{_suggest(path, ps.params)}",
+                f"key '{path}': no such numeric parameter for architecture '{ps.architecture}'"
+                f"{_suggest(path, ps.params)}",
                 file="--grid",
                 key=path,
             )
@@ -152,25 +152,36 @@ def _combine(per_cycle: dict[str, list[dict]], weights: dict[str, float], n: int
         row = {k: worst[k] for k in SUMMARY_COLUMNS + EXTRA_COLUMNS}
         row["cycle"] = "+".join(cycles)
         row["status"] = worst["status"]
-        row["reason"] = "; ".join(f"{c}: {r['reason']}" for c, r in zip(cycles, rows) if r["reason"])
+        row["reason"] = "; ".join(f"{c}: {r['reason']}" for c, r in zip(cycles, rows, strict=False) if r["reason"])
         row["duration_s"] = 3600.0
         for k in additive:
-            row[k] = sum(weights[c] * 3600.0 / r["duration_s"] * r[k] for c, r in zip(cycles, rows))
+            row[k] = sum(weights[c] * 3600.0 / r["duration_s"] * r[k] for c, r in zip(cycles, rows, strict=False))
         row["tracking_max_deg"] = max(r["tracking_max_deg"] for r in rows)
-        row["tracking_rms_deg"] = math.sqrt(sum(weights[c] * r["tracking_rms_deg"] ** 2 for c, r in zip(cycles, rows)))
+        row["tracking_rms_deg"] = math.sqrt(
+            sum(weights[c] * r["tracking_rms_deg"] ** 2 for c, r in zip(cycles, rows, strict=False))
+        )
         for k, f in (("peak_pressure_bar", max), ("peak_shaft_power_W", max), ("min_low_pressure_bar", min)):
             vals = [r[k] for r in rows if not (isinstance(r[k], float) and math.isnan(r[k]))]
             row[k] = f(vals) if vals else float("nan")
-        for k, f in (("peak_motor_current_A", max), ("peak_bus_power_W", max), ("engine_overload_Nm", max),
-                     ("peak_motor_voltage_V", max),
-                     ("engine_torque_margin_Nm", min), ("solver_min_step_s", min)):
+        for k, f in (
+            ("peak_motor_current_A", max),
+            ("peak_bus_power_W", max),
+            ("engine_overload_Nm", max),
+            ("peak_motor_voltage_V", max),
+            ("engine_torque_margin_Nm", min),
+            ("solver_min_step_s", min),
+        ):
             vals = [r[k] for r in rows if k in r and not (isinstance(r[k], float) and math.isnan(r[k]))]
             row[k] = f(vals) if vals else float("nan")
         for k in ("solver_steps", "solver_rejected_steps", "solver_lu_rejections"):  # one run of each cycle
             row[k] = sum(r[k] for r in rows)
         # litres per hour of the mix: the cycles' rates weighted by their shares of the hour
-        row["machine_fuel_L_per_h"] = sum(weights[c] * r["machine_fuel_L_per_h"] for c, r in zip(cycles, rows))
-        row["steering_efficiency"] = row["actuator_work_J"] / row["shaft_energy_J"] if row["shaft_energy_J"] else float("nan")
+        row["machine_fuel_L_per_h"] = sum(
+            weights[c] * r["machine_fuel_L_per_h"] for c, r in zip(cycles, rows, strict=False)
+        )
+        row["steering_efficiency"] = (
+            row["actuator_work_J"] / row["shaft_energy_J"] if row["shaft_energy_J"] else float("nan")
+        )
         row["balance_residual_rel"] = max(abs(r["balance_residual_rel"]) for r in rows)
         row["fuel_L_per_h"] = row["fuel_L"]
         out.append(row)
@@ -252,11 +263,22 @@ def cycle_fingerprint(ref: str, cycle) -> dict:
     """A cycle's inputs: the content the simulation sees (every column, the name, the mechanics,
     the header), the file it came from and, for a log, its mapping file."""
     h = hashlib.sha256()
-    for a in (cycle.time, cycle.articulation_cmd, cycle.speed, cycle.engine_speed, cycle.base_torque,
-              cycle.tire_friction):
+    for a in (
+        cycle.time,
+        cycle.articulation_cmd,
+        cycle.speed,
+        cycle.engine_speed,
+        cycle.base_torque,
+        cycle.tire_friction,
+    ):
         h.update(np.ascontiguousarray(np.asarray(a, dtype=float)).tobytes())
-    h.update(json.dumps({"name": cycle.name, "mechanics": cycle.mechanics, "header": dict(cycle.header)},
-                        sort_keys=True, default=str).encode())
+    h.update(
+        json.dumps(
+            {"name": cycle.name, "mechanics": cycle.mechanics, "header": dict(cycle.header)},
+            sort_keys=True,
+            default=str,
+        ).encode()
+    )
     files = {}
     if cycle.path is not None:
         files[str(cycle.path)] = _file_sha(cycle.path)
@@ -281,8 +303,10 @@ def what_changed(old: dict, new: dict) -> list[str]:
     out = []
     if old.get("code") != new.get("code"):
         o, n = old.get("code") or {}, new.get("code") or {}
-        out.append(f"effcompare's code (version {o.get('version')} -> {n.get('version')}, sources sha256 "
-                   f"{_short(o.get('sources_sha256', '?'))} -> {_short(n.get('sources_sha256', '?'))})")
+        out.append(
+            f"effcompare's code (version {o.get('version')} -> {n.get('version')}, sources sha256 "
+            f"{_short(o.get('sources_sha256', '?'))} -> {_short(n.get('sources_sha256', '?'))})"
+        )
     oa, na = old.get("architecture") or {}, new.get("architecture") or {}
 
     def files(o, n, what):
@@ -327,9 +351,22 @@ def _reference(ref) -> str:
     return f"<{type(ref).__name__} {getattr(ref, 'name', '')}>"
 
 
-def size(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, *, chunk: int = 256,
-         n_workers=None, scheduler: str | None = None, refine_best: bool = False, out_dir: Path | None = None,
-         new_dir: bool = False, argv=None) -> dict:
+def size(
+    arch_ref,
+    cycle_refs,
+    grid=None,
+    sets=None,
+    weights=None,
+    solver=None,
+    *,
+    chunk: int = 256,
+    n_workers=None,
+    scheduler: str | None = None,
+    refine_best: bool = False,
+    out_dir: Path | None = None,
+    new_dir: bool = False,
+    argv=None,
+) -> dict:
     """A design sweep: every variant of the grid on every cycle, combined over the cycles.
 
     ``arch_ref``: an architecture name, a parameter file, a ``ParamSet`` or an architecture;
@@ -354,8 +391,11 @@ def size(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, 
     from .simulate import SolverOptions
 
     sets = dict(sets or {})
-    solver = dict(solver if solver is not None else {k: v for k, v in dataclasses.asdict(SolverOptions()).items()
-                                                       if k != "record"})
+    solver = dict(
+        solver
+        if solver is not None
+        else {k: v for k, v in dataclasses.asdict(SolverOptions()).items() if k != "record"}
+    )
     arch, ps = as_architecture(arch_ref)
     if sets:
         ps = ps.with_overrides(sets)
@@ -368,16 +408,21 @@ def size(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, 
         if not grid_items:
             grid_items = default_grid(arch, ps)
             if not grid_items:
-                raise InputError(f"architecture '{ps.architecture}' declares no sizing axes: give --grid PATH=START:STOP:NUM",
-                                 key="--grid")
-            print(f"effcompare: no --grid: the sizing axes of {ps.architecture}: {' '.join('--grid ' + g for g in grid_items)}",
-                  file=sys.stderr)
+                raise InputError(
+                    f"architecture '{ps.architecture}' declares no sizing axes: give --grid PATH=START:STOP:NUM",
+                    key="--grid",
+                )
+            print(
+                f"effcompare: no --grid: the sizing axes of {ps.architecture}: "
+                f"{' '.join('--grid ' + g for g in grid_items)}",
+                file=sys.stderr,
+            )
         axes = parse_grid(grid_items, ps)
     points = grid_points(axes)
     n = len(next(iter(points.values())))
     cycles = [as_cycle(c) for c in cycle_refs]
     # what a task gets: names and paths as given (a worker or a Dask task reads them), objects resolved
-    task_refs = [c if isinstance(c, (str, os.PathLike)) else cyc for c, cyc in zip(cycle_refs, cycles)]
+    task_refs = [c if isinstance(c, (str, os.PathLike)) else cyc for c, cyc in zip(cycle_refs, cycles, strict=False)]
     task_arch = arch_ref if isinstance(arch_ref, (str, os.PathLike)) else ps
     names = [c.name for c in cycles]
     weights_ = {c: 1.0 / len(cycles) for c in names}
@@ -386,7 +431,9 @@ def size(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, 
             raise InputError(f"--weight '{item}' is not of the form CYCLE=SHARE", key="--weight")
         c, w = item.split("=", 1)
         if c not in weights_:
-            raise InputError(f"--weight '{item}': cycle '{c}' is not one of the chosen cycles {', '.join(names)}", key="--weight")
+            raise InputError(
+                f"--weight '{item}': cycle '{c}' is not one of the chosen cycles {', '.join(names)}", key="--weight"
+            )
         try:
             weights_[c] = float(w)
         except ValueError:
@@ -409,12 +456,14 @@ def size(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, 
             "code": code_fingerprint(),
             "architecture": architecture_fingerprint(arch_text, arch, ps, sets),
             "options": {"grid": {k: v.tolist() for k, v in axes.items()}, "solver": solver, "chunk": chunk},
-            "cycles": {c.name: cycle_fingerprint(_reference(ref), c) for ref, c in zip(cycle_refs, cycles)},
+            "cycles": {
+                c.name: cycle_fingerprint(_reference(ref), c) for ref, c in zip(cycle_refs, cycles, strict=False)
+            },
         }
         digests = {c: _chunk_digest(fingerprint, c) for c in names}
         started = study.now_utc()
         tasks = []
-        for cref, cname in zip(task_refs, names):
+        for cref, cname in zip(task_refs, names, strict=False):
             for k0 in range(0, n, chunk):
                 f = chunk_dir / f"{digests[cname]}__{cname}__{k0 // chunk:05d}.json"
                 sub = {p: v[k0 : k0 + chunk] for p, v in points.items()}
@@ -453,16 +502,23 @@ def size(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, 
     cases = [study.Case(ps.name, arch, ps, c) for c in cycles]
     limit_paths = dict.fromkeys(p for lim in arch.all_limits for p in lim.paths)
     man = study.manifest(
-        sys.argv if argv is None else argv, cases, SolverOptions(**{**solver, "record": False}), started,
+        sys.argv if argv is None else argv,
+        cases,
+        SolverOptions(**{**solver, "record": False}),
+        started,
         {
             "sweep": {
                 "axes": {k: {"values_si": v.tolist(), "unit": ps.params[k].unit} for k, v in axes.items()},
                 "variants": n,
                 "chunk": chunk,
-                "workers": "dask: " + str(scheduler) if scheduler else workers(n_workers, -(-n // chunk) * len(names), True),
+                "workers": "dask: " + str(scheduler)
+                if scheduler
+                else workers(n_workers, -(-n // chunk) * len(names), True),
                 "weights": weights_,
                 "energy_basis": "per cycle" if len(names) == 1 else "per working hour of the weighted cycle mix",
-                "thresholds": {k: {"value": ps.params[k].value, "unit": ps.params[k].unit} for k in limit_paths if k in ps.params},
+                "thresholds": {
+                    k: {"value": ps.params[k].value, "unit": ps.params[k].unit} for k in limit_paths if k in ps.params
+                },
                 "limits": describe(arch.all_limits, ps),
                 "sizing_axes": [dataclasses.asdict(a) for a in arch.sizing_axes],
                 "wall_time_s": elapsed,
@@ -476,15 +532,25 @@ def size(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, 
     )
     if summary_rows:
         summary_rows[0] = {k: summary_rows[0][k] for k in study.SUMMARY_COLUMNS + study.EXTRA_COLUMNS}
-    result = {"frame": frame, "detail": detail, "summary_rows": summary_rows, "manifest": man, "best": best,
-              "refined": refined, "out_dir": Path(out_dir) if out_dir is not None else None}
+    result = {
+        "frame": frame,
+        "detail": detail,
+        "summary_rows": summary_rows,
+        "manifest": man,
+        "best": best,
+        "refined": refined,
+        "out_dir": Path(out_dir) if out_dir is not None else None,
+    }
     if out_dir is not None:
         _write_run(Path(out_dir), man, summary_rows)
     counts = frame.status.value_counts().to_dict()
     print(f"effcompare: {n} variants in {elapsed:.1f} s: {counts}", file=sys.stderr)
     if best:
-        print(f"effcompare: recommended {best['parameters']} fuel {best['row']['fuel_g']:.3f} g, margin {best['margin']:.1%} "
-              f"({best['margin_against']})", file=sys.stderr)
+        print(
+            f"effcompare: recommended {best['parameters']} fuel {best['row']['fuel_g']:.3f} g, "
+            f"margin {best['margin']:.1%} ({best['margin_against']})",
+            file=sys.stderr,
+        )
         for note in best["edges"]:
             print(f"effcompare: {note['text']}", file=sys.stderr)
     return result
@@ -531,9 +597,11 @@ def _report_resume(chunk_dir: Path, fingerprint: dict, tasks) -> None:
         except (OSError, ValueError):
             old = None
         changes = what_changed(old, fingerprint) if old else ["no record of the inputs they were computed from"]
-        print(f"effcompare: {len(stale)} earlier chunk(s) in {chunk_dir} are stale, changed: "
-              f"{'; '.join(changes) or 'the inputs'}; recomputing {len(tasks) - done} of {len(tasks)} chunks",
-              file=sys.stderr)
+        print(
+            f"effcompare: {len(stale)} earlier chunk(s) in {chunk_dir} are stale, changed: "
+            f"{'; '.join(changes) or 'the inputs'}; recomputing {len(tasks) - done} of {len(tasks)} chunks",
+            file=sys.stderr,
+        )
         for f in stale:
             f.unlink(missing_ok=True)
     if done:
@@ -619,17 +687,27 @@ def _edge_note(path: str, side: str, values: np.ndarray, ps, inward: float, inwa
     edge = lo if side == "smallest" else hi
     value = f"{from_si(edge, p.unit):.4g} {p.unit}"
     if inward_ok:
-        text = (f"{path} = {value} is the {side} value of the grid and the fuel falls towards it: the optimum "
-                f"may lie beyond it; widen the grid, e.g. --grid {item}")
+        text = (
+            f"{path} = {value} is the {side} value of the grid and the fuel falls towards it: the optimum "
+            f"may lie beyond it; widen the grid, e.g. --grid {item}"
+        )
         refine_item = None
     else:
         a, b = sorted((inward, edge))
         refine_item = f"{path}={from_si(a, p.unit):.4g}:{from_si(b, p.unit):.4g}:5"
-        text = (f"{path} = {value} is the {side} value of the grid, next to a variant that is not feasible "
-                f"({from_si(inward, p.unit):.4g} {p.unit}): a limit lies between them; refine there, e.g. "
-                f"--grid {refine_item}, and widen to test beyond the edge, e.g. --grid {item}")
-    return {"path": path, "side": side, "neighbour_feasible": inward_ok, "suggested_grid": item,
-            "refine_grid": refine_item, "text": text}
+        text = (
+            f"{path} = {value} is the {side} value of the grid, next to a variant that is not feasible "
+            f"({from_si(inward, p.unit):.4g} {p.unit}): a limit lies between them; refine there, e.g. "
+            f"--grid {refine_item}, and widen to test beyond the edge, e.g. --grid {item}"
+        )
+    return {
+        "path": path,
+        "side": side,
+        "neighbour_feasible": inward_ok,
+        "suggested_grid": item,
+        "refine_grid": refine_item,
+        "text": text,
+    }
 
 
 def axis_bounds(frame, axes, arch, ps, points):
@@ -655,14 +733,16 @@ def axis_bounds(frame, axes, arch, ps, points):
             gkey = gkey if isinstance(gkey, tuple) else (gkey,)
             good = sub[sub._keeps]
             pick = (good[ax.path].min() if ax.safer == "larger" else good[ax.path].max()) if not good.empty else None
-            out.append({
-                "axis": ax.path,
-                "bound": "smallest" if ax.safer == "larger" else "largest",
-                "limits": list(ax.limits),
-                "fixed": dict(zip(others, map(float, gkey))),
-                "value_si": None if pick is None else float(pick),
-                "value": None if pick is None else display(ax.path, float(pick), ps),
-            })
+            out.append(
+                {
+                    "axis": ax.path,
+                    "bound": "smallest" if ax.safer == "larger" else "largest",
+                    "limits": list(ax.limits),
+                    "fixed": dict(zip(others, map(float, gkey), strict=False)),
+                    "value_si": None if pick is None else float(pick),
+                    "value": None if pick is None else display(ax.path, float(pick), ps),
+                }
+            )
     return out
 
 
@@ -683,12 +763,12 @@ def _execute(arch_ref, label, sets, todo, chunk, solver, scheduler=None, n_worke
         try:
             from dask.distributed import Client, as_completed
         except ImportError:
-            raise InputError("--scheduler needs dask[distributed] (pip install -e '.[distributed]')", key="--scheduler") from None
+            raise InputError(
+                "--scheduler needs dask[distributed] (pip install -e '.[distributed]')", key="--scheduler"
+            ) from None
         client = Client(scheduler)
         try:
-            futures = {
-                client.submit(run_chunk, arch_ref, sets, t[1], t[3], solver, chunk, pure=False): t for t in todo
-            }
+            futures = {client.submit(run_chunk, arch_ref, sets, t[1], t[3], solver, chunk, pure=False): t for t in todo}
             for fut in as_completed(futures):
                 task = futures[fut]
                 try:
@@ -701,8 +781,9 @@ def _execute(arch_ref, label, sets, todo, chunk, solver, scheduler=None, n_worke
             client.close()
     else:
         if workers(n_workers, len(todo), True) > 1:  # what a broken pool left undone runs in this process
-            todo = _execute_local_processes(arch_ref, label, sets, todo, chunk, solver,
-                                            workers(n_workers, len(todo), True), save, bar)
+            todo = _execute_local_processes(
+                arch_ref, label, sets, todo, chunk, solver, workers(n_workers, len(todo), True), save, bar
+            )
         for task in todo:
             try:
                 rows = run_chunk(arch_ref, sets, task[1], task[3], solver, chunk)
@@ -745,7 +826,9 @@ def workers(value, chunks: int, split_batches: bool = False) -> int:
         except ValueError:
             n = 0
         if n < 1:
-            raise InputError(f"--workers {value!r} is not allowed: it must be a whole number >= 1, or auto", key="--workers")
+            raise InputError(
+                f"--workers {value!r} is not allowed: it must be a whole number >= 1, or auto", key="--workers"
+            )
     return max(1, min(n, chunks))
 
 
@@ -768,8 +851,9 @@ def spawn_pool(n_workers: int):
     from concurrent.futures import ProcessPoolExecutor
 
     devices = max(1, available_cores() // max(1, n_workers))
-    return ProcessPoolExecutor(n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init,
-                               initargs=(devices,))
+    return ProcessPoolExecutor(
+        n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init, initargs=(devices,)
+    )
 
 
 def _execute_local_processes(arch_ref, label, sets, todo, chunk, solver, n_workers, save, bar):
@@ -788,10 +872,7 @@ def _execute_local_processes(arch_ref, label, sets, todo, chunk, solver, n_worke
     done = set()
     try:
         with spawn_pool(n_workers) as pool:
-            futures = {
-                pool.submit(run_chunk, arch_ref, sets, t[1], t[3], solver, chunk): k
-                for k, t in enumerate(todo)
-            }
+            futures = {pool.submit(run_chunk, arch_ref, sets, t[1], t[3], solver, chunk): k for k, t in enumerate(todo)}
             for fut in as_completed(futures):
                 task = todo[futures[fut]]
                 try:
@@ -804,8 +885,10 @@ def _execute_local_processes(arch_ref, label, sets, todo, chunk, solver, n_worke
                 done.add(futures[fut])
                 bar.update(1)
     except BrokenProcessPool as exc:
-        print(f"effcompare: the worker processes stopped ({exc}); the remaining chunks run in this process",
-              file=sys.stderr)
+        print(
+            f"effcompare: the worker processes stopped ({exc}); the remaining chunks run in this process",
+            file=sys.stderr,
+        )
     return [t for k, t in enumerate(todo) if k not in done]
 
 
@@ -818,8 +901,18 @@ def _failed_rows(label, task, reason):
     return [dict(row) for _ in range(n)]
 
 
-def refine(arch_ref, sets: dict, axes: dict, best: dict, cycle_refs: list, weights: dict, solver: dict,
-           *, maxiter: int = 12, penalty: float = 200.0) -> dict:
+def refine(
+    arch_ref,
+    sets: dict,
+    axes: dict,
+    best: dict,
+    cycle_refs: list,
+    weights: dict,
+    solver: dict,
+    *,
+    maxiter: int = 12,
+    penalty: float = 200.0,
+) -> dict:
     """Continuous optimum near the best grid point: jax.jacfwd through the simulation.
 
     Minimise the weighted fuel due to steering [g] + penalty * sum(max(0, g_i)^2) over the swept
@@ -853,8 +946,11 @@ def refine(arch_ref, sets: dict, axes: dict, best: dict, cycle_refs: list, weigh
     arch = cases[0].arch
     hydraulic = bool(getattr(arch, "hydraulic", True))
     row = best.get("row") or {}
-    applicable = [lim for lim in arch.all_limits
-                  if isinstance(row.get(lim.metric), (int, float)) and math.isfinite(row[lim.metric])]
+    applicable = [
+        lim
+        for lim in arch.all_limits
+        if isinstance(row.get(lim.metric), (int, float)) and math.isfinite(row[lim.metric])
+    ]
     multi = len(cases) > 1
 
     def terms(xn):
@@ -888,8 +984,14 @@ def refine(arch_ref, sets: dict, axes: dict, best: dict, cycle_refs: list, weigh
 
     x0 = x_best / scale
     grid_obj = float(val(jnp.asarray(x0)))
-    res = minimize(fun, x0, jac=True, method="L-BFGS-B", bounds=list(zip(lo / scale, hi / scale)),
-                   options={"maxiter": maxiter})
+    res = minimize(
+        fun,
+        x0,
+        jac=True,
+        method="L-BFGS-B",
+        bounds=list(zip(lo / scale, hi / scale, strict=False)),
+        options={"maxiter": maxiter},
+    )
     x_opt = res.x * scale
     # check through the ordinary path
     rows = []

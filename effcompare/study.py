@@ -13,8 +13,8 @@ import os
 import platform
 import subprocess
 import sys
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Iterable, Mapping
 
 import numpy as np
 import pandas as pd
@@ -222,7 +222,8 @@ def parse_weights(items: Iterable[str] | None, cycles: Mapping[str, str]) -> dic
     weights = {c: 1.0 / len(names) for c in names}
     for item in items:
         if "=" not in item:
-            raise InputError(f"--weight '{item}' is not of the form CYCLE=SHARE (e.g. short_loading=0.6)", key="--weight")
+            raise InputError(f"--weight '{item}' is not of the form CYCLE=SHARE (e.g. short_loading=0.6)",
+                             key="--weight")
         ref, raw = (x.strip() for x in item.split("=", 1))
         if ref not in cycles:
             raise InputError(
@@ -233,7 +234,9 @@ def parse_weights(items: Iterable[str] | None, cycles: Mapping[str, str]) -> dic
         except ValueError:
             raise InputError(f"--weight '{item}': share '{raw}' is not a number", key="--weight") from None
         if not (math.isfinite(w) and w >= 0):
-            raise InputError(f"--weight '{item}': share {raw} is not allowed, it must be a finite number >= 0", key="--weight")
+            raise InputError(
+                f"--weight '{item}': share {raw} is not allowed, it must be a finite number >= 0", key="--weight"
+            )
         weights[cycles[ref]] = w
     total = sum(weights.values())
     if total <= 0:
@@ -262,21 +265,21 @@ def weighted_mix_row(rows: Mapping[str, Mapping], weights: Mapping[str, float]) 
     row["cycle"] = MIX_CYCLE
     row["variant"] = worst["variant"]
     row["status"] = worst["status"]
-    row["reason"] = "; ".join(f"{c}: {r['reason']}" for c, r in zip(used, rs) if r["reason"])
+    row["reason"] = "; ".join(f"{c}: {r['reason']}" for c, r in zip(used, rs, strict=False) if r["reason"])
     row["duration_s"] = 3600.0
 
     def vals(k):
-        return [(w, r[k]) for w, r in zip(ws, rs) if not (isinstance(r[k], float) and math.isnan(r[k]))]
+        return [(w, r[k]) for w, r in zip(ws, rs, strict=False) if not (isinstance(r[k], float) and math.isnan(r[k]))]
 
     for k in _ADDITIVE:
-        row[k] = sum(w * 3600.0 / r["duration_s"] * r[k] for w, r in zip(ws, rs))
+        row[k] = sum(w * 3600.0 / r["duration_s"] * r[k] for w, r in zip(ws, rs, strict=False))
     for k in _PER_HOUR:
         row[k] = sum(w * x for w, x in vals(k)) if vals(k) else float("nan")
     for k in _MAXED:
         row[k] = max(x for _, x in vals(k)) if vals(k) else float("nan")
     for k in _MINNED:
         row[k] = min(x for _, x in vals(k)) if vals(k) else float("nan")
-    row["tracking_rms_deg"] = math.sqrt(sum(w * r["tracking_rms_deg"] ** 2 for w, r in zip(ws, rs)))
+    row["tracking_rms_deg"] = math.sqrt(sum(w * r["tracking_rms_deg"] ** 2 for w, r in zip(ws, rs, strict=False)))
     # the mix is held to every cycle's limits: the smallest margin over the cycles, and its limit
     with_margin = [r for r in rs if isinstance(r.get("margin"), float) and not math.isnan(r["margin"])]
     if with_margin:
@@ -299,7 +302,7 @@ def weighted_mix_rows(rows: Iterable[Mapping], weights: Mapping[str, float]) -> 
             by_arch.setdefault(r["architecture"], {})[r["cycle"]] = r
     label = ";".join(f"{c}={w:.6g}" for c, w in weights.items())
     out = []
-    for arch, per_cycle in by_arch.items():
+    for per_cycle in by_arch.values():
         row = weighted_mix_row(per_cycle, weights)
         row["weights"] = label
         out.append({k: row[k] for k in MIX_COLUMNS})
@@ -314,7 +317,9 @@ def timeseries_frame(case: Case, out: Mapping) -> pd.DataFrame:
     cols += list(getattr(case.arch, "extra_columns", {}))
     if case.cycle.mechanics in ("three_dof", "switching"):
         cols += TIMESERIES_TRAVEL
-    extra = [k for k in ("machine_fuel_rate_g_s", "engine_overload_Nm", "stored_energy_J", "tracking_error_deg") if k in s]
+    extra = [
+        k for k in ("machine_fuel_rate_g_s", "engine_overload_Nm", "stored_energy_J", "tracking_error_deg") if k in s
+    ]
     return pd.DataFrame({c: np.asarray(s[c]) for c in cols + extra})
 
 
@@ -345,8 +350,13 @@ def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions(), 
     # the most expensive batch first, so that the last one to start on a worker is a cheap one:
     # cost ~ simulated seconds over the square root of the architecture's tolerance factor
     # (valve_hydrostatic's 0.1 makes it the slowest per simulated second)
-    jobs = sorted(groups.values(), key=lambda idx: -sum(cases[i].cycle.duration for i in idx)
-                  / float(getattr(cases[idx[0]].arch, "tolerance_factor", 1.0)) ** 0.5)
+    jobs = sorted(
+        groups.values(),
+        key=lambda idx: (
+            -sum(cases[i].cycle.duration for i in idx)
+            / float(getattr(cases[idx[0]].arch, "tolerance_factor", 1.0)) ** 0.5
+        ),
+    )
     n = max(1, min(int(workers), len(jobs)))
     if n == 1:
         outs_per_job = [_run_group([cases[i] for i in idx], options) for idx in jobs]
@@ -357,12 +367,14 @@ def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions(), 
 
         try:
             with spawn_pool(n) as pool:
-                outs_per_job = list(pool.map(_run_group, [[cases[i] for i in idx] for idx in jobs], [options] * len(jobs)))
+                outs_per_job = list(
+                    pool.map(_run_group, [[cases[i] for i in idx] for idx in jobs], [options] * len(jobs))
+                )
         except BrokenProcessPool as exc:  # a worker could not start (e.g. a calling script without a main guard)
             print(f"effcompare: the worker processes stopped ({exc}); running in this process", file=sys.stderr)
             outs_per_job = [_run_group([cases[i] for i in idx], options) for idx in jobs]
-    for idx, outs in zip(jobs, outs_per_job):
-        for i, out in zip(idx, outs):
+    for idx, outs in zip(jobs, outs_per_job, strict=False):
+        for i, out in zip(idx, outs, strict=False):
             row = summarize(cases[i], out)
             frame = timeseries_frame(cases[i], out) if options.record else None
             results[i] = (row, frame, out)
@@ -395,7 +407,9 @@ def git_commit() -> str | None:
     if SOURCE_ROOT is None:  # an installed wheel: whatever repository encloses site-packages is not ours
         return None
     try:
-        r = subprocess.run(["git", "-C", str(SOURCE_ROOT), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        r = subprocess.run(
+            ["git", "-C", str(SOURCE_ROOT), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
+        )
         return r.stdout.strip() or None if r.returncode == 0 else None
     except Exception:
         return None
@@ -411,7 +425,9 @@ def new_output_dir(command: str, base: Path = Path("results")) -> Path:
     return d
 
 
-def manifest(argv: Iterable[str], cases: list[Case], options: SolverOptions, started: str, extra: dict | None = None) -> dict:
+def manifest(
+    argv: Iterable[str], cases: list[Case], options: SolverOptions, started: str, extra: dict | None = None
+) -> dict:
     inputs: dict[str, str] = {}
     params = {}
     for c in cases:
@@ -429,7 +445,7 @@ def manifest(argv: Iterable[str], cases: list[Case], options: SolverOptions, sta
         "effcompare_version": __version__,
         "git_commit": git_commit(),
         "started": started,
-        "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(),
+        "finished": _dt.datetime.now(_dt.UTC).isoformat(),
         "platform": {
             "python": sys.version.split()[0],
             "system": platform.platform(),
@@ -440,12 +456,22 @@ def manifest(argv: Iterable[str], cases: list[Case], options: SolverOptions, sta
         },
         "solver": {
             **options.describe(),
-            **({"tolerance_factor_by_architecture": {c.arch_label: float(getattr(c.arch, "tolerance_factor", 1.0)) for c in cases if c.arch is not None}}
-               if options.method == "adaptive" else {}),
+            **(
+                {
+                    "tolerance_factor_by_architecture": {
+                        c.arch_label: float(getattr(c.arch, "tolerance_factor", 1.0))
+                        for c in cases
+                        if c.arch is not None
+                    }
+                }
+                if options.method == "adaptive"
+                else {}
+            ),
             "energy_quadrature": (
                 "Simpson's rule on each step (its midpoint on the cubic Hermite interpolant), inside the step"
                 if options.method == "adaptive" and options.scheme in ("rodas3", "rodas4")
-                else "trapezoidal on step end points, inside the step"),
+                else "trapezoidal on step end points, inside the step"
+            ),
             "balance_tolerance": BALANCE_TOLERANCE,
         },
         "cycles": {c.cycle.name: c.cycle.describe() for c in cases},
@@ -458,10 +484,12 @@ def manifest(argv: Iterable[str], cases: list[Case], options: SolverOptions, sta
 
 
 def now_utc() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).isoformat()
+    return _dt.datetime.now(_dt.UTC).isoformat()
 
 
-def write_run(out_dir: Path, man: dict, rows: list[dict], series: dict[str, pd.DataFrame], mix: list[dict] | None = None) -> None:
+def write_run(
+    out_dir: Path, man: dict, rows: list[dict], series: dict[str, pd.DataFrame], mix: list[dict] | None = None
+) -> None:
     for name, frame in series.items():
         atomic_write_csv(out_dir / "timeseries" / f"{name}.csv", frame)
     atomic_write_csv(out_dir / "summary.csv", pd.DataFrame(rows, columns=list(SUMMARY_COLUMNS + EXTRA_COLUMNS)))

@@ -134,8 +134,11 @@ def test_batch_row_equals_single_run(travelling):
                 failures.append(f"tracking_max_deg: batch {b['tracking_max_deg']:.3f}, single "
                                 f"{s['tracking_max_deg']:.3f}: {where}")
             if b["status"] != s["status"]:
-                failures.append(f"status: batch {b['status']} ({b['reason']}), single {s['status']} ({s['reason']}): {where}")
-    assert not failures, f"{len(failures)} mismatches (replay with EFFCOMPARE_PROPERTY_SEED={SEED}):\n" + "\n".join(failures)
+                failures.append(f"status: batch {b['status']} ({b['reason']}), "
+                                f"single {s['status']} ({s['reason']}): {where}")
+    assert not failures, f"{len(failures)} mismatches (replay with EFFCOMPARE_PROPERTY_SEED={SEED}):\n" + "\n".join(
+        failures
+    )
 
 
 def test_stiff_tire_without_accumulator_closes_the_balance():
@@ -147,10 +150,16 @@ def test_stiff_tire_without_accumulator_closes_the_balance():
     sets = {"tires.windup_angle": "0.3 deg", "low_pressure.accumulator_volume": "0 L"}
     case = study.resolve_case("dc_pump", "static_loading", sets)
     tree = case.paramset.tree()
-    rows = {tag: study.summarize(case, run(case.arch, case.mechanics, tree, case.cycle, opts))
-            for tag, opts in (("sweep", SolverOptions(record=False)), ("single", SolverOptions()))}
+    rows = {
+        tag: study.summarize(case, run(case.arch, case.mechanics, tree, case.cycle, opts))
+        for tag, opts in (("sweep", SolverOptions(record=False)), ("single", SolverOptions()))
+    }
     for tag, r in rows.items():
         assert abs(r["balance_residual_J"]) < BALANCE_TOL * r["shaft_energy_J"], (tag, r["balance_residual_J"])
     shaft = rows["single"]["shaft_energy_J"]
     for col in ["shaft_energy_J", *CATEGORIES]:
-        assert abs(rows["sweep"][col] - rows["single"][col]) <= CATEGORY_TOL * shaft, (col, rows["sweep"][col], rows["single"][col])
+        assert abs(rows["sweep"][col] - rows["single"][col]) <= CATEGORY_TOL * shaft, (
+            col,
+            rows["sweep"][col],
+            rows["single"][col],
+        )
