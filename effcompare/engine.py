@@ -292,6 +292,7 @@ class Engine:
     def map_fuel(self, omega, torque):
         """Bilinear fuel rate [kg/s] from the map at ``omega`` [rad/s], brake torque [N m] (>= 0)."""
         m = self.map
+        assert m is not None, "map_fuel needs the BSFC map (engine.model = bsfc_map)"
         s = jnp.asarray(m.speed)
         tq = jnp.asarray(m.torque)
         f = jnp.asarray(m.fuel)

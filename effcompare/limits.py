@@ -30,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -90,7 +91,7 @@ class Limit:
         """Threshold in metric units; ``get(path)`` gives a parameter's SI value (a float, an
         array over variants, or a traced jax value)."""
         if isinstance(self.threshold, tuple):
-            total = 0.0
+            total: Any = 0.0
             for p in self.threshold:
                 total = total + get(p)
         else:

@@ -237,7 +237,7 @@ class BuildView:
         self._ps = ps
         self._reads: dict = {}
         self._frozen = False
-        self._key = None
+        self._key: tuple | None = None
 
     def __repr__(self) -> str:
         return f"BuildView({self._ps.name!r})"
@@ -342,7 +342,7 @@ class BuildView:
 _DIGESTS: dict = {}
 
 
-def file_digest(path: Path) -> str:
+def file_digest(path: str | Path) -> str:
     """sha256 of a file's content, cached while its size and modification time stay the same."""
     st = os.stat(path)
     key = (str(path), st.st_size, st.st_mtime_ns)

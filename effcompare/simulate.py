@@ -318,7 +318,7 @@ class CycleArrays:
             cols = [np.concatenate([c, np.repeat(c[-1:], pad)]) for c in cols]
         index, rate = (None, None) if bins is None else row_lookup(t, bins)
         f = jnp.asarray
-        return cls(
+        return cls(  # type: ignore[call-arg]  # mypy does not count the starred columns
             f(t),
             *(f(c) for c in cols),
             f(float(cycle.duration)),

@@ -56,7 +56,7 @@ def _everything(invals, outvars, n):
 
 def _propagate(jaxpr, invals, n):
     """Dependency sets (bool arrays: the value's shape + (n,)) of ``jaxpr``'s outputs."""
-    env = {}
+    env: dict = {}
 
     def read(v):
         if isinstance(v, jex_core.Literal):
@@ -176,7 +176,7 @@ def jacobian_pattern(fun, x, *args) -> np.ndarray:
 
 def _greedy(pattern, order):
     colour = np.full(pattern.shape[1], -1, dtype=int)
-    taken = []  # the rows of each colour
+    taken: list[np.ndarray] = []  # the rows of each colour
     for j in order:
         for c, rows in enumerate(taken):
             if not np.any(rows & pattern[:, j]):
@@ -282,5 +282,5 @@ def jacfwd(fun, pattern: np.ndarray):
         full = jnp.dot(compressed, jnp.asarray(seeds, x.dtype), precision=jax.lax.Precision.HIGHEST)
         return jnp.where(pattern, full, jnp.zeros((), full.dtype)), aux
 
-    jac.colours = k
+    jac.colours = k  # type: ignore[attr-defined]  # the colour count, read by tests and the profile
     return jac

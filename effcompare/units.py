@@ -32,7 +32,7 @@ def registry() -> pint.UnitRegistry:
         # default_en.txt includes constants_en.txt by a relative path
         shutil.copy(Path(pint.__file__).with_name("constants_en.txt"), folder)
         (folder / "default_en.txt").write_text(src, encoding="utf-8")
-        ureg = pint.UnitRegistry(str(folder / "default_en.txt"), autoconvert_offset_to_baseunit=True)
+        ureg: pint.UnitRegistry = pint.UnitRegistry(str(folder / "default_en.txt"), autoconvert_offset_to_baseunit=True)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
     ureg.define("rev = revolution")

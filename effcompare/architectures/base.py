@@ -122,6 +122,8 @@ class Architecture(abc.ABC, metaclass=_ArchitectureType):
         return check(self.all_limits, metrics, ps)[0]
 
     # a static argument of jit: hash and compare by the structure of the program (module docstring)
+    _structure: tuple  # set when the build returns (_ArchitectureType)
+
     def __hash__(self):
         return hash(self._structure)
 

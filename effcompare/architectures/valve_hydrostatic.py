@@ -97,8 +97,8 @@ class ValveHydrostatic(Architecture):
     name = "valve_hydrostatic"
     hydraulic = True
     description = "valve-controlled hydrostatic steering: pump, priority valve, LS orbital steering unit"
-    state_names = _STATES
-    state_scale = _SCALES
+    state_names: tuple[str, ...] = _STATES
+    state_scale: tuple[float, ...] = _SCALES
     # Near its overlap edge (the operator holding the wheel, the spool a fraction of a degree
     # inside inlet_open) the steering unit's LS pressure follows the deflection steeply: at the
     # default rtol 1e-3 short_loading's shaft energy came out 3.7 % low against a 0.125 ms fixed

@@ -19,7 +19,7 @@ class Inputs(NamedTuple):
     engine_speed: jnp.ndarray  # [rad/s]
     base_torque: jnp.ndarray  # [N m]
     tire_friction: jnp.ndarray  # [-]
-    mechanics: jnp.ndarray = 0  # selector of a Union's model (mechanics/union.py); 0 otherwise
+    mechanics: jnp.ndarray | int = 0  # selector of a Union's model (mechanics/union.py); 0 otherwise
 
 
 class Mechanics(abc.ABC):

@@ -41,7 +41,7 @@ class Union(Mechanics):
         self.one, self.three, self.switching = Standstill(), Travelling(), Switching()
         self.models = (self.one, self.three, self.switching)  # in the order of ``members``
         self.places = tuple(tuple(UNION_STATES.index(s) for s in m.state_names) for m in self.models)
-        scales = {}
+        scales: dict[str, float] = {}
         for m in self.models:
             for s, v in zip(m.state_names, m.state_scale, strict=True):
                 if scales.setdefault(s, v) != v:

@@ -448,6 +448,7 @@ def _results(doc: Doc, run: RunData):
 def _mix(doc: Doc, run: RunData):
     """The weighted working hour of mix.csv: energies per hour and fuel per hour, a row per architecture."""
     m = run.mix
+    assert m is not None  # the caller checks run.mix
     doc.h(3, "Weighted working hour (mix.csv)")
     weights = run.manifest.get("weights")
     if isinstance(weights, dict) and weights:
@@ -512,7 +513,7 @@ def _reading(doc: Doc, run: RunData):
                 losses = {k: r[f"loss_{k}_J"] for k in CATEGORIES if _isnum(r[f"loss_{k}_J"])}
                 runs += [" ", ("code", a), ": "]
                 if losses and max(losses.values()) > 0:
-                    top = max(losses, key=losses.get)
+                    top = max(losses, key=lambda k: losses[k])
                     runs.append(f"largest loss {CATEGORY_LABELS[top]}, {kj(losses[top])} kJ "
                                 f"({fmt(_pct(losses[top], r['shaft_energy_J']), 1)} % of its shaft energy)")
                 else:
@@ -533,7 +534,7 @@ def _reading(doc: Doc, run: RunData):
     if rel.notna().any():
         text = (f"The energy balance (shaft energy = actuator work + losses + stored-energy change + residual) "
                 f"closes to within {fmt(rel.max(), 4, 100.0)} % of the shaft energy on every ok run")
-        text += f" (tolerance {100 * float(tol):g} %)." if _isnum(tol) else "."
+        text += f" (tolerance {100 * float(tol):g} %)." if tol is not None and _isnum(tol) else "."
         doc.p(text)
 
 
@@ -579,7 +580,7 @@ def _not_covered(doc: Doc, run: RunData, problems):
     if bad.empty:
         doc.p("Every run finished ok.")
     else:
-        items = []
+        items: list = []
         limit = 100
         for _, r in bad.head(limit).iterrows():
             v = f" (variant {r['variant']})" if run.n_variants > 1 else ""

@@ -56,7 +56,7 @@ _ARCH_COLORS = (
     "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf",
 )
 
-_RC = {
+_RC: dict = {
     "font.size": 9,
     "axes.titlesize": 10,
     "axes.labelsize": 9,
@@ -280,7 +280,7 @@ def energy_bars_figure(run, rows, out_dir: Path):
         ax.axhline(0, color="k", lw=0.6)
         ax.set_ylabel("Energy over the cycle [kJ]")
         fig.suptitle("Energy per loss category, architectures side by side on each cycle", fontsize=11)
-        handles = [Patch(color=CATEGORY_COLORS[c], label=CATEGORY_LABELS[c]) for c in used]
+        handles: list = [Patch(color=CATEGORY_COLORS[c], label=CATEGORY_LABELS[c]) for c in used]
         handles += [
             Line2D([], [], color="k", lw=2.0, label="shaft energy"),
             Line2D([], [], marker="D", color="k", ls="none", label="actuator work"),
