@@ -359,7 +359,7 @@ def _suggest(name: str, candidates: Iterable[str]) -> str:
     return f" (did you mean {', '.join(best)}?)" if best else " (effcompare list shows the parameter paths)"
 
 
-def sha256(path: Path) -> str:
+def sha256(path: str | Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 16), b""):

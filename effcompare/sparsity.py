@@ -138,10 +138,10 @@ def _rule(eqn, ins, n):
         d, pv = ins
         cfg = params["padding_config"]
         if all(lo >= 0 and hi >= 0 and interior == 0 for lo, hi, interior in cfg):
-            out = np.pad(d, [(lo, hi) for lo, hi, _ in cfg] + [(0, 0)])
+            padded = np.pad(d, [(lo, hi) for lo, hi, _ in cfg] + [(0, 0)])
             pad_mask = np.pad(np.zeros(d.shape[:-1], dtype=bool), [(lo, hi) for lo, hi, _ in cfg], constant_values=True)
-            out[pad_mask] |= pv.reshape(n)
-            return [out]
+            padded[pad_mask] |= pv.reshape(n)
+            return [padded]
         return _everything(ins, outvars, n)
     if name in ("reduce_sum", "reduce_max", "reduce_min", "reduce_prod"):
         return [ins[0].any(axis=tuple(params["axes"]))]
