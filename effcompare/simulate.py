@@ -311,8 +311,8 @@ class CycleArrays:
         cols = [np.asarray(c, dtype=float) for c in cols]
         pad = 0 if rows is None else rows - t.size
         if pad > 0:  # hold the last row, at times after the end, spaced as the rows are on average
-            # (1 s apart until session 11: a short cycle padded to a long one's rows then spanned
-            # thousands of seconds, and the row lookup's bins with it)
+            # (rows 1 s apart would make a short cycle padded to a long one's rows span thousands
+            # of seconds, and the row lookup's bins with it)
             step = t[-1] / (t.size - 1) if t.size > 1 and t[-1] > 0.0 else 1.0
             t = np.concatenate([t, t[-1] + step * (1.0 + np.arange(pad))])
             cols = [np.concatenate([c, np.repeat(c[-1:], pad)]) for c in cols]
@@ -417,8 +417,8 @@ def row_index(cyc: CycleArrays, x):
 
     Through the row lookup (``row_lookup``): a bin index, one gather and
     ``ROW_LOOKUP_CORRECTIONS`` steps over the next rows, where ``jnp.searchsorted``'s binary search is a while loop of
-    log2(rows) gathers (session 11: 13 % of a dc_pump sweep's kernel time went to the two
-    searches of each evaluation of f on an AMD EPYC VM). The same index, so the same results.
+    log2(rows) gathers (measured: 13 % of a dc_pump sweep's kernel time went to the two searches
+    of each evaluation of f). The same index, so the same results.
     """
     tg = cyc.time
     rows = tg.shape[0]
@@ -462,11 +462,11 @@ def command_rate(cyc: CycleArrays, t, window, i=None):
     differentiates its set-point (before the cycle's first row the command is that row's). On a
     straight stretch of the table it is the slope; across a row it ramps from one segment's
     slope to the next within ``window`` (continuous, piecewise linear), where the slope of the
-    linear interpolation (``window`` None or 0, the rate before session 9) is a staircase that
+    linear interpolation (``window`` None or 0) is a staircase that
     jumps at every row: in static_loading's rounded corners (a 40 deg/s^2 parabola sampled every
     19.84 ms) a jump of 0.8 deg/s every row, which the feedforward passed on to the servovalve 50
     times a second. With 0 the automatic ``SolverOptions.land_on_rows`` lands the steps on the
-    rows again, as in session 8. ``i``: t's row index (``_interp_index``), when the caller has it.
+    rows again. ``i``: t's row index (``_interp_index``), when the caller has it.
     """
     i = _interp_index(cyc, t) if i is None else i
     slope = _slope_at(i, cyc.time, cyc.cmd)
@@ -476,7 +476,7 @@ def command_rate(cyc: CycleArrays, t, window, i=None):
     windowed = (
         _interp_at(i, t, cyc.time, cyc.cmd) - _interp_at(_interp_index(cyc, t - w), t - w, cyc.time, cyc.cmd)
     ) / w
-    return jnp.where(window > 0.0, windowed, slope)  # 0: the table's slope (before session 9)
+    return jnp.where(window > 0.0, windowed, slope)  # 0: the table's slope
 
 
 def inputs_at(cyc: CycleArrays, t, p, mechanics: Mechanics) -> Inputs:
@@ -1039,7 +1039,7 @@ def host_threads() -> int:
     releases the GIL, so two parts on two threads ran 1.8x faster on 2 cores (N = 256,
     benchmarks/README.md); but the same runs deadlocked now and then (a 256-variant sweep stopped
     at 0 % CPU in 2 of about 8 tries, and every try under XLA's single-thread flags), so one
-    thread is the default and the flags force it. Since session 10 a batch is split over the CPU
+    thread is the default and the flags force it. By default a batch is split over the CPU
     devices instead (``batch_devices``), which host threads above 1 turn off.
     """
     flags = os.environ.get("XLA_FLAGS", "")
@@ -1083,10 +1083,10 @@ def split_batch(params, threads: int):
 
 
 # A batch runs in sequential calls of at most this many variants per device (``chunk_batch``).
-# Session 11, dc_pump static_loading on 2 devices of an AMD EPYC VM: 1.8-2.1 ms per variant with
-# 128 and 242 variants per device, 3.1-3.5 ms with 512 (the largest arrays of a kernel, the
-# Jacobian's tangents and the LU, reach ~0.5 MB there: more than the core's cache holds); on the
-# Intel Xeon VM of session 10 one call of 512 per device had cost the same as 128.
+# Measured on dc_pump static_loading on 2 devices of a 2-vCPU VM: 1.8-2.1 ms per variant with 128
+# and 242 variants per device, 3.1-3.5 ms with 512 (the largest arrays of a kernel, the Jacobian's
+# tangents and the LU, reach ~0.5 MB there: more than the core's cache holds); on another VM one
+# call of 512 per device cost the same as 128, so the best size depends on the machine's cache.
 MAX_LANES_PER_DEVICE = 256
 
 

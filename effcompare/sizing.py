@@ -811,8 +811,8 @@ def workers(value, chunks: int, split_batches: bool = False) -> int:
     process's devices leave over, as a batch is already split over its devices
     (``simulate.batch_devices``: one per core, so auto is one process). Measured on 2 cores,
     dc_pump static_loading N = 1024: one process on 2 devices 1.86 ms per variant, two processes
-    on one device each 2.18 ms (benchmarks/results/benchmark.json, session 10; 1.95 and 2.23 ms
-    in the run before it)."""
+    on one device each 2.18 ms (benchmarks/results/benchmark.json; 1.95 and 2.23 ms in another
+    run)."""
     value = str(value or "auto").strip()
     if value == "auto":
         n = available_cores()

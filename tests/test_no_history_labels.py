@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # Flipped to True once the package, parameter files, cycle headers, benchmarks and scripts carry
 # no history markers (the list of occurrences and their replacements is kept outside the tree).
-CODE_SCRUBBED = False
+CODE_SCRUBBED = True
 
 PERIOD_LABELS = re.compile(
     r"(?<![A-Za-z])sessions?(?:\s+|_|-)?\d+"  # session 7, sessions 9-10, session_8, ..._session8
