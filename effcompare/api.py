@@ -53,8 +53,10 @@ class Comparison:
         """summary.csv, timeseries/ARCH__CYCLE.csv, manifest.json, mix.csv with weights, and the report."""
         from . import study
 
+        from .names import file_name
+
         out = Path(dir)
-        series = {f"{a}__{c}": frame for (a, c), frame in self.timeseries.items()}
+        series = {f"{file_name(a)}__{file_name(c)}": frame for (a, c), frame in self.timeseries.items()}
         study.write_run(out, self.manifest, list(self._rows), series, self._mix_rows)
         _report(out)
         return out

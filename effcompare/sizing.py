@@ -351,6 +351,7 @@ def size(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, 
     from .architectures.registry import as_architecture, build
     from .cycles import as_cycle
     from .limits import describe
+    from .names import file_name
     from .simulate import SolverOptions
 
     sets = dict(sets or {})
@@ -416,7 +417,7 @@ def size(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, 
         tasks = []
         for cref, cname in zip(task_refs, names):
             for k0 in range(0, n, chunk):
-                f = chunk_dir / f"{digests[cname]}__{cname}__{k0 // chunk:05d}.json"
+                f = chunk_dir / f"{digests[cname]}__{file_name(cname)}__{k0 // chunk:05d}.json"
                 sub = {p: v[k0 : k0 + chunk] for p, v in points.items()}
                 tasks.append((cname, cref, k0, sub, f))
         _report_resume(chunk_dir, fingerprint, tasks)

@@ -88,7 +88,9 @@ class RunData:
         self.mix: pd.DataFrame | None = None  # mix.csv (compare --weight), when present and usable
 
     def timeseries_path(self, arch: str, cycle: str) -> Path:
-        return self.dir / "timeseries" / f"{arch}__{cycle}.csv"
+        from ..names import file_name
+
+        return self.dir / "timeseries" / f"{file_name(arch)}__{file_name(cycle)}.csv"
 
     def timeseries(self, arch: str, cycle: str) -> pd.DataFrame | None:
         """The recorded time series of a pair, or None (absent or unusable: see ``problems``)."""

@@ -11,7 +11,6 @@ from __future__ import annotations
 import io
 import math
 import os
-import re
 from pathlib import Path
 
 import matplotlib
@@ -71,9 +70,10 @@ _MAX_POINTS = 4000
 
 
 def safe_name(text: str) -> str:
-    """A file-name-safe version of an architecture or cycle name."""
-    s = re.sub(r"[^A-Za-z0-9._-]+", "_", str(text)).strip("._")
-    return s or "unnamed"
+    """A file-name-safe version of an architecture or cycle name (:func:`effcompare.names.file_name`)."""
+    from ..names import file_name
+
+    return file_name(text)
 
 
 def arch_color(run, arch: str) -> str:
