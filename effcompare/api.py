@@ -49,17 +49,22 @@ class Comparison:
     _rows: list = dataclasses.field(default_factory=list, repr=False, compare=False)
     _mix_rows: list | None = dataclasses.field(default=None, repr=False, compare=False)
 
-    def write(self, dir: str | os.PathLike) -> Path:
-        """summary.csv, timeseries/ARCH__CYCLE.csv, manifest.json, mix.csv with weights, and the report."""
+    def write(self, dir: str | os.PathLike, overwrite: bool = False) -> Path:
+        """summary.csv, timeseries/ARCH__CYCLE.csv, manifest.json, mix.csv with weights, and the report.
+
+        Written into a folder beside ``dir`` and moved into place whole (effcompare.rundir); a
+        ``dir`` that holds files is refused (InputError) unless ``overwrite``, which replaces it."""
         from . import study
-
         from .names import file_name
+        from .rundir import write_folder
 
-        out = Path(dir)
         series = {f"{file_name(a)}__{file_name(c)}": frame for (a, c), frame in self.timeseries.items()}
-        study.write_run(out, self.manifest, list(self._rows), series, self._mix_rows)
-        _report(out)
-        return out
+
+        def write(out: Path) -> None:
+            study.write_run(out, self.manifest, list(self._rows), series, self._mix_rows)
+            _report(out)
+
+        return write_folder(Path(dir), write, overwrite=overwrite)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,9 +77,9 @@ class Run:
     manifest: dict
     _comparison: Comparison = dataclasses.field(repr=False, compare=False, default=None)
 
-    def write(self, dir: str | os.PathLike) -> Path:
-        """The files of ``effcompare simulate -o DIR``."""
-        return self._comparison.write(dir)
+    def write(self, dir: str | os.PathLike, overwrite: bool = False) -> Path:
+        """The files of ``effcompare simulate -o DIR`` (as ``Comparison.write``)."""
+        return self._comparison.write(dir, overwrite)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,12 +98,12 @@ class Sweep:
     manifest: dict
     _result: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
 
-    def write(self, dir: str | os.PathLike) -> Path:
-        """The files of ``effcompare size -o DIR`` (without its chunks/)."""
+    def write(self, dir: str | os.PathLike, overwrite: bool = False) -> Path:
+        """The files of ``effcompare size -o DIR`` (without its chunks/), as ``Comparison.write``."""
+        from .rundir import write_folder
         from .sizing import write_sweep
 
-        write_sweep(Path(dir), self._result)
-        return Path(dir)
+        return write_folder(Path(dir), lambda out: write_sweep(out, self._result), overwrite=overwrite)
 
 
 # ---------------------------------------------------------------------------- listing

@@ -50,13 +50,15 @@ def _builtin_default_cycles():
 def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None):
     from . import study
     from .api import run_matrix
+    from .rundir import claimed
     from .simulate import solver_options
 
     options = solver_options(args)
     n_workers = args.workers if hasattr(args, "workers") else 1
-    result = run_matrix(arch_refs, cycle_refs, sets, options, weight_items, n_workers, sys.argv)
     out_dir = Path(args.output) if args.output else study.new_output_dir(command)
-    result.write(out_dir)
+    with claimed(out_dir, overwrite=args.overwrite):  # checked and locked before the first simulation
+        result = run_matrix(arch_refs, cycle_refs, sets, options, weight_items, n_workers, sys.argv)
+        result.write(out_dir, overwrite=args.overwrite)
     print(str(out_dir))
     return result._rows
 
@@ -146,7 +148,7 @@ def cmd_size(args):
     out_dir = Path(args.output) if args.output else None
     result = size(args.architecture, list(args.cycle), list(args.grid or []), sets, list(args.weight or []), solver,
                   chunk=args.chunk, n_workers=args.workers, scheduler=args.scheduler, refine_best=args.refine,
-                  out_dir=out_dir, new_dir=out_dir is None, argv=sys.argv)
+                  out_dir=out_dir, new_dir=out_dir is None, overwrite=args.overwrite, argv=sys.argv)
     print(str(result["out_dir"]))
     return 0
 
@@ -161,6 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
     def common(p):
         p.add_argument("--set", action="append", metavar="PATH=VALUE", help='override a parameter, e.g. pump.displacement="22 cm^3/rev"')
         p.add_argument("-o", "--output", metavar="DIR", help="output folder (default: a new folder under results/)")
+        p.add_argument("--overwrite", action="store_true",
+                       help="replace an -o folder that already holds files (whole, when the run is done)")
         p.add_argument("--solver", choices=("adaptive", "fixed"), default="adaptive",
                        help="RODAS4 with error control (default) or ROS2 at a fixed step --dt")
         p.add_argument("--rtol", type=float, default=None,
@@ -256,6 +260,10 @@ def main(argv=None) -> int:
         return 2
     except RunError as exc:
         print(f"effcompare: run failed: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # a fault of the file system: the path and what went wrong, no traceback
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"effcompare: run failed: {where}{exc.strerror or exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("effcompare: interrupted", file=sys.stderr)

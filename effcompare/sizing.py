@@ -5,7 +5,9 @@
 The grid is the product of its axes. Variants run in chunks of ``--chunk`` through one vmapped,
 jit-compiled call per chunk (the last chunk is padded to the same size, so one compilation
 serves the sweep); only scalars come back (no time series), so memory is bounded by the chunk.
-Each finished chunk is written to ``DIR/chunks/`` at once: an interrupted sweep, rerun with the
+Each finished chunk is written at once to the sweep's state folder ``.DIR.partial/DIR/chunks/``
+beside ``DIR`` (the finished sweep moves into place whole as ``DIR``, ``DIR/chunks/`` with it;
+see effcompare/rundir.py): an interrupted sweep, rerun with the
 same ``-o DIR``, resumes from its finished chunks, but only from those whose inputs are all
 unchanged: the chunk's name carries a digest of every input's content (parameter files with
 their includes and data files, the cycle's content, its file and a log's mapping file), every
@@ -327,9 +329,68 @@ def _reference(ref) -> str:
     return f"<{type(ref).__name__} {getattr(ref, 'name', '')}>"
 
 
-def size(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, *, chunk: int = 256,
-         n_workers=None, scheduler: str | None = None, refine_best: bool = False, out_dir: Path | None = None,
-         new_dir: bool = False, argv=None) -> dict:
+def is_sweep_folder(folder: Path) -> bool:
+    """A finished sweep's folder (its chunks' state is there): a rerun with the same -o resumes it."""
+    return (Path(folder) / "chunks" / "fingerprint.json").is_file()
+
+
+def size(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, *, out_dir: Path | None = None,
+         new_dir: bool = False, overwrite: bool = False, **options) -> dict:
+    """:func:`sweep` written as a run folder (effcompare.rundir), with its chunks kept for a resume.
+
+    ``out_dir`` is checked and locked before anything runs; a folder that holds files is refused
+    unless it is a sweep's (a rerun resumes it) or ``overwrite`` (replaced whole). The sweep runs
+    in its state folder ``.DIR.partial`` beside ``out_dir``: finished chunks go to its chunks/ at
+    once, so an interrupted sweep leaves them there (and nothing under the name ``out_dir``) and
+    the same command resumes from them; the finished sweep is moved into place whole as
+    ``out_dir``, its chunks/ with it. A rerun of a finished sweep reuses the chunks in ``out_dir``.
+    """
+    import shutil
+
+    from . import study
+    from .rundir import claimed, staged
+
+    if out_dir is None and new_dir:
+        out_dir = study.new_output_dir("size")
+    if out_dir is None:
+        return sweep(arch_ref, cycle_refs, grid, sets, weights, solver, **options)
+    out_dir = Path(out_dir)
+    with claimed(out_dir, overwrite=overwrite, resumable=is_sweep_folder):
+        state = out_dir.parent / f".{out_dir.name}.partial"
+        if overwrite:
+            shutil.rmtree(state, ignore_errors=True)
+        try:
+            with staged(out_dir, state, keep_on_failure=True) as stage:
+                if not overwrite and (out_dir / "chunks").is_dir():
+                    _carry_chunks(out_dir / "chunks", stage / "chunks")
+                result = sweep(arch_ref, cycle_refs, grid, sets, weights, solver, out_dir=stage, **options)
+        except BaseException:
+            if state.is_dir() and not any(state.glob("*/chunks/*__*__*.json")):
+                shutil.rmtree(state, ignore_errors=True)  # nothing finished: nothing to resume
+            elif state.is_dir():
+                print(f"effcompare: the finished chunks are kept in {state}: the same command resumes from them",
+                      file=sys.stderr)
+            raise
+    result["out_dir"] = out_dir
+    return result
+
+
+def _carry_chunks(src: Path, dst: Path) -> None:
+    """The finished chunks of an earlier sweep in the same folder, linked (else copied) into ``dst``."""
+    import shutil
+
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in src.iterdir():
+        if f.is_file() and not (dst / f.name).exists():
+            try:
+                os.link(f, dst / f.name)
+            except OSError:
+                shutil.copy2(f, dst / f.name)
+
+
+def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, *, chunk: int = 256,
+          n_workers=None, scheduler: str | None = None, refine_best: bool = False, out_dir: Path | None = None,
+          new_dir: bool = False, argv=None) -> dict:
     """A design sweep: every variant of the grid on every cycle, combined over the cycles.
 
     ``arch_ref``: an architecture name, a parameter file, a ``ParamSet`` or an architecture;

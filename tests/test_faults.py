@@ -66,3 +66,106 @@ def test_hostile_cycle_name_writes_nothing_outside_the_output_folder(tmp_path, c
     (series,) = (out / "timeseries").glob("*.csv")
     assert series.name == f"dc_pump__{file_name(name)}.csv"
     assert pd.read_csv(out / "summary.csv").cycle[0] == name
+
+
+# ---------------------------------------------------------------------------- run folders
+def test_a_non_empty_output_folder_is_refused_before_anything_runs(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    code = main(["simulate", "-a", "dc_pump", "-c", "no_such_cycle_anywhere", "-o", str(out)])
+    err = _err(capsys)
+    assert code == 2 and str(out) in err and "--overwrite" in err and len(err.splitlines()) == 1
+    assert (out / "keep.txt").read_text() == "mine" and sorted(os.listdir(tmp_path)) == ["out"]
+
+
+def test_an_output_folder_in_use_is_refused_with_the_pid(tmp_path, capsys):
+    from effcompare.rundir import claimed, lock_path
+
+    out = tmp_path / "out"
+    with claimed(out):
+        assert lock_path(out).read_text().strip() == str(os.getpid())
+        code = _main_in_child(["simulate", "-a", "dc_pump", "-c", "static_loading", "-o", str(out)])
+    assert code[0] == 2 and f"pid {os.getpid()}" in code[1] and len(code[1].strip().splitlines()) == 1
+    assert not lock_path(out).exists()  # released with the claim
+
+
+def _main_in_child(argv):
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1]), "EFFCOMPARE_CACHE": "0"}
+    r = subprocess.run([sys.executable, "-m", "effcompare", *argv], capture_output=True, text=True, env=env, timeout=120)
+    return r.returncode, r.stderr
+
+
+def test_a_failed_write_leaves_no_folder_under_the_destination_name(tmp_path):
+    from effcompare.rundir import write_folder
+
+    out = tmp_path / "out"
+
+    def half(folder):
+        (folder / "summary.csv").write_text("architecture\n")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        write_folder(out, half)
+    assert os.listdir(tmp_path) == []
+
+
+def test_overwrite_replaces_the_folder_whole(tmp_path):
+    from effcompare.errors import InputError
+    from effcompare.rundir import write_folder
+
+    out = tmp_path / "out"
+    write_folder(out, lambda f: (f / "old.csv").write_text("1"))
+    with pytest.raises(InputError, match="already holds files"):
+        write_folder(out, lambda f: (f / "new.csv").write_text("2"))
+    write_folder(out, lambda f: (f / "new.csv").write_text("2"), overwrite=True)
+    assert os.listdir(out) == ["new.csv"] and os.listdir(tmp_path) == ["out"]
+
+
+def test_a_sweep_folder_may_be_resumed_but_not_another_folder(tmp_path):
+    from effcompare.errors import InputError
+    from effcompare.rundir import check
+    from effcompare.sizing import is_sweep_folder
+
+    sweep, other = tmp_path / "sweep", tmp_path / "other"
+    (sweep / "chunks").mkdir(parents=True)
+    (sweep / "chunks" / "fingerprint.json").write_text("{}")
+    other.mkdir()
+    (other / "summary.csv").write_text("x")
+    check(sweep, resumable=is_sweep_folder)
+    with pytest.raises(InputError, match="already holds files"):
+        check(other, resumable=is_sweep_folder)
+
+
+def test_an_interrupted_sweep_keeps_its_chunks_beside_and_resumes(tmp_path, monkeypatch, capsys):
+    from effcompare import sizing
+
+    out = tmp_path / "sweep"
+    seen = []
+
+    def interrupted(*args, out_dir, **kw):
+        (out_dir / "chunks").mkdir(parents=True, exist_ok=True)
+        (out_dir / "chunks" / "d__c__00000.json").write_text("[]")
+        raise KeyboardInterrupt
+
+    def finishing(*args, out_dir, **kw):
+        seen.extend(sorted(p.name for p in (out_dir / "chunks").iterdir()))
+        (out_dir / "chunks" / "fingerprint.json").write_text("{}")
+        (out_dir / "sweep.csv").write_text("variant\n0\n")
+        return {"out_dir": out_dir}
+
+    monkeypatch.setattr(sizing, "sweep", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        sizing.size("dc_pump", ["static_loading"], out_dir=out)
+    assert not out.exists() and (tmp_path / ".sweep.partial" / "sweep" / "chunks" / "d__c__00000.json").is_file()
+    assert "the same command resumes" in _err(capsys)
+    monkeypatch.setattr(sizing, "sweep", finishing)
+    assert sizing.size("dc_pump", ["static_loading"], out_dir=out)["out_dir"] == out
+    assert seen == ["d__c__00000.json"]
+    assert sorted(os.listdir(tmp_path)) == ["sweep"] and (out / "sweep.csv").is_file()
+    seen.clear()
+    sizing.size("dc_pump", ["static_loading"], out_dir=out)  # a finished sweep, rerun: its chunks are reused
+    assert "d__c__00000.json" in seen

@@ -1,0 +1,169 @@
+"""Run folders that cannot mix or lose results.
+
+A run never writes into its destination folder ``DIR`` directly:
+
+- :func:`claimed` checks ``DIR`` before anything is computed (not a file, not under a file, its
+  parent writable, empty unless ``--overwrite`` or the resume of a sweep) and takes the lock
+  ``DIR.lock`` beside it (``fcntl.flock``, holding the pid): a second run aimed at the same
+  ``DIR`` is refused at once with the first one's pid. The lock file is removed on release.
+- :func:`staged` gives a folder ``.DIR.tmp-PID`` beside ``DIR``; when the writing is done it is
+  moved into place whole (``os.replace``; with ``--overwrite`` the old folder is moved aside first
+  and deleted after). A failed or interrupted run removes its staging folder, so nothing is left
+  under the destination name.
+
+``size`` keeps its finished chunks in its own state folder ``.DIR.partial/DIR`` beside ``DIR`` while
+it runs (an interrupted sweep resumes from there); the finished sweep moves in as ``DIR`` with
+its ``chunks/``, and a rerun with the same ``-o`` reuses them (see ``effcompare.sizing``).
+
+Bad destinations raise :class:`~effcompare.errors.InputError` (exit 2), faults of the file system
+while writing :class:`~effcompare.errors.RunError` (exit 1), each one sentence naming the path.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import os
+import shutil
+from pathlib import Path
+from typing import Iterator
+
+from .errors import InputError, RunError
+
+_HELD: dict[str, list] = {}  # lock file -> [fd, depth]: a process may claim its own folder again
+
+
+def lock_path(dest: Path) -> Path:
+    return dest.parent / f"{dest.name}.lock"
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path
+    while not os.path.lexists(p) and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check(dest: Path, *, overwrite: bool = False, resumable=None) -> None:
+    """InputError unless ``dest`` can be written: not a file, not under a file, its parent
+    writable, empty (or ``overwrite``, or ``resumable(dest)`` true: the resume of a sweep)."""
+    dest = Path(dest)
+    if os.path.lexists(dest) and not dest.is_dir():
+        raise InputError("-o names an existing file, not a folder: give a folder for the results", file=str(dest))
+    base = _nearest_existing(dest.parent if dest.name else dest)
+    if not base.is_dir():
+        raise InputError(f"-o cannot be created: {base} is a file, not a folder", file=str(dest))
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise InputError(f"-o cannot be created: the folder {base} is not writable", file=str(dest))
+    if dest.is_dir():
+        try:
+            busy = any(dest.iterdir())
+        except OSError as exc:
+            raise InputError(f"-o cannot be read ({exc.strerror})", file=str(dest)) from None
+        if busy and not overwrite and not (resumable is not None and resumable(dest)):
+            raise InputError("-o already holds files: give a new or empty folder, or --overwrite to replace it whole",
+                             file=str(dest))
+
+
+@contextlib.contextmanager
+def claimed(dest: Path, *, overwrite: bool = False, resumable=None) -> Iterator[Path]:
+    """Check ``dest`` (:func:`check`) and hold its lock ``dest.lock`` for the block."""
+    dest = Path(dest)
+    check(dest, overwrite=overwrite, resumable=resumable)
+    lock = lock_path(dest)
+    key = os.path.abspath(lock)
+    if key in _HELD:
+        _HELD[key][1] += 1
+        try:
+            yield dest
+        finally:
+            _HELD[key][1] -= 1
+        return
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"-o cannot be created ({exc.strerror})", file=str(dest)) from None
+    fd = _acquire(lock, dest)
+    _HELD[key] = [fd, 1]
+    try:
+        yield dest
+    finally:
+        del _HELD[key]
+        with contextlib.suppress(OSError):
+            os.unlink(lock)
+        os.close(fd)
+
+
+def _acquire(lock: Path, dest: Path) -> int:
+    while True:
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise InputError(f"the lock file {lock} cannot be created ({exc.strerror})", file=str(dest)) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                os.close(fd)
+                raise RunError(f"{lock}: the lock cannot be taken ({exc.strerror})") from None
+            pid = os.read(fd, 64).decode("ascii", "replace").strip() or "unknown"
+            os.close(fd)
+            raise InputError(f"-o is in use by another effcompare run (pid {pid}, lock {lock}): wait for it to "
+                             "finish or give another folder", file=str(dest)) from None
+        try:  # the file we locked is still the one under that name (a releasing run unlinks it)
+            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+            return fd
+        os.close(fd)
+
+
+def publish(stage: Path, dest: Path) -> None:
+    """Move the finished folder ``stage`` into place as ``dest``, replacing what is there whole."""
+    try:
+        if dest.is_dir() and any(dest.iterdir()):
+            old = dest.parent / f".{dest.name}.old-{os.getpid()}"
+            os.replace(dest, old)
+            os.replace(stage, dest)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(stage, dest)  # onto nothing, or onto an empty folder
+    except OSError as exc:
+        raise RunError(f"{exc.filename or dest}: the results cannot be moved into place ({exc.strerror})") from None
+
+
+@contextlib.contextmanager
+def staged(dest: Path, holder: Path | None = None, *, keep_on_failure: bool = False) -> Iterator[Path]:
+    """A folder to write the run into, ``holder/NAME`` (``NAME`` as ``dest``'s, so the report names
+    the run as it will be; ``holder`` default ``.NAME.tmp-PID`` beside ``dest``). Moved into place
+    whole when the block ends without an error; removed when it fails, unless ``keep_on_failure``
+    (a sweep's state)."""
+    dest = Path(dest)
+    holder = Path(holder) if holder is not None else dest.parent / f".{dest.name}.tmp-{os.getpid()}"
+    stage = holder / dest.name
+    try:
+        stage.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RunError(f"{exc.filename or stage}: the output folder cannot be created ({exc.strerror})") from None
+    try:
+        yield stage
+        publish(stage, dest)
+        shutil.rmtree(holder, ignore_errors=True)
+    except BaseException as exc:
+        if not keep_on_failure:
+            shutil.rmtree(holder, ignore_errors=True)
+        if isinstance(exc, OSError):
+            raise RunError(f"{exc.filename or stage}: the results cannot be written ({exc.strerror})") from None
+        raise
+
+
+def write_folder(dest: Path, write, *, overwrite: bool = False) -> Path:
+    """Claim ``dest``, ``write(folder)`` into a staging folder and move it into place whole."""
+    dest = Path(dest)
+    with claimed(dest, overwrite=overwrite), staged(dest) as stage:
+        write(stage)
+    return dest
