@@ -329,6 +329,34 @@ def _reference(ref) -> str:
     return f"<{type(ref).__name__} {getattr(ref, 'name', '')}>"
 
 
+def check_scheduler(address: str, timeout_s: float = 2.5) -> None:
+    """RunError unless something accepts a TCP connection at the Dask scheduler ``address``
+    (``tcp://HOST:PORT``, ``tls://...`` or ``HOST:PORT``; default port 8786) within ``timeout_s``;
+    other transports are left to Dask. Checked before anything runs."""
+    import socket
+    from urllib.parse import urlsplit
+
+    from .errors import RunError
+
+    text = str(address).strip()
+    parts = urlsplit(text if "://" in text else "tcp://" + text)
+    if parts.scheme not in ("tcp", "tls"):
+        return
+    try:
+        host, port = parts.hostname, parts.port or 8786
+    except ValueError:
+        host, port = None, None
+    if not host:
+        raise InputError(f"--scheduler {address!r} is not an address of the form tcp://HOST:PORT", key="--scheduler")
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise RunError(f"--scheduler {address}: no Dask scheduler answers at {host}:{port} within {timeout_s:g} s "
+                       f"({why})") from None
+
+
 def is_sweep_folder(folder: Path) -> bool:
     """A finished sweep's folder (its chunks' state is there): a rerun with the same -o resumes it."""
     return (Path(folder) / "chunks" / "fingerprint.json").is_file()
@@ -461,6 +489,8 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
     weights_ = {k: v / total for k, v in weights_.items()}
     chunk = max(1, min(int(chunk), n))
     workers(n_workers, 1)  # a bad --workers stops here, before anything runs
+    if scheduler:
+        check_scheduler(scheduler)
     if out_dir is None and new_dir:
         out_dir = study.new_output_dir("size")
     scratch = tempfile.TemporaryDirectory(prefix="effcompare-size-") if out_dir is None else None

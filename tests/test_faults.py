@@ -169,3 +169,52 @@ def test_an_interrupted_sweep_keeps_its_chunks_beside_and_resumes(tmp_path, monk
     seen.clear()
     sizing.size("dc_pump", ["static_loading"], out_dir=out)  # a finished sweep, rerun: its chunks are reused
     assert "d__c__00000.json" in seen
+
+
+# ---------------------------------------------------------------------------- checks before computing
+def _refused(capsys, argv, code, *fragments):
+    got = main(argv)
+    err = _err(capsys)
+    assert got == code, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    for f in fragments:
+        assert f in err, err
+    return err
+
+
+SIZE = ["size", "-a", "dc_pump", "-c", "static_loading", "--grid", "pump.displacement=16:20:2"]
+
+
+def test_output_naming_an_existing_file_is_bad_input(tmp_path, capsys):
+    f = tmp_path / "results.txt"
+    f.write_text("not a folder")
+    _refused(capsys, ["simulate", "-a", "dc_pump", "-c", "static_loading", "-o", str(f)], 2, str(f), "existing file")
+    _refused(capsys, [*SIZE, "-o", str(f / "sub")], 2, str(f), "is a file")
+    assert sorted(os.listdir(tmp_path)) == ["results.txt"] and f.read_text() == "not a folder"
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0, reason="root writes into read-only folders")
+def test_output_in_a_read_only_folder_is_bad_input(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        _refused(capsys, ["simulate", "-a", "dc_pump", "-c", "static_loading", "-o", str(ro / "out")], 2,
+                 str(ro), "not writable")
+    finally:
+        ro.chmod(0o755)
+
+
+def test_a_scheduler_that_does_not_answer_ends_the_run_at_once(tmp_path, capsys):
+    import socket
+    import time
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t0 = time.time()
+    _refused(capsys, [*SIZE, "--scheduler", f"tcp://127.0.0.1:{port}", "-o", str(tmp_path / "out")], 1,
+             f"127.0.0.1:{port}", "no Dask scheduler answers")
+    assert time.time() - t0 < 10
+    assert os.listdir(tmp_path) == []
+    _refused(capsys, [*SIZE, "--scheduler", "tcp://:x", "-o", str(tmp_path / "out")], 2, "--scheduler")
