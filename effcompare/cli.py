@@ -40,6 +40,17 @@ def _parse_sets(items):
     return out
 
 
+def _whole_number(text, key: str) -> int:
+    """A count as an option takes it ("1000000", "1e6"): InputError unless a whole number >= 1."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value >= 1 and value.is_integer()):
+        raise InputError(f"{key} {text!r} is not allowed: it must be a whole number >= 1", key=key)
+    return int(value)
+
+
 def _builtin_default_cycles():
     from .cycles import builtin_cycles
 
@@ -148,7 +159,8 @@ def cmd_size(args):
     out_dir = Path(args.output) if args.output else None
     result = size(args.architecture, list(args.cycle), list(args.grid or []), sets, list(args.weight or []), solver,
                   chunk=args.chunk, n_workers=args.workers, scheduler=args.scheduler, refine_best=args.refine,
-                  out_dir=out_dir, new_dir=out_dir is None, overwrite=args.overwrite, argv=sys.argv)
+                  out_dir=out_dir, new_dir=out_dir is None, overwrite=args.overwrite, argv=sys.argv,
+                  max_variants=_whole_number(args.max_variants, "--max-variants"))
     print(str(result["out_dir"]))
     return 0
 
@@ -203,7 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a swept parameter (repeat for more axes); default: the architecture's sizing axes "
                    "(as 'effcompare list' shows them) around its parameter file's values")
     p.add_argument("--weight", action="append", metavar="CYCLE=SHARE", help="share of a working hour per cycle")
-    p.add_argument("--chunk", type=int, default=256, help="variants per vmapped batch")
+    p.add_argument("--chunk", type=int, default=256, help="variants per vmapped batch (>= 1)")
+    p.add_argument("--max-variants", default="1000000", metavar="N",
+                   help="refuse a grid of more variants than N before anything runs (default 1e6)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (default: in-process)")
     p.add_argument(
         "--workers",

@@ -329,6 +329,24 @@ def _reference(ref) -> str:
     return f"<{type(ref).__name__} {getattr(ref, 'name', '')}>"
 
 
+MAX_VARIANTS = 1_000_000  # the largest grid size runs without --max-variants
+
+
+def _check_counts(axes: dict, chunk, max_variants) -> None:
+    """InputError for a --chunk below 1 or a grid of more than ``max_variants`` variants (its size
+    is the product of the axes' points, counted before anything is built or run)."""
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise InputError(f"--chunk {chunk!r} is not allowed: it must be a whole number >= 1", key="--chunk")
+    if isinstance(max_variants, bool) or not isinstance(max_variants, (int, np.integer)) or max_variants < 1:
+        raise InputError(f"--max-variants {max_variants!r} is not allowed: it must be a whole number >= 1",
+                         key="--max-variants")
+    n = math.prod(len(v) for v in axes.values())
+    if n > max_variants:
+        shape = " x ".join(f"{len(v)} {k}" for k, v in axes.items())
+        raise InputError(f"the grid has {n:,} variants ({shape}), more than the bound of {max_variants:,}: "
+                         "give fewer points or raise --max-variants", key="--grid")
+
+
 def check_scheduler(address: str, timeout_s: float = 2.5) -> None:
     """RunError unless something accepts a TCP connection at the Dask scheduler ``address``
     (``tcp://HOST:PORT``, ``tls://...`` or ``HOST:PORT``; default port 8786) within ``timeout_s``;
@@ -418,7 +436,7 @@ def _carry_chunks(src: Path, dst: Path) -> None:
 
 def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, *, chunk: int = 256,
           n_workers=None, scheduler: str | None = None, refine_best: bool = False, out_dir: Path | None = None,
-          new_dir: bool = False, argv=None) -> dict:
+          new_dir: bool = False, argv=None, max_variants: int = MAX_VARIANTS) -> dict:
     """A design sweep: every variant of the grid on every cycle, combined over the cycles.
 
     ``arch_ref``: an architecture name, a parameter file, a ``ParamSet`` or an architecture;
@@ -463,6 +481,7 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
             print(f"effcompare: no --grid: the sizing axes of {ps.architecture}: {' '.join('--grid ' + g for g in grid_items)}",
                   file=sys.stderr)
         axes = parse_grid(grid_items, ps)
+    _check_counts(axes, chunk, max_variants)
     points = grid_points(axes)
     n = len(next(iter(points.values())))
     cycles = [as_cycle(c) for c in cycle_refs]
@@ -487,7 +506,7 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
     if total <= 0:
         raise InputError("--weight: the shares add up to 0", key="--weight")
     weights_ = {k: v / total for k, v in weights_.items()}
-    chunk = max(1, min(int(chunk), n))
+    chunk = min(int(chunk), n)
     workers(n_workers, 1)  # a bad --workers stops here, before anything runs
     if scheduler:
         check_scheduler(scheduler)

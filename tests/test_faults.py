@@ -218,3 +218,28 @@ def test_a_scheduler_that_does_not_answer_ends_the_run_at_once(tmp_path, capsys)
     assert time.time() - t0 < 10
     assert os.listdir(tmp_path) == []
     _refused(capsys, [*SIZE, "--scheduler", "tcp://:x", "-o", str(tmp_path / "out")], 2, "--scheduler")
+
+
+# ---------------------------------------------------------------------------- numbers out of range
+@pytest.mark.parametrize("extra, fragment", [
+    (["--chunk", "0"], "--chunk 0"),
+    (["--chunk", "-3"], "--chunk -3"),
+    (["--workers", "0"], "--workers '0'"),
+    (["--max-variants", "0"], "--max-variants '0'"),
+    (["--max-variants", "many"], "--max-variants 'many'"),
+    (["--grid", "charge_pump.displacement=4:8:2", "--max-variants", "3"], "the grid has 4 variants"),
+])
+def test_out_of_range_numbers_are_bad_input(tmp_path, capsys, extra, fragment):
+    _refused(capsys, [*SIZE, *extra, "-o", str(tmp_path / "o")], 2, fragment)
+    assert os.listdir(tmp_path) == []
+
+
+def test_a_grid_over_the_default_bound_is_refused_with_its_size(tmp_path, capsys):
+    grid = ["--grid", "pump.displacement=10:20:1001", "--grid", "charge_pump.displacement=4:8:1000"]
+    _refused(capsys, ["size", "-a", "dc_pump", "-c", "static_loading", *grid, "-o", str(tmp_path / "o")], 2,
+             "1,001,000 variants", "--max-variants")
+
+
+def test_compare_workers_zero_is_bad_input(tmp_path, capsys):
+    _refused(capsys, ["compare", "-a", "dc_pump", "-c", "static_loading", "--workers", "0", "-o", str(tmp_path / "o")],
+             2, "--workers")
