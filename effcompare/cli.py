@@ -1,4 +1,4 @@
-"""Command line: ``effcompare list | simulate | compare | size | report`` (see the results contract).
+"""Command line: ``effcompare list | simulate | compare | size | params | report`` (see the results contract).
 
 Exit status: 0 done; 1 the run itself failed; 2 bad input (one sentence, no traceback).
 """
@@ -129,6 +129,33 @@ def cmd_compare(args):
     return 1 if rows and all(r["status"] == "failed" for r in rows) else 0
 
 
+def cmd_params(args):
+    """A self-contained, editable parameter file of an architecture (includes merged, units and
+    sources kept, data files by absolute path), with --set applied."""
+    from .architectures.registry import as_architecture
+    from .params import param_file_text
+    from .rundir import _nearest_existing
+    from .study import atomic_write_text
+
+    out = Path(args.output)
+    if out.suffix.lower() != ".toml":
+        raise InputError("-o must name a .toml file (the parameter file to write)", file=str(out), key="-o")
+    if out.is_dir():
+        raise InputError("-o names a folder: give the .toml file to write", file=str(out), key="-o")
+    if out.exists() and not args.overwrite:
+        raise InputError("-o already exists: give another file, or --overwrite to replace it", file=str(out), key="-o")
+    base = _nearest_existing(out.parent)
+    if not base.is_dir():
+        raise InputError(f"-o cannot be created: {base} is a file, not a folder", file=str(out), key="-o")
+    _, ps = as_architecture(args.architecture)
+    sets = _parse_sets(args.set)
+    if sets:
+        ps = ps.with_overrides(sets)
+    atomic_write_text(out, param_file_text(ps))
+    print(str(out))
+    return 0
+
+
 def cmd_report(args):
     d = Path(args.dir)
     if not d.is_dir():
@@ -230,6 +257,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--refine", action="store_true", help="refine the best grid point by gradients through the simulation")
     common(p)
     p.set_defaults(func=cmd_size)
+    p = sub.add_parser("params", help="a self-contained, editable copy of an architecture's parameters")
+    p.add_argument("architecture", metavar="ARCH", help="a built-in architecture or a parameter file")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.toml", help="the parameter file to write")
+    p.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a parameter before writing")
+    p.add_argument("--overwrite", action="store_true", help="replace FILE.toml when it exists")
+    p.set_defaults(func=cmd_params)
     p = sub.add_parser("report", help="rebuild figures and report from the files in DIR")
     p.add_argument("dir")
     p.set_defaults(func=cmd_report)

@@ -257,6 +257,9 @@ def load_param_file(path: str | Path) -> ParamSet:
     sources = [path]
     for inc in meta.get("include", []):
         inc_path = (path.parent / inc).resolve()
+        if not inc_path.is_file():
+            raise InputError(f"key 'meta.include': the included file '{inc}' does not exist (looked for {inc_path})",
+                             file=str(path), key="meta.include")
         inc_data = _read_toml(inc_path)
         inc_data.pop("meta", None)
         _walk(inc_data, "", inc_path, params, files, choices)
@@ -271,6 +274,61 @@ def load_param_file(path: str | Path) -> ParamSet:
         meta=dict(meta),
         sources=tuple(sources),
     )
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        return ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")) if not math.isfinite(v) else repr(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    import json
+
+    return json.dumps(str(v), ensure_ascii=False)  # a JSON string is a TOML basic string
+
+
+def _toml_inline(entries: Mapping[str, Any]) -> str:
+    return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in entries.items()) + " }"
+
+
+def param_file_text(ps: ParamSet) -> str:
+    """A self-contained parameter file of ``ps``: the included files merged in, every parameter
+    in its unit with its source and bounds, data files by absolute path (``load_param_file``
+    reads it back, from any folder, to the same parameters)."""
+    entries: dict[str, dict[str, Any]] = {}
+    for k, p in ps.params.items():
+        e: dict[str, Any] = {"value": p.value, "unit": p.unit, "source": p.source}
+        if p.minimum_si is not None:
+            e["min"] = from_si(p.minimum_si, p.unit)
+        if p.maximum_si is not None:
+            e["max"] = from_si(p.maximum_si, p.unit)
+        if p.positive:
+            e["positive"] = True
+        if p.description:
+            e["description"] = p.description
+        entries[k] = e
+    for k, c in ps.choices.items():
+        entries[k] = {"choice": c.value, "options": list(c.options), "source": c.source}
+    for k, f in ps.files.items():
+        entries[k] = {"file": str(Path(f.file).resolve()), "source": f.source}
+    lines = [f"# Parameters of '{ps.name}' ({ps.architecture}), resolved from {', '.join(map(str, ps.sources))}.",
+             "# Self-contained: the included files are merged in and data files named by absolute path.",
+             "# Edit the values (each in its unit) and run: effcompare simulate -a THIS_FILE.toml -c CYCLE", ""]
+    root = [k for k in entries if "." not in k]
+    lines += [f"{k} = {_toml_inline(entries[k])}" for k in root]
+    meta = {k: v for k, v in ps.meta.items() if k != "include"}
+    lines += ["", "[meta]"] + [f"{k} = {_toml_value(v)}" for k, v in meta.items()]
+    groups: dict[str, list[str]] = {}
+    for k in entries:
+        if "." in k:
+            groups.setdefault(k.split(".", 1)[0], []).append(k)
+    for g, keys in groups.items():
+        lines += ["", f"[{g}]"] + [f"{k.split('.', 1)[1]} = {_toml_inline(entries[k])}" for k in keys]
+    return "\n".join(lines) + "\n"
 
 
 @jax.tree_util.register_pytree_node_class

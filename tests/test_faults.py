@@ -243,3 +243,55 @@ def test_a_grid_over_the_default_bound_is_refused_with_its_size(tmp_path, capsys
 def test_compare_workers_zero_is_bad_input(tmp_path, capsys):
     _refused(capsys, ["compare", "-a", "dc_pump", "-c", "static_loading", "--workers", "0", "-o", str(tmp_path / "o")],
              2, "--workers")
+
+
+# ---------------------------------------------------------------------------- parameter files
+def test_params_writes_a_self_contained_file_that_loads_from_anywhere(tmp_path, capsys, monkeypatch):
+    import math
+
+    from effcompare.architectures.registry import resolve_architecture
+    from effcompare.params import load_param_file
+
+    f = tmp_path / "edit" / "my_dc_pump.toml"
+    assert main(["params", "dc_pump", "-o", str(f), "--set", "pump.displacement=20 cm^3/rev"]) == 0, _err(capsys)
+    text = f.read_text()
+    assert "include =" not in text and "paper Table 2" in text and 'unit = "cm^3/rev"' in text
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    _, ps = resolve_architecture("dc_pump")
+    ps = ps.with_overrides({"pump.displacement": "20 cm^3/rev"})
+    copy = load_param_file(Path("..") / "edit" / "my_dc_pump.toml")
+    assert list(copy.params) == list(ps.params) and copy.choices == ps.choices
+    for k, p in ps.params.items():
+        q = copy.params[k]
+        assert math.isclose(q.value_si, p.value_si, rel_tol=1e-12), k
+        assert (q.unit, q.source, q.positive) == (p.unit, p.source, p.positive), k
+        assert (q.minimum_si is None) == (p.minimum_si is None) and (q.maximum_si is None) == (p.maximum_si is None), k
+    assert {k: v.file for k, v in copy.files.items()} == {k: v.file for k, v in ps.files.items()}
+    assert copy.architecture == ps.architecture and copy.sources == (f.resolve(),)
+    resolve_architecture(str(f))  # builds: the architecture accepts it
+    _refused(capsys, ["params", "dc_pump", "-o", str(f)], 2, str(f), "--overwrite")
+    assert main(["params", "dc_pump", "-o", str(f), "--overwrite"]) == 0
+
+
+def test_params_output_faults_are_bad_input(tmp_path, capsys):
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    _refused(capsys, ["params", "dc_pump", "-o", str(tmp_path / "p.json")], 2, ".toml")
+    _refused(capsys, ["params", "dc_pump", "-o", str(f / "p.toml")], 2, "is a file")
+    _refused(capsys, ["params", "no_such_architecture", "-o", str(tmp_path / "p.toml")], 2, "no_such_architecture")
+    assert sorted(os.listdir(tmp_path)) == ["file.txt"]
+
+
+def test_a_missing_include_names_the_including_file_and_where_it_looked(tmp_path, capsys):
+    from effcompare.errors import InputError
+    from effcompare.params import load_param_file
+
+    f = tmp_path / "mine.toml"
+    f.write_text('[meta]\narchitecture = "dc_pump"\ninclude = ["shared/vehicle.toml"]\n')
+    with pytest.raises(InputError) as info:
+        load_param_file(f)
+    msg = str(info.value)
+    assert str(f) in msg and "shared/vehicle.toml" in msg and str(tmp_path / "shared" / "vehicle.toml") in msg
+    _refused(capsys, ["params", str(f), "-o", str(tmp_path / "p.toml")], 2, "meta.include", str(f))
