@@ -40,7 +40,7 @@ def _parse_sets(items):
     return out
 
 
-def _whole_number(text, key: str) -> int:
+def _whole_number(text: str, key: str) -> int:
     """A count as an option takes it ("1000000", "1e6"): InputError unless a whole number >= 1."""
     try:
         value = float(text)
@@ -129,7 +129,7 @@ def cmd_compare(args):
     return 1 if rows and all(r["status"] == "failed" for r in rows) else 0
 
 
-def cmd_params(args):
+def cmd_params(args: argparse.Namespace) -> int:
     """A self-contained, editable parameter file of an architecture (includes merged, units and
     sources kept, data files by absolute path), with --set applied."""
     from .architectures.registry import as_architecture

@@ -26,8 +26,8 @@ import errno
 import fcntl
 import os
 import shutil
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Iterator
 
 from .errors import InputError, RunError
 
@@ -45,7 +45,7 @@ def _nearest_existing(path: Path) -> Path:
     return p
 
 
-def check(dest: Path, *, overwrite: bool = False, resumable=None) -> None:
+def check(dest: Path, *, overwrite: bool = False, resumable: Callable[[Path], bool] | None = None) -> None:
     """InputError unless ``dest`` can be written: not a file, not under a file, its parent
     writable, empty (or ``overwrite``, or ``resumable(dest)`` true: the resume of a sweep)."""
     dest = Path(dest)
@@ -67,7 +67,8 @@ def check(dest: Path, *, overwrite: bool = False, resumable=None) -> None:
 
 
 @contextlib.contextmanager
-def claimed(dest: Path, *, overwrite: bool = False, resumable=None) -> Iterator[Path]:
+def claimed(dest: Path, *, overwrite: bool = False,
+            resumable: Callable[[Path], bool] | None = None) -> Iterator[Path]:
     """Check ``dest`` (:func:`check`) and hold its lock ``dest.lock`` for the block."""
     dest = Path(dest)
     check(dest, overwrite=overwrite, resumable=resumable)
@@ -161,7 +162,7 @@ def staged(dest: Path, holder: Path | None = None, *, keep_on_failure: bool = Fa
         raise
 
 
-def write_folder(dest: Path, write, *, overwrite: bool = False) -> Path:
+def write_folder(dest: Path, write: Callable[[Path], object], *, overwrite: bool = False) -> Path:
     """Claim ``dest``, ``write(folder)`` into a staging folder and move it into place whole."""
     dest = Path(dest)
     with claimed(dest, overwrite=overwrite), staged(dest) as stage:

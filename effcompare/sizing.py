@@ -332,7 +332,7 @@ def _reference(ref) -> str:
 MAX_VARIANTS = 1_000_000  # the largest grid size runs without --max-variants
 
 
-def _check_counts(axes: dict, chunk, max_variants) -> None:
+def _check_counts(axes: dict, chunk: object, max_variants: object) -> None:
     """InputError for a --chunk below 1 or a grid of more than ``max_variants`` variants (its size
     is the product of the axes' points, counted before anything is built or run)."""
     if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
@@ -380,8 +380,9 @@ def is_sweep_folder(folder: Path) -> bool:
     return (Path(folder) / "chunks" / "fingerprint.json").is_file()
 
 
-def size(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, *, out_dir: Path | None = None,
-         new_dir: bool = False, overwrite: bool = False, **options) -> dict:
+def size(arch_ref: object, cycle_refs: list, grid: object = None, sets: dict | None = None,
+         weights: list | None = None, solver: dict | None = None, *, out_dir: Path | None = None,
+         new_dir: bool = False, overwrite: bool = False, **options: object) -> dict:
     """:func:`sweep` written as a run folder (effcompare.rundir), with its chunks kept for a resume.
 
     ``out_dir`` is checked and locked before anything runs; a folder that holds files is refused

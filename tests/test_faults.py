@@ -95,7 +95,8 @@ def _main_in_child(argv):
     import sys
 
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1]), "EFFCOMPARE_CACHE": "0"}
-    r = subprocess.run([sys.executable, "-m", "effcompare", *argv], capture_output=True, text=True, env=env, timeout=120)
+    r = subprocess.run([sys.executable, "-m", "effcompare", *argv], capture_output=True, text=True, env=env,
+                       timeout=120)
     return r.returncode, r.stderr
 
 
