@@ -790,13 +790,20 @@ def _execute(arch_ref, label, sets, todo, chunk, solver, scheduler=None, n_worke
 
     if not todo:
         return
-    bar = tqdm(total=len(todo), unit="chunk", desc="sweep", file=sys.stderr, smoothing=0.3)
     if scheduler:
         try:
             from dask.distributed import Client, as_completed
         except ImportError:
             raise InputError("--scheduler needs dask[distributed] (pip install -e '.[distributed]')", key="--scheduler") from None
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler, timeout=15)
+        except Exception as exc:  # something answers at the address, but not a Dask scheduler
+            from .errors import RunError
+
+            raise RunError(f"--scheduler {scheduler}: the address answers but no Dask scheduler could be reached "
+                           f"there ({type(exc).__name__})") from None
+    bar = tqdm(total=len(todo), unit="chunk", desc="sweep", file=sys.stderr, smoothing=0.3)
+    if scheduler:
         try:
             futures = {
                 client.submit(run_chunk, arch_ref, sets, t[1], t[3], solver, chunk, pure=False): t for t in todo

@@ -221,6 +221,34 @@ def test_a_scheduler_that_does_not_answer_ends_the_run_at_once(tmp_path, capsys)
     _refused(capsys, [*SIZE, "--scheduler", "tcp://:x", "-o", str(tmp_path / "out")], 2, "--scheduler")
 
 
+
+def test_an_address_that_answers_but_is_no_scheduler_ends_in_one_sentence(tmp_path, capsys):
+    import socket
+    import threading
+
+    pytest.importorskip("distributed")
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+
+    def answer():  # accept every connection and answer with bytes that are no Dask message
+        while True:
+            try:
+                conn, _ = srv.accept()
+            except OSError:
+                return
+            with conn:
+                conn.sendall(b"\xff" * 64)
+
+    threading.Thread(target=answer, daemon=True).start()
+    try:
+        port = srv.getsockname()[1]
+        _refused(capsys, [*SIZE, "--scheduler", f"tcp://127.0.0.1:{port}", "-o", str(tmp_path / "out")], 1,
+                 "no Dask scheduler could be reached")
+    finally:
+        srv.close()
+    assert os.listdir(tmp_path) == []
+
 # ---------------------------------------------------------------------------- numbers out of range
 @pytest.mark.parametrize("extra, fragment", [
     (["--chunk", "0"], "--chunk 0"),
