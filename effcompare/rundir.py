@@ -81,11 +81,16 @@ def claimed(dest: Path, *, overwrite: bool = False,
         finally:
             _HELD[key][1] -= 1
         return
+    existing = _nearest_existing(dest.parent)
     try:
         dest.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"-o cannot be created ({exc.strerror})", file=str(dest)) from None
-    fd = _acquire(lock, dest)
+    try:
+        fd = _acquire(lock, dest)
+    except BaseException:
+        _remove_created(dest.parent, existing)
+        raise
     _HELD[key] = [fd, 1]
     try:
         yield dest
@@ -94,6 +99,19 @@ def claimed(dest: Path, *, overwrite: bool = False,
         with contextlib.suppress(OSError):
             os.unlink(lock)
         os.close(fd)
+        if not dest.exists():  # nothing was written: the folders made for it go again
+            _remove_created(dest.parent, existing)
+
+
+def _remove_created(folder: Path, existing: Path) -> None:
+    """Remove the empty folders from ``folder`` up to (not including) ``existing``."""
+    p = folder
+    while p != existing and p != p.parent:
+        try:
+            p.rmdir()
+        except OSError:
+            return
+        p = p.parent
 
 
 def _acquire(lock: Path, dest: Path) -> int:

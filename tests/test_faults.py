@@ -324,3 +324,9 @@ def test_a_missing_include_names_the_including_file_and_where_it_looked(tmp_path
     msg = str(info.value)
     assert str(f) in msg and "shared/vehicle.toml" in msg and str(tmp_path / "shared" / "vehicle.toml") in msg
     _refused(capsys, ["params", str(f), "-o", str(tmp_path / "p.toml")], 2, "meta.include", str(f))
+
+
+def test_bad_input_leaves_no_folders_behind(tmp_path, capsys):
+    out = tmp_path / "new" / "deeper" / "out"
+    _refused(capsys, ["simulate", "-a", "no_such_arch", "-c", "static_loading", "-o", str(out)], 2, "no_such_arch")
+    assert os.listdir(tmp_path) == []
