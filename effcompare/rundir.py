@@ -9,7 +9,7 @@ A run never writes into its destination folder ``DIR`` directly:
 - :func:`staged` gives a folder ``.DIR.tmp-PID`` beside ``DIR``; when the writing is done it is
   moved into place whole (``os.replace``; with ``--overwrite`` the old folder is moved aside first
   and deleted after). A failed or interrupted run removes its staging folder, so nothing is left
-  under the destination name.
+  under the destination name; one a killed run left is removed by the next run that takes the lock.
 
 ``size`` keeps its finished chunks in its own state folder ``.DIR.partial/DIR`` beside ``DIR`` while
 it runs (an interrupted sweep resumes from there); the finished sweep moves in as ``DIR`` with
@@ -93,6 +93,9 @@ def claimed(dest: Path, *, overwrite: bool = False,
         raise
     _HELD[key] = [fd, 1]
     try:
+        check(dest, overwrite=overwrite, resumable=resumable)  # again, under the lock: a run may just have ended
+        for stale in dest.parent.glob(f".{dest.name}.tmp-*"):  # left by a killed run (every writer holds the lock)
+            shutil.rmtree(stale, ignore_errors=True)
         yield dest
     finally:
         del _HELD[key]

@@ -330,3 +330,11 @@ def test_bad_input_leaves_no_folders_behind(tmp_path, capsys):
     out = tmp_path / "new" / "deeper" / "out"
     _refused(capsys, ["simulate", "-a", "no_such_arch", "-c", "static_loading", "-o", str(out)], 2, "no_such_arch")
     assert os.listdir(tmp_path) == []
+
+
+def test_a_killed_runs_staging_folder_is_cleared_by_the_next_run(tmp_path):
+    from effcompare.rundir import write_folder
+
+    (tmp_path / ".out.tmp-999999" / "out").mkdir(parents=True)
+    write_folder(tmp_path / "out", lambda f: (f / "summary.csv").write_text("x"))
+    assert os.listdir(tmp_path) == ["out"]
