@@ -1,4 +1,4 @@
-"""Command line: ``effcompare list | simulate | compare | size | report`` (see the results contract).
+"""Command line: ``effcompare list | simulate | compare | size | params | report`` (see the results contract).
 
 Exit status: 0 done; 1 the run itself failed; 2 bad input (one sentence, no traceback).
 """
@@ -42,6 +42,17 @@ def _parse_sets(items):
     return out
 
 
+def _whole_number(text: str, key: str) -> int:
+    """A count as an option takes it ("1000000", "1e6"): InputError unless a whole number >= 1."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value >= 1 and value.is_integer()):
+        raise InputError(f"{key} {text!r} is not allowed: it must be a whole number >= 1", key=key)
+    return int(value)
+
+
 def _builtin_default_cycles():
     from .cycles import builtin_cycles
 
@@ -52,13 +63,15 @@ def _builtin_default_cycles():
 def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None):
     from . import study
     from .api import run_matrix
+    from .rundir import claimed
     from .simulate import solver_options
 
     options = solver_options(args)
     n_workers = args.workers if hasattr(args, "workers") else 1
-    result = run_matrix(arch_refs, cycle_refs, sets, options, weight_items, n_workers, sys.argv)
     out_dir = Path(args.output) if args.output else study.new_output_dir(command)
-    result.write(out_dir)
+    with claimed(out_dir, overwrite=args.overwrite):  # checked and locked before the first simulation
+        result = run_matrix(arch_refs, cycle_refs, sets, options, weight_items, n_workers, sys.argv)
+        result.write(out_dir, overwrite=args.overwrite)
     print(str(out_dir))
     return result._rows
 
@@ -118,6 +131,33 @@ def cmd_compare(args):
     return 1 if rows and all(r["status"] == "failed" for r in rows) else 0
 
 
+def cmd_params(args: argparse.Namespace) -> int:
+    """A self-contained, editable parameter file of an architecture (includes merged, units and
+    sources kept, data files by absolute path), with --set applied."""
+    from .architectures.registry import as_architecture
+    from .params import param_file_text
+    from .rundir import _nearest_existing
+    from .study import atomic_write_text
+
+    out = Path(args.output)
+    if out.suffix.lower() != ".toml":
+        raise InputError("-o must name a .toml file (the parameter file to write)", file=str(out), key="-o")
+    if out.is_dir():
+        raise InputError("-o names a folder: give the .toml file to write", file=str(out), key="-o")
+    if out.exists() and not args.overwrite:
+        raise InputError("-o already exists: give another file, or --overwrite to replace it", file=str(out), key="-o")
+    base = _nearest_existing(out.parent)
+    if not base.is_dir():
+        raise InputError(f"-o cannot be created: {base} is a file, not a folder", file=str(out), key="-o")
+    _, ps = as_architecture(args.architecture)
+    sets = _parse_sets(args.set)
+    if sets:
+        ps = ps.with_overrides(sets)
+    atomic_write_text(out, param_file_text(ps))
+    print(str(out))
+    return 0
+
+
 def cmd_report(args):
     d = Path(args.dir)
     if not d.is_dir():
@@ -146,21 +186,10 @@ def cmd_size(args):
         sets[k.strip()] = v.strip()
     solver = {k: v for k, v in dataclasses.asdict(solver_options(args, record=False)).items() if k != "record"}
     out_dir = Path(args.output) if args.output else None
-    result = size(
-        args.architecture,
-        list(args.cycle),
-        list(args.grid or []),
-        sets,
-        list(args.weight or []),
-        solver,
-        chunk=args.chunk,
-        n_workers=args.workers,
-        scheduler=args.scheduler,
-        refine_best=args.refine,
-        out_dir=out_dir,
-        new_dir=out_dir is None,
-        argv=sys.argv,
-    )
+    result = size(args.architecture, list(args.cycle), list(args.grid or []), sets, list(args.weight or []), solver,
+                  chunk=args.chunk, n_workers=args.workers, scheduler=args.scheduler, refine_best=args.refine,
+                  out_dir=out_dir, new_dir=out_dir is None, overwrite=args.overwrite, argv=sys.argv,
+                  max_variants=_whole_number(args.max_variants, "--max-variants"))
     print(str(result["out_dir"]))
     return 0
 
@@ -182,21 +211,14 @@ def build_parser() -> argparse.ArgumentParser:
             help='override a parameter, e.g. pump.displacement="22 cm^3/rev"',
         )
         p.add_argument("-o", "--output", metavar="DIR", help="output folder (default: a new folder under results/)")
-        p.add_argument(
-            "--solver",
-            choices=("adaptive", "fixed"),
-            default="adaptive",
-            help="RODAS4 with error control (default) or ROS2 at a fixed step --dt",
-        )
-        p.add_argument(
-            "--rtol", type=float, default=None, help="adaptive: relative (and scaled absolute) tolerance (default 1e-3)"
-        )
-        p.add_argument(
-            "--dt",
-            type=float,
-            default=None,
-            help="fixed: the integrator step [s]; adaptive: the first step (default 5e-4)",
-        )
+        p.add_argument("--overwrite", action="store_true",
+                       help="replace an -o folder that already holds files (whole, when the run is done)")
+        p.add_argument("--solver", choices=("adaptive", "fixed"), default="adaptive",
+                       help="RODAS4 with error control (default) or ROS2 at a fixed step --dt")
+        p.add_argument("--rtol", type=float, default=None,
+                       help="adaptive: relative (and scaled absolute) tolerance (default 1e-3)")
+        p.add_argument("--dt", type=float, default=None,
+                       help="fixed: the integrator step [s]; adaptive: the first step (default 5e-4)")
 
     p = sub.add_parser("simulate", help="one architecture on one cycle")
     p.add_argument("-a", "--architecture", required=True)
@@ -245,7 +267,9 @@ def build_parser() -> argparse.ArgumentParser:
         "(as 'effcompare list' shows them) around its parameter file's values",
     )
     p.add_argument("--weight", action="append", metavar="CYCLE=SHARE", help="share of a working hour per cycle")
-    p.add_argument("--chunk", type=int, default=256, help="variants per vmapped batch")
+    p.add_argument("--chunk", type=int, default=256, help="variants per vmapped batch (>= 1)")
+    p.add_argument("--max-variants", default="1000000", metavar="N",
+                   help="refuse a grid of more variants than N before anything runs (default 1e6)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (default: in-process)")
     p.add_argument(
         "--workers",
@@ -260,6 +284,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     common(p)
     p.set_defaults(func=cmd_size)
+    p = sub.add_parser("params", help="a self-contained, editable copy of an architecture's parameters")
+    p.add_argument("architecture", metavar="ARCH", help="a built-in architecture or a parameter file")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.toml", help="the parameter file to write")
+    p.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a parameter before writing")
+    p.add_argument("--overwrite", action="store_true", help="replace FILE.toml when it exists")
+    p.set_defaults(func=cmd_params)
     p = sub.add_parser("report", help="rebuild figures and report from the files in DIR")
     p.add_argument("dir")
     p.set_defaults(func=cmd_report)
@@ -304,6 +334,10 @@ def main(argv=None) -> int:
         return 2
     except RunError as exc:
         print(f"effcompare: run failed: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # a fault of the file system: the path and what went wrong, no traceback
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"effcompare: run failed: {where}{exc.strerror or exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("effcompare: interrupted", file=sys.stderr)

@@ -5,7 +5,9 @@
 The grid is the product of its axes. Variants run in chunks of ``--chunk`` through one vmapped,
 jit-compiled call per chunk (the last chunk is padded to the same size, so one compilation
 serves the sweep); only scalars come back (no time series), so memory is bounded by the chunk.
-Each finished chunk is written to ``DIR/chunks/`` at once: an interrupted sweep, rerun with the
+Each finished chunk is written at once to the sweep's state folder ``.DIR.partial/DIR/chunks/``
+beside ``DIR`` (the finished sweep moves into place whole as ``DIR``, ``DIR/chunks/`` with it;
+see effcompare/rundir.py): an interrupted sweep, rerun with the
 same ``-o DIR``, resumes from its finished chunks, but only from those whose inputs are all
 unchanged: the chunk's name carries a digest of every input's content (parameter files with
 their includes and data files, the cycle's content, its file and a log's mapping file), every
@@ -351,22 +353,115 @@ def _reference(ref) -> str:
     return f"<{type(ref).__name__} {getattr(ref, 'name', '')}>"
 
 
-def size(
-    arch_ref,
-    cycle_refs,
-    grid=None,
-    sets=None,
-    weights=None,
-    solver=None,
-    *,
-    chunk: int = 256,
-    n_workers=None,
-    scheduler: str | None = None,
-    refine_best: bool = False,
-    out_dir: Path | None = None,
-    new_dir: bool = False,
-    argv=None,
-) -> dict:
+MAX_VARIANTS = 1_000_000  # the largest grid size runs without --max-variants
+
+
+def _check_counts(axes: dict, chunk: object, max_variants: object) -> None:
+    """InputError for a --chunk below 1 or a grid of more than ``max_variants`` variants (its size
+    is the product of the axes' points, counted before anything is built or run)."""
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise InputError(f"--chunk {chunk!r} is not allowed: it must be a whole number >= 1", key="--chunk")
+    if isinstance(max_variants, bool) or not isinstance(max_variants, (int, np.integer)) or max_variants < 1:
+        raise InputError(f"--max-variants {max_variants!r} is not allowed: it must be a whole number >= 1",
+                         key="--max-variants")
+    n = math.prod(len(v) for v in axes.values())
+    if n > max_variants:
+        shape = " x ".join(f"{len(v)} {k}" for k, v in axes.items())
+        raise InputError(f"the grid has {n:,} variants ({shape}), more than the bound of {max_variants:,}: "
+                         "give fewer points or raise --max-variants", key="--grid")
+
+
+def check_scheduler(address: str, timeout_s: float = 2.5) -> None:
+    """RunError unless something accepts a TCP connection at the Dask scheduler ``address``
+    (``tcp://HOST:PORT``, ``tls://...`` or ``HOST:PORT``; default port 8786) within ``timeout_s``;
+    other transports are left to Dask. Checked before anything runs."""
+    import socket
+    from urllib.parse import urlsplit
+
+    from .errors import RunError
+
+    text = str(address).strip()
+    parts = urlsplit(text if "://" in text else "tcp://" + text)
+    if parts.scheme not in ("tcp", "tls"):
+        return
+    try:
+        host, port = parts.hostname, parts.port or 8786
+    except ValueError:
+        host, port = None, None
+    if not host:
+        raise InputError(f"--scheduler {address!r} is not an address of the form tcp://HOST:PORT", key="--scheduler")
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise RunError(f"--scheduler {address}: no Dask scheduler answers at {host}:{port} within {timeout_s:g} s "
+                       f"({why})") from None
+
+
+def is_sweep_folder(folder: Path) -> bool:
+    """A finished sweep's folder (its chunks' state is there): a rerun with the same -o resumes it."""
+    return (Path(folder) / "chunks" / "fingerprint.json").is_file()
+
+
+def size(arch_ref: object, cycle_refs: list, grid: object = None, sets: dict | None = None,
+         weights: list | None = None, solver: dict | None = None, *, out_dir: Path | None = None,
+         new_dir: bool = False, overwrite: bool = False, **options: object) -> dict:
+    """:func:`sweep` written as a run folder (effcompare.rundir), with its chunks kept for a resume.
+
+    ``out_dir`` is checked and locked before anything runs; a folder that holds files is refused
+    unless it is a sweep's (a rerun resumes it) or ``overwrite`` (replaced whole). The sweep runs
+    in its state folder ``.DIR.partial`` beside ``out_dir``: finished chunks go to its chunks/ at
+    once, so an interrupted sweep leaves them there (and nothing under the name ``out_dir``) and
+    the same command resumes from them; the finished sweep is moved into place whole as
+    ``out_dir``, its chunks/ with it. A rerun of a finished sweep reuses the chunks in ``out_dir``.
+    """
+    import shutil
+
+    from . import study
+    from .rundir import claimed, staged
+
+    if out_dir is None and new_dir:
+        out_dir = study.new_output_dir("size")
+    if out_dir is None:
+        return sweep(arch_ref, cycle_refs, grid, sets, weights, solver, **options)
+    out_dir = Path(out_dir)
+    with claimed(out_dir, overwrite=overwrite, resumable=is_sweep_folder):
+        state = out_dir.parent / f".{out_dir.name}.partial"
+        if overwrite:
+            shutil.rmtree(state, ignore_errors=True)
+        try:
+            with staged(out_dir, state, keep_on_failure=True) as stage:
+                if not overwrite and (out_dir / "chunks").is_dir():
+                    _carry_chunks(out_dir / "chunks", stage / "chunks")
+                result = sweep(arch_ref, cycle_refs, grid, sets, weights, solver, out_dir=stage, **options)
+        except BaseException:
+            if state.is_dir() and not any(state.glob("*/chunks/*__*__*.json")):
+                shutil.rmtree(state, ignore_errors=True)  # nothing finished: nothing to resume
+            elif state.is_dir():
+                print(f"effcompare: the finished chunks are kept in {state}: the same command resumes from them",
+                      file=sys.stderr)
+            raise
+    result["out_dir"] = out_dir
+    return result
+
+
+def _carry_chunks(src: Path, dst: Path) -> None:
+    """The finished chunks of an earlier sweep in the same folder, linked (else copied) into ``dst``."""
+    import shutil
+
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in src.iterdir():
+        if f.is_file() and not (dst / f.name).exists():
+            try:
+                os.link(f, dst / f.name)
+            except OSError:
+                shutil.copy2(f, dst / f.name)
+
+
+def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, *, chunk: int = 256,
+          n_workers=None, scheduler: str | None = None, refine_best: bool = False, out_dir: Path | None = None,
+          new_dir: bool = False, argv=None, max_variants: int = MAX_VARIANTS) -> dict:
     """A design sweep: every variant of the grid on every cycle, combined over the cycles.
 
     ``arch_ref``: an architecture name, a parameter file, a ``ParamSet`` or an architecture;
@@ -388,6 +483,7 @@ def size(
     from .architectures.registry import as_architecture, build
     from .cycles import as_cycle
     from .limits import describe
+    from .names import file_name
     from .simulate import SolverOptions
 
     sets = dict(sets or {})
@@ -418,6 +514,7 @@ def size(
                 file=sys.stderr,
             )
         axes = parse_grid(grid_items, ps)
+    _check_counts(axes, chunk, max_variants)
     points = grid_points(axes)
     n = len(next(iter(points.values())))
     cycles = [as_cycle(c) for c in cycle_refs]
@@ -444,8 +541,10 @@ def size(
     if total <= 0:
         raise InputError("--weight: the shares add up to 0", key="--weight")
     weights_ = {k: v / total for k, v in weights_.items()}
-    chunk = max(1, min(int(chunk), n))
+    chunk = min(int(chunk), n)
     workers(n_workers, 1)  # a bad --workers stops here, before anything runs
+    if scheduler:
+        check_scheduler(scheduler)
     if out_dir is None and new_dir:
         out_dir = study.new_output_dir("size")
     scratch = tempfile.TemporaryDirectory(prefix="effcompare-size-") if out_dir is None else None
@@ -465,7 +564,7 @@ def size(
         tasks = []
         for cref, cname in zip(task_refs, names, strict=False):
             for k0 in range(0, n, chunk):
-                f = chunk_dir / f"{digests[cname]}__{cname}__{k0 // chunk:05d}.json"
+                f = chunk_dir / f"{digests[cname]}__{file_name(cname)}__{k0 // chunk:05d}.json"
                 sub = {p: v[k0 : k0 + chunk] for p, v in points.items()}
                 tasks.append((cname, cref, k0, sub, f))
         _report_resume(chunk_dir, fingerprint, tasks)
@@ -758,15 +857,20 @@ def _execute(arch_ref, label, sets, todo, chunk, solver, scheduler=None, n_worke
 
     if not todo:
         return
-    bar = tqdm(total=len(todo), unit="chunk", desc="sweep", file=sys.stderr, smoothing=0.3)
     if scheduler:
         try:
             from dask.distributed import Client, as_completed
         except ImportError:
-            raise InputError(
-                "--scheduler needs dask[distributed] (pip install -e '.[distributed]')", key="--scheduler"
-            ) from None
-        client = Client(scheduler)
+            raise InputError("--scheduler needs dask[distributed] (pip install -e '.[distributed]')", key="--scheduler") from None
+        try:
+            client = Client(scheduler, timeout=15)
+        except Exception as exc:  # something answers at the address, but not a Dask scheduler
+            from .errors import RunError
+
+            raise RunError(f"--scheduler {scheduler}: the address answers but no Dask scheduler could be reached "
+                           f"there ({type(exc).__name__})") from None
+    bar = tqdm(total=len(todo), unit="chunk", desc="sweep", file=sys.stderr, smoothing=0.3)
+    if scheduler:
         try:
             futures = {client.submit(run_chunk, arch_ref, sets, t[1], t[3], solver, chunk, pure=False): t for t in todo}
             for fut in as_completed(futures):
