@@ -10,7 +10,7 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
   and its peak memory is its own: the process peak RSS (``ru_maxrss``, includes the compiler),
   and the peak during the run alone (VmHWM reset through /proc/self/clear_refs before the run),
   plus XLA's own buffer accounting (``compiled.memory_analysis()``).
-* scipy: the same equations (``effcompare.simulate._system``, energy integrals as quadrature
+* scipy: the same equations (``effcompare.solver._system``, energy integrals as quadrature
   states, exact jax.jacfwd Jacobian) through ``scipy.integrate.solve_ivp``, one variant at a
   time on a sample of the variants, four ways: LSODA and Radau restarted at every cycle row (the
   approach of ``tests/reference.py``), and both over the whole cycle in one call (``*_whole``;
@@ -23,7 +23,7 @@ What it measures, in one run on this machine (see benchmarks/README.md for how t
 * the N = 1024 grid (quick: 16) on one process per core at once (``run_parts``: what
   ``effcompare size --workers 2`` does on 2 cores, each process with cores / processes CPU
   devices). The headline is the path ``size --workers auto`` takes: one process, its batch split
-  over one CPU device per core (``simulate.batch_devices``); the processes'
+  over one CPU device per core (``solver.batch_devices``); the processes'
   ratio is kept beside it.
 * linearity in cycle length (N = 256, quick 16, on the first half of static_loading, run in the
   same process by the whole cycle's compiled program: padded, it holds its end state), and the
@@ -241,7 +241,7 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     import numpy as np
 
     from effcompare.params import broadcast_batch
-    from effcompare.simulate import (
+    from effcompare.solver import (
         CycleArrays,
         SolverOptions,
         _compiled,
@@ -267,7 +267,7 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
         i, k = part
         m = n // k
         pump, charge = pump[i * m:(i + 1) * m], charge[i * m:(i + 1) * m]
-    # what simulate.run does: the batch split over the devices (one per core, EFFCOMPARE_DEVICES)
+    # what solver.run does: the batch split over the devices (one per core, EFFCOMPARE_DEVICES)
     # unless host threads split it, and the "auto" linear solver for each device's share
     devices = batch_devices(-(-len(pump) // threads)) if threads == 1 else 1
     # ... in calls of at most MAX_LANES_PER_DEVICE variants per device (chunk_batch)
@@ -285,7 +285,7 @@ def _sweep_once(arch, ps, mech, n, fraction, solver, repeat, return_shaft, threa
     ld0 = load()
     c0 = _cpu_s()
     t0 = time.perf_counter()
-    if threads == 1:  # what effcompare's batched run does (simulate.call_batched)
+    if threads == 1:  # what effcompare's batched run does (solver.call_batched)
         parts, _ = chunk_batch(batch, devices)
     else:
         parts, _ = split_batch(batch, threads)
@@ -515,7 +515,7 @@ class ScipyLoop:
         import numpy as np
 
         from effcompare.params import ParamTree
-        from effcompare.simulate import CycleArrays, _system, inputs_at
+        from effcompare.solver import CycleArrays, _system, inputs_at
         from tests.reference import _default_integral_scales, _piece, pieces, rate_window
 
         self.np, self.jnp = np, jnp
@@ -793,7 +793,7 @@ def speed_probe() -> dict:
     import numpy as np
     from scipy.integrate import solve_ivp
 
-    from effcompare.simulate import jit
+    from effcompare.solver import jit
 
     def best(fn):
         ts = []
@@ -1203,12 +1203,12 @@ def main(argv=None):
                 {"solver": {"scheme": "ros2"}},
                 "ROS2 (order 2, trapezoidal rule for the integrals) at the "
                 "same rtol = atol = 1e-3: 2.4x the attempts, ten times the energy error on most cycles "
-                "(simulate.py's docstring)",
+                "(solver.py's docstring)",
             ),
             "rodas3": (
                 {"solver": {"scheme": "rodas3"}},
                 "RODAS3 (order 3, Simpson's rule for the integrals) at the same rtol = atol = 1e-3: fewer "
-                "steps, but less accurate on small states (simulate.py's docstring)",
+                "steps, but less accurate on small states (solver.py's docstring)",
             ),
             "fixed_step_0.5ms": (
                 {"solver": {"method": "fixed"}},
@@ -1218,7 +1218,7 @@ def main(argv=None):
                 {"env": {"EFFCOMPARE_DEVICES": "1"}},
                 "one CPU device: the whole batch in one vmapped loop on one device (the default "
                 "splits the batch over one device per core, each share in its own loop at the "
-                "same time: jax.shard_map, simulate._compiled)",
+                "same time: jax.shard_map, solver._compiled)",
             ),
             "host_threads_2_experimental": (
                 {"threads": 2},
@@ -1387,7 +1387,7 @@ def finalize(report, sweeps, sc, energies, quick, out_dir, t_start):
     # N >= 128 the batch-vectorised one: two programs, two lines); the path with more sizes is the
     # summary's, and needs at least two sizes (else the fit falls back to every size, said so)
     # ... against the variants of one call: a batch above MAX_LANES_PER_DEVICE x
-    # devices runs in sequential calls of one compiled program (simulate.chunk_batch), whose
+    # devices runs in sequential calls of one compiled program (solver.chunk_batch), whose
     # buffers are those of one call
     per_call = [s.get("variants_per_thread", s["n"]) for s in sweeps]
     paths: dict = {}

@@ -89,7 +89,7 @@ def main(argv=None) -> int:
     from effcompare.architectures.registry import resolve_architecture
     from effcompare.mechanics import MODELS
     from effcompare.params import broadcast_batch
-    from effcompare.simulate import CycleArrays, SolverOptions, _compiled, batch_devices, pad_batch
+    from effcompare.solver import CycleArrays, SolverOptions, _compiled, batch_devices, pad_batch
 
     arch, ps = resolve_architecture(bench.ARCH)
     cyc = bench.make_cycle(args.fraction)

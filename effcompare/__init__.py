@@ -11,7 +11,7 @@ _jax.config.update("jax_enable_x64", True)
 def _cpu_devices() -> int:
     """CPU devices for JAX's CPU backend: ``EFFCOMPARE_DEVICES`` (a whole number >= 1), default one
     per core this process may run on. A batch of design variants is split over them, each part
-    running its own adaptive loop at the same time (``simulate.batch_devices``): on 2 cores 1.4x
+    running its own adaptive loop at the same time (``solver.batch_devices``): on 2 cores 1.4x
     faster than one device (dc_pump static_loading, N = 1024; benchmarks/README.md)."""
     env = _os.environ.get("EFFCOMPARE_DEVICES", "").strip()
     if env:

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any, Union
 if TYPE_CHECKING:
     import pandas as pd
 
-    from .simulate import SolverOptions
+    from .solver import SolverOptions
 
 __all__ = ["Run", "Comparison", "Sweep", "simulate", "compare", "size", "list_architectures", "list_cycles",
            "parameters"]
@@ -143,7 +143,7 @@ def _options(options: SolverOptions | Mapping[str, Any] | None, record: bool = T
     from types import SimpleNamespace
 
     from .errors import InputError
-    from .simulate import SolverOptions, solver_options
+    from .solver import SolverOptions, solver_options
 
     if isinstance(options, SolverOptions):
         return dataclasses.replace(options, record=record)

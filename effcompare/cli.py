@@ -64,7 +64,7 @@ def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None):
     from . import study
     from .api import run_matrix
     from .rundir import claimed
-    from .simulate import solver_options
+    from .solver import solver_options
 
     options = solver_options(args)
     n_workers = args.workers if hasattr(args, "workers") else 1
@@ -175,8 +175,8 @@ def cmd_report(args):
 def cmd_size(args):
     import dataclasses
 
-    from .simulate import solver_options
     from .sizing import size
+    from .solver import solver_options
 
     sets = {}
     for item in args.set or []:

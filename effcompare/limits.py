@@ -336,7 +336,7 @@ def violations(limits: Sequence[Limit], metrics: Mapping, tree, ps):
 
 
 def extrema_metrics(ext: Mapping, *, hydraulic: bool = True, xp=np) -> dict:
-    """The limit metrics of a run from its running extrema (``simulate._extrema``), in the units
+    """The limit metrics of a run from its running extrema (``solver._extrema``), in the units
     their names carry; numpy or jax (``xp``) so that summaries and the refinement read one map."""
     nan = float("nan")
 

@@ -221,7 +221,7 @@ class BuildView:
     numeric parameter the architecture reads here as a Python number (``value``, ``params[...]``,
     ``in``): those reads are recorded. ``key()`` is all of it, so that two architectures built
     from parameter sets that differ only in numeric values they do not read here compare equal
-    and share one compiled program (``simulate._compiled``), and any difference in what the
+    and share one compiled program (``solver._compiled``), and any difference in what the
     program holds makes them differ.
 
     After the build (``freeze``) reads are no longer recorded: the key must not change once the

@@ -120,7 +120,7 @@ def run_chunk(arch_ref, sets: dict, cycle_ref, points: dict, solver: dict, chunk
     """Simulate one chunk of variants on one cycle (a task: rebuilds everything from names)."""
     from . import study
     from .params import broadcast_batch
-    from .simulate import SolverOptions, run
+    from .solver import SolverOptions, run
 
     case = study.resolve_case(arch_ref, cycle_ref, sets)
     n = len(next(iter(points.values())))
@@ -484,7 +484,7 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
     from .cycles import as_cycle
     from .limits import describe
     from .names import file_name
-    from .simulate import SolverOptions
+    from .solver import SolverOptions
 
     sets = dict(sets or {})
     solver = dict(
@@ -861,7 +861,9 @@ def _execute(arch_ref, label, sets, todo, chunk, solver, scheduler=None, n_worke
         try:
             from dask.distributed import Client, as_completed
         except ImportError:
-            raise InputError("--scheduler needs dask[distributed] (pip install -e '.[distributed]')", key="--scheduler") from None
+            raise InputError(
+                "--scheduler needs dask[distributed] (pip install -e '.[distributed]')", key="--scheduler"
+            ) from None
         try:
             client = Client(scheduler, timeout=15)
         except Exception as exc:  # something answers at the address, but not a Dask scheduler
@@ -913,7 +915,7 @@ def workers(value, chunks: int, split_batches: bool = False) -> int:
 
     ``split_batches`` (``size``, whose chunks are batches of variants): auto counts the cores this
     process's devices leave over, as a batch is already split over its devices
-    (``simulate.batch_devices``: one per core, so auto is one process). Measured on 2 cores,
+    (``solver.batch_devices``: one per core, so auto is one process). Measured on 2 cores,
     dc_pump static_loading N = 1024: one process on 2 devices 1.86 ms per variant, two processes
     on one device each 2.18 ms (benchmarks/results/benchmark.json; 1.95 and 2.23 ms in another
     run)."""
@@ -964,7 +966,7 @@ def _execute_local_processes(arch_ref, label, sets, todo, chunk, solver, n_worke
     """Chunks on ``n_workers`` local processes (spawned: JAX does not survive fork).
 
     Why processes and not threads: two XLA calls on two host threads of one process ran 1.8x
-    faster but deadlocked now and then (simulate.host_threads); separate processes share nothing.
+    faster but deadlocked now and then (solver.host_threads); separate processes share nothing.
     Each worker gets cores / workers CPU devices (``spawn_pool``) to split its chunks over.
     Each worker compiles the chunk program once (in parallel, or read from the compilation cache).
     Returns the tasks left undone if the pool itself broke (a worker could not start, e.g. a
@@ -1033,7 +1035,7 @@ def refine(
 
     from . import study
     from .limits import extrema_metrics, violations
-    from .simulate import CycleArrays, SolverOptions, jit, simulate
+    from .solver import CycleArrays, SolverOptions, jit, simulate
 
     paths = list(axes)
     lo = np.array([axes[k].min() for k in paths])

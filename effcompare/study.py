@@ -27,7 +27,7 @@ from .errors import InputError
 from .limits import check, extrema_metrics
 from .mechanics import MODELS
 from .params import ParamSet, sha256
-from .simulate import COMPILER_OPTIONS, SolverOptions, run
+from .solver import COMPILER_OPTIONS, SolverOptions, run
 
 SUMMARY_COLUMNS = (
     "architecture",
@@ -327,7 +327,7 @@ def _run_group(cases: list[Case], options: SolverOptions):
     """The cycles of one architecture (same parameters) in one vmapped call: one compiled program,
     on a ``Union`` of the mechanics models when the cycles' mechanics differ."""
     from .mechanics import UNION
-    from .simulate import run_cycles
+    from .solver import run_cycles
 
     first = cases[0]
     mechs = {c.cycle.mechanics for c in cases}

@@ -56,7 +56,7 @@ def run_case():
 
     ``solver``: a dict of SolverOptions fields (default: the default solver)."""
     from effcompare import study
-    from effcompare.simulate import SolverOptions
+    from effcompare.solver import SolverOptions
 
     cache = {}
 

@@ -1,6 +1,6 @@
 """Independent tight-tolerance reference solve of effcompare's equations with scipy.
 
-``reference_solve`` integrates the SAME right-hand side as ``effcompare.simulate`` (``_system``:
+``reference_solve`` integrates the SAME right-hand side as ``effcompare.solver`` (``_system``:
 architecture + mechanics + fuel + tracking) with ``scipy.integrate.solve_ivp`` at a tight
 tolerance, so the fixed-step ROS2 result can be checked against it. Differences from ``run``:
 
@@ -9,7 +9,7 @@ tolerance, so the fixed-step ROS2 result can be checked against it. Differences 
   out of the solver under the same error control as the state (no trapezoid on a fixed grid);
 * the cycle's kinks are honoured: the interval is split at every cycle row (``cycle.time``) and,
   where the architecture differentiates its command over ``control.rate_window`` w
-  (``simulate.command_rate``), at every row + w as well (the command rate's kinks), and the
+  (``solver.command_rate``), at every row + w as well (the command rate's kinks), and the
   solver restarts at each (``pieces``). Inside a piece that lies in segment k the right-hand side
   sees the cycle with its rows after k+1 moved onto segment k's lines, so the piecewise-constant
   rates (``acceleration``; the command rate without a window) keep segment k's value up to and
@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from effcompare.simulate import CycleArrays, _system, inputs_at, jit
+from effcompare.solver import CycleArrays, _system, inputs_at, jit
 
 _COLUMNS = ("articulation_cmd", "speed", "engine_speed", "base_torque", "tire_friction")
 

@@ -84,3 +84,18 @@ def test_compare_and_size_on_a_dataframe_cycle(tmp_path):
     assert list(written.columns) == list(sw.sweep.columns) and list(written.status) == list(sw.sweep.status)
     with pytest.raises(InputError, match="pump.displacment"):
         ec.size("dc_pump", [SHORT], grid={"pump.displacment": [16e-6]})
+
+
+def test_api_names_survive_the_submodules_being_imported():
+    """Importing the package's modules (as the CLI and the tests do) leaves the API functions in
+    place: no submodule shares a name with an API function."""
+    import importlib
+    import pkgutil
+
+    import effcompare as ec
+
+    for m in pkgutil.walk_packages(ec.__path__, "effcompare."):
+        if not m.name.startswith("effcompare.data") and not m.name.endswith("__main__"):
+            importlib.import_module(m.name)
+    for name in ("simulate", "compare", "size", "list_architectures", "list_cycles", "parameters"):
+        assert callable(getattr(ec, name)) and not isinstance(getattr(ec, name), type(ec)), name

@@ -1,4 +1,4 @@
-"""The controllers' command rate (``simulate.command_rate``) and the pieces of the reference solve.
+"""The controllers' command rate (``solver.command_rate``) and the pieces of the reference solve.
 
 The command itself is the cycle table's linear interpolation (results contract); the rate a
 controller with ``control.rate_window`` w sees is the command's change over its last w seconds,
@@ -13,7 +13,7 @@ import pytest
 
 from effcompare.architectures.registry import resolve_architecture
 from effcompare.cycles import resolve_cycle
-from effcompare.simulate import CycleArrays, SolverOptions, command_rate
+from effcompare.solver import CycleArrays, SolverOptions, command_rate
 from tests.reference import _piece, pieces, rate_window
 
 
@@ -102,7 +102,7 @@ def test_window_zero_lands_on_the_rows_again():
     """The automatic row landing goes by the window's value: rate_window = 0 (the staircase) lands
     the steps on the rows, as land_on_rows=True does, where the default window crosses them."""
     from effcompare.mechanics import MODELS
-    from effcompare.simulate import run
+    from effcompare.solver import run
     from tests.reference import truncate_cycle
 
     arch, ps = resolve_architecture("dc_pump")

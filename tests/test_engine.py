@@ -187,7 +187,7 @@ def test_overloading_cycle_is_reported_not_clipped(tmp_path, dc_pump):
 
     from effcompare import study
     from effcompare.cycles import load_cycle
-    from effcompare.simulate import SolverOptions
+    from effcompare.solver import SolverOptions
     from tests.test_logs import native_cycle
 
     native_cycle(tmp_path / "c.csv")

@@ -1,5 +1,5 @@
 """RODAS3's and RODAS4's coefficients, checked on problems with known solutions
-(simulate.rodas3_step, simulate.rodas4_step).
+(solver.rodas3_step, solver.rodas4_step).
 
 Prothero-Robinson: y' = lam (y - phi(t)) + phi'(t), y(0) = phi(0), solution y = phi(t) for every
 lam. Time is carried as the last state (dt/dt = 1), as in ``simulate``. Non-stiff (lam = -1):
@@ -15,7 +15,7 @@ import jax.scipy.linalg as jsl
 import numpy as np
 import pytest
 
-from effcompare.simulate import rodas3_step, rodas4_step
+from effcompare.solver import rodas3_step, rodas4_step
 
 
 def _problem(lam):

@@ -7,10 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from effcompare import linalg, simulate
+from effcompare import linalg, solver
 from effcompare.mechanics import MODELS
 from effcompare.params import broadcast_batch
-from effcompare.simulate import SolverOptions, run
+from effcompare.solver import SolverOptions, run
 
 from .test_vectorized import _short_static
 
@@ -106,12 +106,12 @@ def test_failed_solves_reject_and_shrink_the_step(dc_pump, lapack_run, monkeypat
     cyc, ref = lapack_run
     mech = MODELS[cyc.mechanics]
     monkeypatch.setattr(linalg, "BACKWARD_ERROR_TOL", -1.0)
-    simulate._compiled.cache_clear()
+    solver._compiled.cache_clear()
     try:
         opts = SolverOptions(record=False, linear_solver="lanes", dt_min=2e-4)
         out = run(arch, mech, _batch(ps), cyc, opts, batched=True)
     finally:
-        simulate._compiled.cache_clear()
+        solver._compiled.cache_clear()
     st = out["solver"]
     assert np.all(out["finite"])
     assert np.all(st["lu_rejections"] > 0)
@@ -122,8 +122,8 @@ def test_failed_solves_reject_and_shrink_the_step(dc_pump, lapack_run, monkeypat
 def test_auto_picks_lanes_for_large_batches_only():
     o = SolverOptions()
     assert o.linear_solver == "auto"
-    assert o.for_batch(simulate.LANES_MIN_BATCH).linear_solver == "lanes"
-    assert o.for_batch(simulate.LANES_MIN_BATCH - 1).linear_solver == "lapack"
+    assert o.for_batch(solver.LANES_MIN_BATCH).linear_solver == "lanes"
+    assert o.for_batch(solver.LANES_MIN_BATCH - 1).linear_solver == "lapack"
     assert SolverOptions(linear_solver="lapack").for_batch(10**6).linear_solver == "lapack"
     with pytest.raises(ValueError):
         SolverOptions(linear_solver="cholesky")

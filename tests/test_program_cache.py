@@ -12,27 +12,27 @@ import jax
 import numpy as np
 import pytest
 
-from effcompare import simulate, study
+from effcompare import solver, study
 from effcompare.architectures.dc_pump import DCPump
 from effcompare.architectures.registry import build, resolve_architecture
 from effcompare.cycles import resolve_cycle
 from effcompare.mechanics import MODELS, UNION, Standstill, Travelling, Union
 from effcompare.params import FileParam, StaticReadError
-from effcompare.simulate import CycleArrays, SolverOptions, program_grid
+from effcompare.solver import CycleArrays, SolverOptions, program_grid
 
 
 @pytest.fixture
 def traces(monkeypatch):
-    """A counter of the simulation programs traced while a test runs (simulate._traced calls
+    """A counter of the simulation programs traced while a test runs (solver._traced calls
     the module's ``simulate`` once per trace)."""
     count = {"n": 0}
-    plain = simulate.simulate
+    plain = solver.simulate
 
     def counted(*args):
         count["n"] += 1
         return plain(*args)
 
-    monkeypatch.setattr(simulate, "simulate", counted)
+    monkeypatch.setattr(solver, "simulate", counted)
     return count
 
 
@@ -101,7 +101,7 @@ def test_numeric_reads_are_in_the_key_or_refused_while_tracing():
     assert arch.paramset.value("pump.displacement") == ps.value("pump.displacement")  # ... host-side it is fine
     cyc = resolve_cycle("static_loading")
     opts = SolverOptions(record=False)
-    fn = functools.partial(simulate._traced, arch, MODELS[cyc.mechanics], opts, *program_grid(opts, cyc.duration))
+    fn = functools.partial(solver._traced, arch, MODELS[cyc.mechanics], opts, *program_grid(opts, cyc.duration))
     with pytest.raises(StaticReadError, match=r"p\.pump\.displacement"):  # ... and refused in the program
         jax.eval_shape(fn, ps.tree(), CycleArrays.from_cycle(cyc))
 
@@ -111,9 +111,9 @@ def test_overrides_share_one_program_with_the_results_of_their_own(run_case, tra
     compiled program (padded to its size class, ``CycleArrays.for_program``, ``program_grid``), and
     gets what a program compiled for its own architecture object and the cycle's exact shape gives."""
     run_case("dc_pump", "lane_change_20kmh")  # compiled here or by an earlier test
-    before, misses = traces["n"], simulate._compiled.cache_info().misses
+    before, misses = traces["n"], solver._compiled.cache_info().misses
     row, ts, out = run_case("dc_pump", "lane_change_20kmh", pump__displacement="20 cm^3/rev")
-    assert traces["n"] == before and simulate._compiled.cache_info().misses == misses
+    assert traces["n"] == before and solver._compiled.cache_info().misses == misses
     assert row["status"] == "ok"
     # the identity-keyed path: a program jitted for this case's own architecture object, on the
     # cycle's own rows and output samples
@@ -121,7 +121,7 @@ def test_overrides_share_one_program_with_the_results_of_their_own(run_case, tra
     opts = SolverOptions().for_batch(1)
     n_out, per, _ = opts.grid(case.cycle.duration)
     assert program_grid(opts, case.cycle.duration) != (n_out, per)  # the shared program holds more samples
-    own = simulate.jit(functools.partial(simulate._traced, case.arch, case.mechanics, opts, n_out, per))
+    own = solver.jit(functools.partial(solver._traced, case.arch, case.mechanics, opts, n_out, per))
     ref = jax.tree_util.tree_map(np.asarray, own(case.paramset.tree(), CycleArrays.from_cycle(case.cycle)))
     for k, v in ref["integrals"].items():
         np.testing.assert_array_equal(out["integrals"][k], v, err_msg=k)
@@ -143,12 +143,12 @@ def test_cycles_of_one_shape_share_a_program():
     lane = resolve_cycle("lane_change_20kmh")  # another duration and row count
     assert {c.mechanics for c in cycles + [lane]} == {"three_dof"}
     assert program_grid(opts, lane.duration) == program_grid(opts, cycles[0].duration) == (1, 1)
-    fns = {id(simulate._compiled(arch, MODELS[c.mechanics], opts, *program_grid(opts, c.duration), True))
+    fns = {id(solver._compiled(arch, MODELS[c.mechanics], opts, *program_grid(opts, c.duration), True))
            for c in cycles}
     assert len(fns) == 1
     shapes = {tuple((jax.tree_util.tree_structure(a), tuple(np.shape(x) for x in jax.tree_util.tree_leaves(a))))
               for a in (CycleArrays.for_program(c) for c in cycles)}
-    assert len(shapes) == 1  # simulate.executable's key: the same jitted function, treedef and shapes
+    assert len(shapes) == 1  # solver.executable's key: the same jitted function, treedef and shapes
     # padded to a size class: with time series too, static_loading (317 rows, 11.2 s) and the
     # lane change (155 rows, 8 s) need programs of the same shapes
     rec = SolverOptions()

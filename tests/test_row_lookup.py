@@ -1,4 +1,4 @@
-"""The cycle table's row lookup (simulate.row_lookup / row_index): the binary search's answer, in O(1)."""
+"""The cycle table's row lookup (solver.row_lookup / row_index): the binary search's answer, in O(1)."""
 
 import dataclasses
 
@@ -10,7 +10,7 @@ import pytest
 from effcompare.architectures.registry import resolve_architecture
 from effcompare.cycles import builtin_cycles, resolve_cycle
 from effcompare.mechanics import MODELS
-from effcompare.simulate import ROW_LOOKUP_CORRECTIONS, CycleArrays, inputs_at, row_index, row_lookup
+from effcompare.solver import ROW_LOOKUP_CORRECTIONS, CycleArrays, inputs_at, row_index, row_lookup
 
 
 def _probe_times(t, rng):

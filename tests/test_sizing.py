@@ -10,7 +10,7 @@ import pytest
 
 from effcompare import study
 from effcompare.cli import main
-from effcompare.simulate import SolverOptions
+from effcompare.solver import SolverOptions
 
 RATE = 25.0  # deg/s, commanded articulation rate to the right (the pump fills side A)
 

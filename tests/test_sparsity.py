@@ -14,7 +14,7 @@ from effcompare import sparsity
 from effcompare.architectures.registry import resolve_architecture
 from effcompare.cycles import resolve_cycle
 from effcompare.mechanics import MODELS
-from effcompare.simulate import CycleArrays, SolverOptions, _system, inputs_at, run
+from effcompare.solver import CycleArrays, SolverOptions, _system, inputs_at, run
 
 
 def _pattern_str(p):

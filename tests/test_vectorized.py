@@ -10,7 +10,7 @@ import pytest
 from effcompare.cycles import resolve_cycle
 from effcompare.mechanics import MODELS
 from effcompare.params import broadcast_batch
-from effcompare.simulate import CycleArrays, SolverOptions, run, simulate
+from effcompare.solver import CycleArrays, SolverOptions, run, simulate
 
 
 def _short_static(t_end=2.0):
@@ -136,10 +136,10 @@ def test_grad_of_shaft_energy_wrt_displacement_is_finite(dc_pump):
     len(jax.devices()) < 2, reason="one device: nothing to split over (effcompare asks for one per core)"
 )
 def test_a_batch_split_over_devices_equals_the_batch_on_one(dc_pump):
-    """simulate.run splits a batch over the devices (jax.shard_map, each share in its own loop),
+    """solver.run splits a batch over the devices (jax.shard_map, each share in its own loop),
     padding an odd batch: the variants come back in order, with the results of one device's run
     (landing on the samples, as in test_vmap_equals_loop, so that rounding cannot move a step)."""
-    from effcompare import simulate as sim
+    from effcompare import solver as sim
 
     arch, ps = dc_pump
     cyc = _short_static(1.0)
@@ -161,10 +161,10 @@ def test_a_batch_split_over_devices_equals_the_batch_on_one(dc_pump):
 
 
 def test_a_large_batch_runs_in_equal_chunks_with_the_results_of_one_call(dc_pump, monkeypatch):
-    """simulate.call_batched runs a batch above MAX_LANES_PER_DEVICE variants per device in
+    """solver.call_batched runs a batch above MAX_LANES_PER_DEVICE variants per device in
     sequential calls of one program (chunk_batch: equal chunks, the last padded): the variants
     come back in order with the results of one call (landing on the samples, as above)."""
-    from effcompare import simulate as sim
+    from effcompare import solver as sim
 
     arch, ps = dc_pump
     cyc = _short_static(1.0)

@@ -5,7 +5,7 @@ power flows. It is built once from a :class:`~effcompare.params.ParamSet` (struc
 constant data such as a fitted loss polynomial are fixed then) and evaluated many times, under
 jit and vmap, with a :class:`~effcompare.params.ParamTree` of traced sizing parameters.
 
-An architecture is a static argument of the compiled simulation (``simulate._compiled``), so it
+An architecture is a static argument of the compiled simulation (``solver._compiled``), so it
 hashes and compares by what its program holds as constants, never by identity: its class, the
 parameter set's choices and files (by content), and the numeric parameters its build read as
 Python numbers (:class:`~effcompare.params.BuildView` records them). Two architectures built from

@@ -8,7 +8,7 @@ relief valves protect both cylinder sides (to the low-pressure node). A servoval
 eq. 16) strokes the swash plate; a proportional controller on articulation angle sets the
 displacement (section 5), with our feedforward of the command rate (``control.feedforward``).
 The command rate is the command's change over the last ``control.rate_window`` (20 ms;
-``simulate.command_rate``): continuous, where the slope of the table's linear interpolation jumps
+``solver.command_rate``): continuous, where the slope of the table's linear interpolation jumps
 at every row and kicks the servovalve at every row of a rounded corner (``rate_window = 0``
 selects that slope).
 

@@ -30,7 +30,7 @@ from effcompare import study
 from effcompare.cycles import Cycle
 from effcompare.mechanics import MODELS
 from effcompare.params import broadcast_batch
-from effcompare.simulate import SolverOptions, run
+from effcompare.solver import SolverOptions, run
 
 pytestmark = pytest.mark.slow
 

@@ -35,7 +35,7 @@ from effcompare.architectures.registry import resolve_architecture
 from effcompare.cycles import resolve_cycle
 from effcompare.energy import CATEGORIES
 from effcompare.mechanics import MODELS
-from effcompare.simulate import SolverOptions, run
+from effcompare.solver import SolverOptions, run
 from tests.reference import reference_solve, truncate_cycle
 
 REL = 0.005  # 0.5 %: categories, shaft, actuator

@@ -8,7 +8,7 @@ import pytest
 from effcompare import study
 from effcompare.cycles import load_cycle
 from effcompare.mechanics.switching import travel_weight
-from effcompare.simulate import SolverOptions
+from effcompare.solver import SolverOptions
 
 CYCLE = """# name: stop_start
 # source: test: articulate at a standstill, drive off while articulating, stop
