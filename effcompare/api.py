@@ -76,10 +76,11 @@ class Run:
     summary: pd.Series
     timeseries: pd.DataFrame
     manifest: dict
-    _comparison: Comparison = dataclasses.field(repr=False, compare=False, default=None)
+    _comparison: Comparison | None = dataclasses.field(repr=False, compare=False, default=None)
 
     def write(self, dir: str | os.PathLike, overwrite: bool = False) -> Path:
         """The files of ``effcompare simulate -o DIR`` (as ``Comparison.write``)."""
+        assert self._comparison is not None
         return self._comparison.write(dir, overwrite)
 
 
@@ -130,7 +131,7 @@ def parameters(architecture: ArchitectureRef) -> pd.DataFrame:
     from .architectures.registry import as_architecture
 
     _, ps = as_architecture(architecture)
-    rows = [(k, p.value, p.unit, p.source) for k, p in ps.params.items()]
+    rows: list[tuple] = [(k, p.value, p.unit, p.source) for k, p in ps.params.items()]
     rows += [(k, c.value, "(" + "|".join(c.options) + ")", c.source) for k, c in ps.choices.items()]
     rows += [(k, str(f.file), "file", f.source) for k, f in ps.files.items()]
     return pd.DataFrame(rows, columns=["path", "value", "unit", "source"])
@@ -194,7 +195,7 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
     started = study.now_utc()
     sets = dict(sets or {})
     cycles = [as_cycle(c) for c in cycle_refs]
-    cases = []
+    cases: list = []
     for a in arch_refs:
         arch, ps = as_architecture(a)
         own = {k: v for k, v in sets.items() if k in ps.params or k in ps.choices}

@@ -85,8 +85,8 @@ def cmd_list(args):
         arch, ps = resolve_architecture(n)
         print(f"  {n:20s} {arch.description}  [{default_params_file(n).name}]")
     print("\nDuty cycles:")
-    for name, path in builtin_cycles().items():
-        d = load_cycle(path).describe()
+    for name, cycle_file in builtin_cycles().items():
+        d = load_cycle(cycle_file).describe()
         print(
             f"  {name:24s} {d['duration_s']:6.1f} s  speed {d['speed_kmh'][0]:.1f}..{d['speed_kmh'][1]:.1f} km/h  "
             f"articulation {d['articulation_deg'][0]:.0f}..{d['articulation_deg'][1]:.0f} deg  "
@@ -99,8 +99,8 @@ def cmd_list(args):
             continue
         arch, ps = resolve_architecture(n)
         print(f"\nParameters of {n} (PATH  default unit  source):")
-        for path, p in ps.params.items():
-            print(f"  {path:40s} {p.value:>12g} {p.unit:14s} {p.source}")
+        for path, prm in ps.params.items():
+            print(f"  {path:40s} {prm.value:>12g} {prm.unit:14s} {prm.source}")
         for path, c in ps.choices.items():
             print(f"  {path:40s} {c.value:>12s} {'(' + '|'.join(c.options) + ')':14s} {c.source}")
         for path, f in ps.files.items():

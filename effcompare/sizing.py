@@ -42,6 +42,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -228,7 +229,7 @@ def code_fingerprint() -> dict:
     return dict(_CODE)
 
 
-_CODE = None
+_CODE: dict[str, str] | None = None
 
 
 def _file_sha(path) -> str:
@@ -406,7 +407,7 @@ def is_sweep_folder(folder: Path) -> bool:
 
 def size(arch_ref: object, cycle_refs: list, grid: object = None, sets: dict | None = None,
          weights: list | None = None, solver: dict | None = None, *, out_dir: Path | None = None,
-         new_dir: bool = False, overwrite: bool = False, **options: object) -> dict:
+         new_dir: bool = False, overwrite: bool = False, **options: Any) -> dict:
     """:func:`sweep` written as a run folder (effcompare.rundir), with its chunks kept for a resume.
 
     ``out_dir`` is checked and locked before anything runs; a folder that holds files is refused
@@ -548,7 +549,7 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
     if out_dir is None and new_dir:
         out_dir = study.new_output_dir("size")
     scratch = tempfile.TemporaryDirectory(prefix="effcompare-size-") if out_dir is None else None
-    chunk_dir = Path(scratch.name) if scratch is not None else Path(out_dir) / "chunks"
+    chunk_dir = Path(scratch.name) if scratch is not None else Path(str(out_dir)) / "chunks"
     try:
         chunk_dir.mkdir(parents=True, exist_ok=True)
         fingerprint = {
@@ -572,7 +573,7 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
         t0 = time.time()
         _execute(task_arch, arch_text, sets, todo, chunk, solver, scheduler, n_workers)
         elapsed = time.time() - t0
-        per_cycle = {c: [] for c in names}
+        per_cycle: dict[str, list] = {c: [] for c in names}
         for cname, _, _, _, f in tasks:
             per_cycle[cname].extend(json.loads(f.read_text()))
     finally:
@@ -1002,7 +1003,7 @@ def _failed_rows(label, task, reason):
     from .study import EXTRA_COLUMNS, SUMMARY_COLUMNS
 
     n = len(next(iter(task[3].values())))
-    row = {k: float("nan") for k in SUMMARY_COLUMNS + EXTRA_COLUMNS}
+    row: dict = {k: float("nan") for k in SUMMARY_COLUMNS + EXTRA_COLUMNS}
     row.update(architecture=label, cycle=task[0], variant=0, status="failed", reason=reason)
     return [dict(row) for _ in range(n)]
 
@@ -1049,7 +1050,7 @@ def refine(
     opts = dataclasses.replace(check, method="fixed")
     cases = [study.resolve_case(arch_ref, c, sets) for c in cycle_refs]
     ps = cases[0].paramset
-    arch = cases[0].arch
+    arch: Any = cases[0].arch
     hydraulic = bool(getattr(arch, "hydraulic", True))
     row = best.get("row") or {}
     applicable = [
@@ -1061,7 +1062,8 @@ def refine(
 
     def terms(xn):
         x = xn * scale
-        fuel, viol = 0.0, 0.0
+        fuel: Any = 0.0
+        viol: Any = 0.0
         for case in cases:
             n_out, per, _ = opts.grid(case.cycle.duration)
             p = case.paramset.tree().replace_paths({k: x[i] for i, k in enumerate(paths)})

@@ -15,6 +15,7 @@ import subprocess
 import sys
 from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -99,7 +100,7 @@ class Case:
     """One architecture on one cycle, resolved and ready to run."""
 
     arch_label: str
-    arch: object
+    arch: Any
     paramset: ParamSet
     cycle: Cycle
 
