@@ -12,7 +12,8 @@ different steps, so they agree at the error control's level, not bitwise:
   integrals carry at most about 0.1 % of the energy throughput each; two runs, 0.2 %;
 - the balance residual within 0.1 % of the shaft energy (``BALANCE_TOL``) in both;
 - peak and minimum pressures within 1 bar, the largest tracking error within 0.05 deg + 2 %:
-  the batch samples its extrema at its own (longer) steps.
+  the batch samples its extrema at its own (longer) steps;
+- the same status, unless the design sits on a limit's boundary (smallest margin within 2 %).
 
 The seed is printed with every failure; ``EFFCOMPARE_PROPERTY_SEED=<n>`` replays it.
 """
@@ -133,7 +134,10 @@ def test_batch_row_equals_single_run(travelling):
             if abs(b["tracking_max_deg"] - s["tracking_max_deg"]) > 0.05 + 0.02 * s["tracking_max_deg"]:
                 failures.append(f"tracking_max_deg: batch {b['tracking_max_deg']:.3f}, single "
                                 f"{s['tracking_max_deg']:.3f}: {where}")
-            if b["status"] != s["status"]:
+            # a design on a limit's boundary (smallest margin within 2 %: e.g. 1 bar of a 274 bar
+            # relief opening, 0.06 deg of a 3 deg requirement) may fall either side of it
+            boundary = min(abs(b["margin"]), abs(s["margin"])) < 0.02
+            if b["status"] != s["status"] and not boundary:
                 failures.append(f"status: batch {b['status']} ({b['reason']}), "
                                 f"single {s['status']} ({s['reason']}): {where}")
     assert not failures, f"{len(failures)} mismatches (replay with EFFCOMPARE_PROPERTY_SEED={SEED}):\n" + "\n".join(
