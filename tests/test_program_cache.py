@@ -110,7 +110,9 @@ def test_overrides_share_one_program_with_the_results_of_their_own(run_case, tra
     """Two cases of one design that differ in traced values (``--set``): the second runs the first's
     compiled program (padded to its size class, ``CycleArrays.for_program``, ``program_grid``), and
     gets what a program compiled for its own architecture object and the cycle's exact shape gives."""
-    run_case("dc_pump", "lane_change_20kmh")  # compiled here or by an earlier test
+    # run (not the fixture's cached result): the program is in the in-process cache right now, even
+    # when the tests before this one compiled more programs than the cache holds
+    study.simulate_case(study.resolve_case("dc_pump", "lane_change_20kmh"))
     before, misses = traces["n"], solver._compiled.cache_info().misses
     row, ts, out = run_case("dc_pump", "lane_change_20kmh", pump__displacement="20 cm^3/rev")
     assert traces["n"] == before and solver._compiled.cache_info().misses == misses
