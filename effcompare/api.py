@@ -55,7 +55,7 @@ class Comparison:
 
         Written into a folder beside ``dir`` and moved into place whole (effcompare.rundir); a
         ``dir`` that holds files is refused (InputError) unless ``overwrite``, which replaces it."""
-        from . import study
+        from . import cases as study
         from .names import file_name
         from .rundir import write_folder
 
@@ -185,7 +185,7 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
     ``argv`` is the manifest's command line. Progress goes to stderr."""
     import pandas as pd
 
-    from . import study
+    from . import cases as study
     from .architectures.registry import as_architecture, build
     from .cli import LIMITATIONS
     from .cycles import as_cycle

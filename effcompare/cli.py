@@ -61,7 +61,7 @@ def _builtin_default_cycles():
 
 
 def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None):
-    from . import study
+    from . import cases as study
     from .api import run_matrix
     from .rundir import claimed
     from .solver import solver_options
@@ -135,9 +135,9 @@ def cmd_params(args: argparse.Namespace) -> int:
     """A self-contained, editable parameter file of an architecture (includes merged, units and
     sources kept, data files by absolute path), with --set applied."""
     from .architectures.registry import as_architecture
+    from .cases import atomic_write_text
     from .params import param_file_text
     from .rundir import _nearest_existing
-    from .study import atomic_write_text
 
     out = Path(args.output)
     if out.suffix.lower() != ".toml":

@@ -119,7 +119,7 @@ def _slice(tree, i):
 
 def run_chunk(arch_ref, sets: dict, cycle_ref, points: dict, solver: dict, chunk_size: int) -> list[dict]:
     """Simulate one chunk of variants on one cycle (a task: rebuilds everything from names)."""
-    from . import study
+    from . import cases as study
     from .params import broadcast_batch
     from .solver import SolverOptions, run
 
@@ -142,7 +142,7 @@ def _combine(per_cycle: dict[str, list[dict]], weights: dict[str, float], n: int
     Peaks are the largest over the cycles (the torque margin and the smallest step the smallest),
     the whole machine's litres per hour the weighted mean of the cycles' rates, the solver counts
     the sum over one run of each cycle; the other columns come from the worst cycle's row."""
-    from .study import EXTRA_COLUMNS, SUMMARY_COLUMNS
+    from .cases import EXTRA_COLUMNS, SUMMARY_COLUMNS
 
     cycles = list(per_cycle)
     if len(cycles) == 1:
@@ -419,7 +419,7 @@ def size(arch_ref: object, cycle_refs: list, grid: object = None, sets: dict | N
     """
     import shutil
 
-    from . import study
+    from . import cases as study
     from .rundir import claimed, staged
 
     if out_dir is None and new_dir:
@@ -480,7 +480,7 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
     """
     import tempfile
 
-    from . import study
+    from . import cases as study
     from .architectures.registry import as_architecture, build
     from .cycles import as_cycle
     from .limits import describe
@@ -657,14 +657,14 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
 
 
 def _write_tables(out_dir: Path, frame: pd.DataFrame, detail: pd.DataFrame) -> None:
-    from .study import atomic_write_csv
+    from .cases import atomic_write_csv
 
     atomic_write_csv(out_dir / "sweep.csv", frame)
     atomic_write_csv(out_dir / "sweep_cycles.csv", detail)
 
 
 def _write_run(out_dir: Path, man: dict, summary_rows: list[dict]) -> None:
-    from .study import write_run
+    from .cases import write_run
 
     write_run(out_dir, man, summary_rows, {})
     try:
@@ -685,7 +685,7 @@ def write_sweep(out_dir: Path, result: dict) -> None:
 
 def _report_resume(chunk_dir: Path, fingerprint: dict, tasks) -> None:
     """Say what a rerun reuses and, when earlier chunks are stale, what changed; drop stale chunks."""
-    from .study import atomic_write_text
+    from .cases import atomic_write_text
 
     state = chunk_dir / "fingerprint.json"
     current = {t[4].name for t in tasks}
@@ -852,7 +852,7 @@ def _execute(arch_ref, label, sets, todo, chunk, solver, scheduler=None, n_worke
     from tqdm import tqdm
 
     def save(task, rows):
-        from .study import atomic_write_text
+        from .cases import atomic_write_text
 
         atomic_write_text(task[4], json.dumps(rows, default=float))
 
@@ -1000,7 +1000,7 @@ def _execute_local_processes(arch_ref, label, sets, todo, chunk, solver, n_worke
 
 
 def _failed_rows(label, task, reason):
-    from .study import EXTRA_COLUMNS, SUMMARY_COLUMNS
+    from .cases import EXTRA_COLUMNS, SUMMARY_COLUMNS
 
     n = len(next(iter(task[3].values())))
     row: dict = {k: float("nan") for k in SUMMARY_COLUMNS + EXTRA_COLUMNS}
@@ -1034,7 +1034,7 @@ def refine(
     import jax.numpy as jnp
     from scipy.optimize import minimize
 
-    from . import study
+    from . import cases as study
     from .limits import extrema_metrics, violations
     from .solver import CycleArrays, SolverOptions, jit, simulate
 

@@ -55,7 +55,7 @@ def run_case():
     """run_case(arch, cycle, solver=None, **sets) -> (summary row, timeseries frame, raw), cached.
 
     ``solver``: a dict of SolverOptions fields (default: the default solver)."""
-    from effcompare import study
+    from effcompare import cases as study
     from effcompare.solver import SolverOptions
 
     cache = {}

@@ -5,8 +5,8 @@ import json
 import pandas as pd
 import pytest
 
+from effcompare.cases import SUMMARY_COLUMNS, TIMESERIES_COMMON, TIMESERIES_HYDRAULIC, TIMESERIES_TRAVEL
 from effcompare.cli import main
-from effcompare.study import SUMMARY_COLUMNS, TIMESERIES_COMMON, TIMESERIES_HYDRAULIC, TIMESERIES_TRAVEL
 
 
 def _run(capsys, *argv):

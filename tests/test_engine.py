@@ -135,7 +135,7 @@ def test_overload_is_base_plus_steering_over_full_load(engine):
 
 def test_summary_reports_engine_overload(dc_pump):
     """An overloaded run is infeasible, with the excess and its first time in the reason."""
-    from effcompare import study
+    from effcompare import cases as study
     from effcompare.cycles import resolve_cycle
     from effcompare.energy import CATEGORIES
 
@@ -185,7 +185,7 @@ def test_overloading_cycle_is_reported_not_clipped(tmp_path, dc_pump):
     """
     import dataclasses
 
-    from effcompare import study
+    from effcompare import cases as study
     from effcompare.cycles import load_cycle
     from effcompare.solver import SolverOptions
     from tests.test_logs import native_cycle

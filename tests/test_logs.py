@@ -202,7 +202,7 @@ def test_log_errors(pair, edit_log, edit_map, where, fragment):
 @pytest.mark.slow
 def test_log_simulates_like_native(pair, dc_pump):
     """dc_pump on the native cycle and on the same cycle imported as a log: the same summary."""
-    from effcompare import study
+    from effcompare import cases as study
     from effcompare.solver import SolverOptions
 
     native, _, mapping = pair

@@ -79,7 +79,7 @@ def test_installed_layout_reads_the_package_data(tmp_path):
     probe = (
         "from effcompare import paths, cycles\n"
         "from effcompare.architectures import registry\n"
-        "from effcompare.study import git_commit\n"
+        "from effcompare.cases import git_commit\n"
         "print(paths.SOURCE_ROOT)\n"
         "print(registry.default_params_file('dc_pump'))\n"
         "print(cycles.BUILTIN_DIR)\n"

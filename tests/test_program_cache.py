@@ -12,7 +12,8 @@ import jax
 import numpy as np
 import pytest
 
-from effcompare import solver, study
+from effcompare import cases as study
+from effcompare import solver
 from effcompare.architectures.dc_pump import DCPump
 from effcompare.architectures.registry import build, resolve_architecture
 from effcompare.cycles import resolve_cycle

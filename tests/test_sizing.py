@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from effcompare import study
+from effcompare import cases as study
 from effcompare.cli import main
 from effcompare.solver import SolverOptions
 
@@ -143,8 +143,8 @@ def test_bad_grid_exit_2(capsys, ramp_cycle):
 def test_combined_cycles_row_takes_peaks_rates_and_counts_over_the_cycles():
     """sizing._combine on two synthetic rows: energies per working hour of the mix, the peaks and
     margins over both cycles, the machine's L/h as the share-weighted rate, solver counts summed."""
+    from effcompare.cases import EXTRA_COLUMNS, SUMMARY_COLUMNS
     from effcompare.sizing import _combine
-    from effcompare.study import EXTRA_COLUMNS, SUMMARY_COLUMNS
 
     def row(status, d, shaft, overload, margin, lph, steps, current):
         r = {k: 1.0 for k in SUMMARY_COLUMNS + EXTRA_COLUMNS}

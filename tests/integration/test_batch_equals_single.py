@@ -28,7 +28,7 @@ import random
 import numpy as np
 import pytest
 
-from effcompare import study
+from effcompare import cases as study
 from effcompare.cycles import Cycle
 from effcompare.mechanics import MODELS
 from effcompare.params import broadcast_batch

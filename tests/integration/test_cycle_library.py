@@ -76,7 +76,7 @@ def library_runs():
     The cycles of one architecture run in one vmapped call (study.simulate_cases, on the union
     of the mechanics models): one compilation per architecture keeps this inside the CI budget.
     """
-    from effcompare import study
+    from effcompare import cases as study
     from effcompare.architectures.registry import names, resolve_architecture
 
     cycles = [load_cycle(p) for p in builtin_cycles().values()]
@@ -163,7 +163,7 @@ def test_short_loading_machine_fuel_is_plausible(library_runs):
 
 @pytest.mark.slow
 def test_weighted_mix_of_two_cycles(library_runs):
-    from effcompare import study
+    from effcompare import cases as study
 
     a, _, _ = library_runs[("dc_pump", "short_loading")]
     b, _, _ = library_runs[("dc_pump", "lock_to_lock_idle")]
@@ -184,7 +184,7 @@ def test_weighted_mix_of_two_cycles(library_runs):
 
 
 def test_weights_parse_like_size():
-    from effcompare import study
+    from effcompare import cases as study
     from effcompare.errors import InputError
 
     names = {"a": "a", "b": "b", "path/c.csv": "c", "c": "c"}

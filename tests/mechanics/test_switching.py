@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from effcompare import study
+from effcompare import cases as study
 from effcompare.cycles import load_cycle
 from effcompare.mechanics.switching import travel_weight
 from effcompare.solver import SolverOptions
