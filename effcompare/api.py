@@ -187,10 +187,10 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
 
     from . import cases as study
     from .architectures.registry import as_architecture, build
-    from .cli import LIMITATIONS
+    from .cases import LIMITATIONS
     from .cycles import as_cycle
     from .errors import InputError
-    from .sizing import workers as count_workers
+    from .workers import workers as count_workers
 
     started = study.now_utc()
     sets = dict(sets or {})
@@ -316,10 +316,10 @@ def compare(
     script that uses more needs an ``if __name__ == "__main__":`` guard).
     """
     from .architectures.registry import names
-    from .cli import _builtin_default_cycles
+    from .cases import default_cycles
 
     archs = list(architectures) if architectures else names()
-    cycle_refs = list(cycles) if cycles else _builtin_default_cycles()
+    cycle_refs = list(cycles) if cycles else default_cycles()
     argv = ["effcompare.compare", *map(_ref_label, archs), *map(_ref_label, cycle_refs)]
     return run_matrix(archs, cycle_refs, overrides, _options(options), _weight_items(weights), workers, argv)
 

@@ -30,6 +30,32 @@ from .mechanics import MODELS
 from .params import ParamSet, sha256
 from .solver import COMPILER_OPTIONS, SolverOptions, run
 
+DEFAULT_CYCLES = ("static_loading", "lane_change_20kmh", "short_loading")
+
+LIMITATIONS = [
+    "Losses of the DC pump come from a synthetic loss map (architectures/data/pump_loss_map_18cc.csv, "
+    "generated from a Wilson/McCandlish-Dorey model): its shape is typical of an 18 cm^3/rev axial piston "
+    "unit but it is not a measured map.",
+    "Numbers marked 'assumption' in the parameter tables were chosen by engineering judgement where the "
+    "reference study gives none; tire, friction and relief values set the absolute pressures and energies.",
+    "Fuel comes from a synthetic BSFC map of a 55 kW diesel (architectures/data/engine_bsfc_map_55kw.csv, "
+    "min 223 g/kWh, anchored to the Kubota V3307-DI-T figures; engine.model = willans is the alternative), "
+    "not a measured map; steering fuel is the marginal fuel at the cycle's engine speed and base torque, "
+    "and the cycles' base torques (traction, lifting) are assumptions stated in each cycle file.",
+    "Mechanics: 1-DOF standstill (rear frame fixed) or 3-DOF travelling at a prescribed speed with linear "
+    "tires bounded by friction; no roll, no load transfer, no tire relaxation length.",
+    "Hydraulic temperature, bulk modulus and viscosity are constant over the cycle.",
+]
+
+
+def default_cycles() -> list[str]:
+    """The default comparison's cycles (DEFAULT_CYCLES) that are built in."""
+    from .cycles import builtin_cycles
+
+    have = builtin_cycles()
+    return [c for c in DEFAULT_CYCLES if c in have]
+
+
 SUMMARY_COLUMNS = (
     "architecture",
     "cycle",
@@ -364,7 +390,7 @@ def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions(), 
     else:
         from concurrent.futures.process import BrokenProcessPool
 
-        from .sizing import spawn_pool
+        from .workers import spawn_pool
 
         try:
             with spawn_pool(n) as pool:

@@ -11,23 +11,7 @@ import sys
 from pathlib import Path
 
 from .errors import InputError, RunError
-
-DEFAULT_CYCLES = ("static_loading", "lane_change_20kmh", "short_loading")
-
-LIMITATIONS = [
-    "Losses of the DC pump come from a synthetic loss map (architectures/data/pump_loss_map_18cc.csv, "
-    "generated from a Wilson/McCandlish-Dorey model): its shape is typical of an 18 cm^3/rev axial piston "
-    "unit but it is not a measured map.",
-    "Numbers marked 'assumption' in the parameter tables were chosen by engineering judgement where the "
-    "reference study gives none; tire, friction and relief values set the absolute pressures and energies.",
-    "Fuel comes from a synthetic BSFC map of a 55 kW diesel (architectures/data/engine_bsfc_map_55kw.csv, "
-    "min 223 g/kWh, anchored to the Kubota V3307-DI-T figures; engine.model = willans is the alternative), "
-    "not a measured map; steering fuel is the marginal fuel at the cycle's engine speed and base torque, "
-    "and the cycles' base torques (traction, lifting) are assumptions stated in each cycle file.",
-    "Mechanics: 1-DOF standstill (rear frame fixed) or 3-DOF travelling at a prescribed speed with linear "
-    "tires bounded by friction; no roll, no load transfer, no tire relaxation length.",
-    "Hydraulic temperature, bulk modulus and viscosity are constant over the cycle.",
-]
+from .workers import enable_compilation_cache
 
 
 def _parse_sets(items):
@@ -51,13 +35,6 @@ def _whole_number(text: str, key: str) -> int:
     if not (value >= 1 and value.is_integer()):
         raise InputError(f"{key} {text!r} is not allowed: it must be a whole number >= 1", key=key)
     return int(value)
-
-
-def _builtin_default_cycles():
-    from .cycles import builtin_cycles
-
-    have = builtin_cycles()
-    return [c for c in DEFAULT_CYCLES if c in have]
 
 
 def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None):
@@ -126,7 +103,9 @@ def cmd_compare(args):
     from .architectures.registry import names
 
     archs = args.architecture or names()
-    cycles = args.cycle or _builtin_default_cycles()
+    from .cases import default_cycles
+
+    cycles = args.cycle or default_cycles()
     rows = _run_cases(args, archs, cycles, _parse_sets(args.set), "compare", args.weight)
     return 1 if rows and all(r["status"] == "failed" for r in rows) else 0
 
@@ -296,32 +275,6 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def enable_compilation_cache() -> str | None:
-    """JAX's persistent compilation cache for the command line, unless the user chose otherwise.
-
-    Compiling is most of a short run's time (about 5-10 s per program on 2 cores, one program
-    per architecture in ``compare``); with the cache a repeated ``compare`` reads the executables back (benchmarks/).
-    ``JAX_COMPILATION_CACHE_DIR`` set: JAX uses it as it is. ``EFFCOMPARE_CACHE=0``: no cache.
-    Otherwise ``$XDG_CACHE_HOME/effcompare/jax`` (default ``~/.cache/effcompare/jax``).
-    Returns the folder in use, or None.
-    """
-    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-        return os.environ["JAX_COMPILATION_CACHE_DIR"]
-    if os.environ.get("EFFCOMPARE_CACHE", "1").strip() in ("0", "false", "no", "off"):
-        return None
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    folder = os.path.join(base, "effcompare", "jax")
-    try:
-        os.makedirs(folder, exist_ok=True)
-    except OSError:  # a read-only home: run without the cache
-        return None
-    import jax
-
-    jax.config.update("jax_compilation_cache_dir", folder)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    return folder
-
-
 def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -332,6 +285,12 @@ def main(argv=None) -> int:
     except InputError as exc:
         print(f"effcompare: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (`effcompare list | head`): stop quietly, as Unix tools do
+        try:  # the interpreter flushes stdout at exit: into /dev/null, not the closed pipe (Python's signal docs)
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return 0
     except RunError as exc:
         print(f"effcompare: run failed: {exc}", file=sys.stderr)
         return 1

@@ -49,6 +49,7 @@ import pandas as pd
 
 from .errors import InputError
 from .units import parse_value
+from .workers import available_cores, spawn_pool, workers  # noqa: F401  (available_cores: sizing's public name)
 
 STATUS_ORDER = {"ok": 0, "infeasible": 1, "failed": 2}
 
@@ -901,66 +902,6 @@ def _execute(arch_ref, label, sets, todo, chunk, solver, scheduler=None, n_worke
             save(task, rows)
             bar.update(1)
     bar.close()
-
-
-def available_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
-
-
-def workers(value, chunks: int, split_batches: bool = False) -> int:
-    """Local worker processes for ``chunks`` chunks: ``value`` as ``--workers`` takes it (a count, or
-    "auto" or None: one per core).
-
-    ``split_batches`` (``size``, whose chunks are batches of variants): auto counts the cores this
-    process's devices leave over, as a batch is already split over its devices
-    (``solver.batch_devices``: one per core, so auto is one process). Measured on 2 cores,
-    dc_pump static_loading N = 1024: one process on 2 devices 1.86 ms per variant, two processes
-    on one device each 2.18 ms (benchmarks/results/benchmark.json; 1.95 and 2.23 ms in another
-    run)."""
-    value = str(value or "auto").strip()
-    if value == "auto":
-        n = available_cores()
-        if split_batches:
-            import jax
-
-            n = max(1, n // len(jax.devices()))
-    else:
-        try:
-            n = int(value)
-        except ValueError:
-            n = 0
-        if n < 1:
-            raise InputError(
-                f"--workers {value!r} is not allowed: it must be a whole number >= 1, or auto", key="--workers"
-            )
-    return max(1, min(n, chunks))
-
-
-def _worker_init(devices: int = 1):
-    """A chunk worker: the command line's compilation cache, one host thread (the process is the
-    unit), ``devices`` CPU devices (the cores shared out among the workers)."""
-    os.environ["EFFCOMPARE_THREADS"] = "1"
-    from . import set_cpu_devices
-    from .cli import enable_compilation_cache
-
-    set_cpu_devices(devices)  # before the worker's first JAX operation
-
-    enable_compilation_cache()
-
-
-def spawn_pool(n_workers: int):
-    """A pool of ``n_workers`` spawned local processes (JAX does not survive fork), each set up
-    by ``_worker_init``: what ``size --workers`` and ``compare --workers`` run on."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    devices = max(1, available_cores() // max(1, n_workers))
-    return ProcessPoolExecutor(
-        n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init, initargs=(devices,)
-    )
 
 
 def _execute_local_processes(arch_ref, label, sets, todo, chunk, solver, n_workers, save, bar):

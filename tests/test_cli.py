@@ -84,7 +84,7 @@ def test_compilation_cache_switch(monkeypatch, tmp_path):
     JAX_COMPILATION_CACHE_DIR respected, else a folder under XDG_CACHE_HOME."""
     import jax
 
-    from effcompare.cli import enable_compilation_cache
+    from effcompare.workers import enable_compilation_cache
 
     monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
     monkeypatch.setenv("EFFCOMPARE_CACHE", "0")

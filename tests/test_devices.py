@@ -4,7 +4,7 @@ import jax
 import pytest
 
 import effcompare
-from effcompare import sizing
+from effcompare import workers
 
 
 def test_device_count_from_the_environment(monkeypatch):
@@ -14,9 +14,9 @@ def test_device_count_from_the_environment(monkeypatch):
     assert effcompare._cpu_devices() == 1  # at least one
     monkeypatch.setenv("EFFCOMPARE_DEVICES", "many")
     with pytest.warns(UserWarning, match="EFFCOMPARE_DEVICES='many'"):
-        assert effcompare._cpu_devices() == sizing.available_cores()
+        assert effcompare._cpu_devices() == workers.available_cores()
     monkeypatch.delenv("EFFCOMPARE_DEVICES")
-    assert effcompare._cpu_devices() == sizing.available_cores()
+    assert effcompare._cpu_devices() == workers.available_cores()
 
 
 def test_the_count_is_fixed_once_jax_has_started():
@@ -27,8 +27,8 @@ def test_the_count_is_fixed_once_jax_has_started():
 
 def test_size_auto_workers_leave_the_devices_their_cores():
     auto = "auto"
-    cores, devices = sizing.available_cores(), len(jax.devices())
-    assert sizing.workers(auto, 100) == cores  # compare: one process per core
-    assert sizing.workers(auto, 100, split_batches=True) == max(1, cores // devices)
-    assert sizing.workers("2", 100, split_batches=True) == 2  # asked for: kept
-    assert sizing.workers(auto, 1, split_batches=True) == 1
+    cores, devices = workers.available_cores(), len(jax.devices())
+    assert workers.workers(auto, 100) == cores  # compare: one process per core
+    assert workers.workers(auto, 100, split_batches=True) == max(1, cores // devices)
+    assert workers.workers("2", 100, split_batches=True) == 2  # asked for: kept
+    assert workers.workers(auto, 1, split_batches=True) == 1
