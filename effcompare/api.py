@@ -24,13 +24,15 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Union
 
+from .linear import Linearization
+
 if TYPE_CHECKING:
     import pandas as pd
 
     from .solver import SolverOptions
 
 __all__ = ["Run", "Comparison", "Sweep", "simulate", "compare", "size", "list_architectures", "list_cycles",
-           "parameters"]
+           "parameters", "linearize", "Linearization"]
 
 ArchitectureRef = Union[str, "os.PathLike[str]", Any]  # a name, a .toml file, a ParamSet or an architecture
 CycleRef = Union[str, "os.PathLike[str]", Any]  # a name, a file, a log, a Cycle or a DataFrame
@@ -440,3 +442,132 @@ def size(
         manifest=result["manifest"],
         _result=result,
     )
+
+
+def linearize(
+    architecture: ArchitectureRef,
+    speed_kmh: float = 0.0,
+    articulation_deg: float = 0.0,
+    engine_speed_rpm: float | None = None,
+    *,
+    cycle: CycleRef | None = None,
+    at: float | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    argv: Sequence[str] | None = None,
+) -> Linearization:
+    """The linear model at an operating point (``effcompare linearize``; effcompare/linear.py).
+
+    Held command (no ``cycle``): the equilibrium at ``articulation_deg`` held, ``speed_kmh``
+    (0: the standstill 1-DOF mechanics, else the travelling 3-DOF) and ``engine_speed_rpm``
+    (default 1500 rpm), by Newton on dx/dt = 0. With ``cycle`` and ``at`` [s]: the state of the
+    cycle's simulation at that time, with the cycle's inputs there (``engine_speed_rpm`` and
+    the other held values do not apply). ``overrides`` as ``--set``. Returns a Linearization:
+    ``A, B, C, D, state_names, input_names, output_names, eigenvalues``, ``to_statespace()``,
+    ``write(dir)``.
+    """
+    import numpy as np
+
+    from . import cases
+    from . import linear as lin
+    from .architectures.registry import as_architecture, build
+    from .cycles import BOUNDS
+    from .errors import InputError
+    from .mechanics import MODELS, Inputs
+    from .solver import CycleArrays, SolverOptions, inputs_at, run
+
+    started = cases.now_utc()
+    if cycle is None and at is not None:
+        raise InputError("--at needs a cycle (-c CYCLE): it is a time in that cycle's run", key="--at")
+    if cycle is not None:
+        if at is None:
+            raise InputError("a cycle (-c) needs --at TIME_S: the time of the run to linearise at", key="--at")
+        case = cases.resolve_case(architecture, cycle, dict(overrides or {}))
+        arch, ps, mech, cyc = case.arch, case.paramset, case.mechanics, case.cycle
+        t = float(at)
+        if not (math.isfinite(t) and 0.0 <= t <= cyc.duration):
+            raise InputError(f"--at {at!r} is not allowed: it must lie within the cycle '{cyc.name}', "
+                             f"0 to {cyc.duration:g} s", key="--at")
+        p = ps.tree()
+        table = CycleArrays.from_cycle(cyc)
+        base = inputs_at(table, jnp_scalar(t), p, mech)
+        if t > 0.0:
+            x_at = _state_at(arch, mech, p, cyc, t, run, SolverOptions(record=False))
+        else:
+            x_at = np.concatenate([np.asarray(arch.initial_state(p, base, base.articulation_cmd)),
+                                   np.asarray(mech.initial(p, base))])
+        u0 = np.array([np.degrees(float(base.articulation_cmd)), np.degrees(float(base.articulation_cmd_rate)),
+                       float(base.speed) * 3.6, float(base.engine_speed) * 30.0 / math.pi])
+        desc = f"{cyc.name} at {t:g} s"
+        steady = False
+    else:
+        arch, ps = as_architecture(architecture)
+        if overrides:
+            ps = ps.with_overrides(dict(overrides))
+            arch = build(ps)
+        rpm = 1500.0 if engine_speed_rpm is None else engine_speed_rpm
+        for key, v, bounds in (("--speed", speed_kmh, BOUNDS["speed_kmh"]),
+                               ("--articulation", articulation_deg, BOUNDS["articulation_cmd_deg"]),
+                               ("--engine-speed", rpm, BOUNDS["engine_speed_rpm"])):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and bounds[0] <= v <= bounds[1]):
+                raise InputError(f"{key} {v!r} is not allowed: it must be a number from {bounds[0]:g} to "
+                                 f"{bounds[1]:g}", key=key)
+        mech = MODELS["one_dof"] if speed_kmh == 0 else MODELS["three_dof"]
+        p = ps.tree()
+        z = jnp_scalar(0.0)
+        speed = jnp_scalar(speed_kmh / 3.6)
+        base = Inputs(t=z, articulation_cmd=jnp_scalar(math.radians(articulation_deg)), articulation_cmd_rate=z,
+                      speed=speed, acceleration=z, engine_speed=jnp_scalar(rpm * math.pi / 30.0), base_torque=z,
+                      tire_friction=mech.default_friction(p, speed, 0), mechanics=0)
+        x_at = np.concatenate([np.asarray(arch.initial_state(p, base, base.articulation_cmd)),
+                               np.asarray(mech.initial(p, base))])
+        u0 = np.array([float(articulation_deg), 0.0, float(speed_kmh), float(rpm)])
+        desc = (f"{'standstill' if speed_kmh == 0 else f'{speed_kmh:g} km/h'}, articulation held at "
+                f"{articulation_deg:g} deg, {rpm:g} rpm")
+        steady = True
+    window = float(np.asarray(p["control.rate_window"])) if "control.rate_window" in p else None
+    description = {"architecture": ps.name, "mechanics": mech.name, "description": desc, "rate_window_s": window}
+    result = lin.linearize_at(arch, mech, p, base, u0, x_at, steady=steady, description=description)
+    manifest = {
+        "command_line": list(argv) if argv is not None else ["effcompare.linearize", _ref_label(architecture)],
+        "effcompare_version": _version(),
+        "git_commit": cases.git_commit(),
+        "started": started,
+        "finished": cases.now_utc(),
+        "operating_point": {**result.operating_point, "residual_1_s": result.residual,
+                            "inputs": dict(zip(result.input_names, map(float, result.u0), strict=True))},
+        "parameters_si": {ps.name: ps.resolved_si()},
+    }
+    return dataclasses.replace(result, manifest=manifest)
+
+
+def jnp_scalar(v: float):
+    import jax.numpy as jnp
+
+    return jnp.asarray(float(v))
+
+
+def _version() -> str:
+    from . import __version__
+
+    return __version__
+
+
+def _state_at(arch, mech, p, cyc, t: float, run, options):
+    """The model state of the cycle's run at time ``t`` (0 < t <= duration): the run of the
+    cycle cut at ``t`` (its rows before ``t`` and one interpolated at ``t``), final state."""
+    import numpy as np
+
+    from .errors import RunError
+
+    tt = cyc.time - cyc.time[0]
+    keep = tt < t - 1e-12
+    cols = {}
+    for name in ("articulation_cmd", "speed", "engine_speed", "base_torque", "tire_friction"):
+        v = np.asarray(getattr(cyc, name), dtype=float)
+        cols[name] = np.append(v[keep], np.interp(t, tt, v))
+    cut = dataclasses.replace(cyc, time=np.append(tt[keep], t), **cols)
+    out = run(arch, mech, p, cut, options)
+    x = np.asarray(out["final_state"], dtype=float)
+    if not (bool(out["finite"]) and np.all(np.isfinite(x))):
+        raise RunError(f"the run of '{cyc.name}' did not reach {t:g} s (solver stalled or non-finite state)")
+    return x
