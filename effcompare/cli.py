@@ -1,4 +1,5 @@
-"""Command line: ``effcompare list | simulate | compare | size | params | report`` (see the results contract).
+"""Command line: ``effcompare list | simulate | compare | size | linearize | params | report`` (see the results
+contract).
 
 Exit status: 0 done; 1 the run itself failed; 2 bad input (one sentence, no traceback).
 """
@@ -194,6 +195,42 @@ def cmd_size(args):
     return 0
 
 
+def cmd_linearize(args: argparse.Namespace) -> int:
+    """The linear model at an operating point (effcompare/linear.py): linear.npz, eigenvalues.csv,
+    bode.png, report.md, manifest.json."""
+    from . import cases
+    from .api import linearize
+    from .rundir import claimed
+
+    held = {"--speed": args.speed, "--articulation": args.articulation, "--engine-speed": args.engine_speed}
+    if args.cycle is not None:
+        given = [k for k, v in held.items() if v is not None]
+        if given:
+            raise InputError(f"{given[0]} does not apply with -c CYCLE --at TIME_S (the cycle gives the inputs)",
+                             key=given[0])
+    out_dir = Path(args.output) if args.output else cases.new_output_dir("linearize")
+    with claimed(out_dir, overwrite=args.overwrite):
+        lin = linearize(
+            args.architecture,
+            speed_kmh=0.0 if args.speed is None else args.speed,
+            articulation_deg=0.0 if args.articulation is None else args.articulation,
+            engine_speed_rpm=args.engine_speed,
+            cycle=args.cycle,
+            at=args.at,
+            overrides=_parse_sets(args.set),
+            argv=sys.argv,
+        )
+        lin.write(out_dir, overwrite=args.overwrite)
+    print(f"effcompare: {lin.operating_point['description']}: residual {lin.residual:.2e} 1/s, "
+          f"{len(lin.state_names)} states", file=sys.stderr)
+    for row in lin.eigen_table().itertuples():
+        if row.imag_rad_s >= 0:
+            print(f"  {row.real_1_s:12.5g} {row.imag_rad_s:+12.5g}j 1/s  {row.frequency_Hz:9.4g} Hz  "
+                  f"damping {row.damping_ratio:6.3f}  {row.dominant_state}", file=sys.stderr)
+    print(str(out_dir))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="effcompare", description="Energy-efficiency comparison of wheel-loader steering architectures."
@@ -284,6 +321,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     common(p)
     p.set_defaults(func=cmd_size)
+    p = sub.add_parser("linearize", help="the linear model (A, B, C, D, eigenvalues, Bode) at an operating point")
+    p.add_argument("-a", "--architecture", required=True)
+    p.add_argument("-c", "--cycle", help="linearise at the state of this cycle's run at --at")
+    p.add_argument("--at", type=float, metavar="TIME_S", help="the time in the cycle's run [s]")
+    p.add_argument("--speed", type=float, metavar="KMH", help="held travel speed [km/h] (default 0: standstill)")
+    p.add_argument("--articulation", type=float, metavar="DEG", help="held articulation command [deg] (default 0)")
+    p.add_argument("--engine-speed", type=float, metavar="RPM", help="held engine speed [rpm] (default 1500)")
+    p.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a parameter")
+    p.add_argument("-o", "--output", metavar="DIR", help="output folder (default: a new folder under results/)")
+    p.add_argument("--overwrite", action="store_true", help="replace an -o folder that already holds files")
+    p.set_defaults(func=cmd_linearize)
     p = sub.add_parser("params", help="a self-contained, editable copy of an architecture's parameters")
     p.add_argument("architecture", metavar="ARCH", help="a built-in architecture or a parameter file")
     p.add_argument("-o", "--output", required=True, metavar="FILE.toml", help="the parameter file to write")

@@ -209,7 +209,7 @@ def modal_table(a: np.ndarray, state_names: Sequence[str]):
     lam, v = np.linalg.eig(a)
     w = np.linalg.inv(v)  # rows: left eigenvectors, normalised so that w v = I
     part = np.abs(v * w.T)  # part[k, i]: state k in mode i
-    order = sorted(range(lam.size), key=lambda i: (round(abs(lam[i]), 9), lam[i].imag))
+    order = sorted(range(lam.size), key=lambda i: (round(float(abs(lam[i])), 9), float(lam[i].imag)))
     lam = lam[order]
     dominant = [state_names[int(np.argmax(part[:, i]))] for i in order]
     return lam, dominant
@@ -425,7 +425,8 @@ def linearize_at(arch, mech: Mechanics, p, base: Inputs, u0: np.ndarray, x_guess
     if steady:
         opp = equilibrium(jac, x_guess, u0, p, base, scale)
         x0, residual = opp.x, opp.residual
-        method = f"dx/dt = 0 at the held inputs: damped Newton (pseudo-transient continuation where it stalls), {opp.iterations} steps"
+        method = (f"dx/dt = 0 at the held inputs: damped Newton (pseudo-transient continuation where it stalls), "
+                  f"{opp.iterations} steps")
     else:
         x0 = np.asarray(x_guess, dtype=float)
         method = "the state of the cycle's simulation at that time (not an equilibrium: dx0 = dx/dt there)"
