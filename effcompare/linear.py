@@ -164,9 +164,10 @@ def equilibrium(jac, x_guess, u, p, base: Inputs, scale: np.ndarray, *, tol: flo
     Damped Newton from ``x_guess`` (``_newton``); where it stalls (a far guess: the 3-DOF
     travelling model at 20 km/h), pseudo-transient continuation: implicit Euler steps of the
     model, (I / h - J) dz = r (r = dx/dt / scale, J its Jacobian in z), h growing 1.3x per step
-    from 1 ms (a non-finite step is retried at h / 10), which follows the machine settling at the
-    held inputs, then Newton again from where it has settled. ``RunError`` when the RMS residual
-    is still above ``tol``."""
+    from 1 ms to 1e8 s (a non-finite step is retried at h / 10): it follows the machine settling
+    at the held inputs and turns into undamped Newton steps as h grows (valve_hydrostatic at
+    20 km/h converges only this way), then damped Newton again from where it ended. ``RunError``
+    when the RMS residual is still above ``tol``."""
     x = np.asarray(x_guess, dtype=float)
     n = x.size
     x1, res, steps, ok = _newton(jac, x, u, p, base, scale, tol, 40)
@@ -190,9 +191,9 @@ def equilibrium(jac, x_guess, u, p, base: Inputs, scale: np.ndarray, *, tol: flo
             h *= 0.1
             continue
         x, a, r, res = xn, an, rn, resn
-        if res <= 1e-3 or h >= 1e4:
-            break
-        h *= 1.3
+        if res <= tol:
+            return OperatingPoint(x, res, steps)
+        h = min(h * 1.3, 1e8)
     x, res, more, ok = _newton(jac, x, u, p, base, scale, tol, 40)
     if ok:
         return OperatingPoint(x, res, steps + more)
@@ -341,8 +342,8 @@ class Linearization:
         ax2.grid(True, which="both", alpha=0.3)
         ax1.legend(fontsize=8)
         op = self.operating_point
-        ax1.set_title(f"{op.get('architecture', '')}: articulation command to articulation angle "
-                      f"({op.get('description', '')})", fontsize=9)
+        ax1.set_title(f"{op.get('architecture', '')}: articulation command to articulation angle\n"
+                      f"{op.get('description', '')}", fontsize=9)
         fig.tight_layout()
         tmp = path.with_name(f".{path.name}.tmp.png")
         fig.savefig(tmp, dpi=110)
@@ -400,6 +401,12 @@ _MODE_NAMES = {
     "tire_windup": "tire wind-up",
     "lateral_velocity": "lateral/yaw (tires)",
     "yaw_rate": "lateral/yaw (tires)",
+    "p_P": "pump outlet node",
+    "p_CF": "priority valve's controlled-flow node",
+    "p_M": "steering unit's metering node",
+    "p_LS": "load-sense line",
+    "priority_spool": "priority valve spool",
+    "deflection": "steering unit (spool-sleeve deflection)",
     "motor_speed": "motor speed loop",
     "compliance_deflection": "drive compliance",
 }
