@@ -417,7 +417,10 @@ def describe_mode(row: dict) -> str:
     mag = math.hypot(row["real_1_s"], row["imag_rad_s"])
     if mag < 1e-9:
         return "free direction (no restoring force: the equilibrium is a family)"
-    return _MODE_NAMES.get(row["dominant_state"], row["dominant_state"])
+    state = row["dominant_state"]
+    if state.startswith("p_") and row["imag_rad_s"] == 0.0 and mag > 1e3:
+        return f"{state} node tied to a neighbour through an open valve or orifice (stiff, fast)"
+    return _MODE_NAMES.get(state, state)
 
 
 def linearize_at(arch, mech: Mechanics, p, base: Inputs, u0: np.ndarray, x_guess: np.ndarray, *,

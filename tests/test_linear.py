@@ -154,7 +154,12 @@ def test_hydraulic_mode_matches_hand_formula():
     assert abs(abs(got) - omega) / omega < 0.05
 
 
-def test_step_response_matches_simulation():
+@pytest.fixture(scope="module")
+def travelling():
+    return ec.linearize("dc_pump", speed_kmh=20.0)
+
+
+def test_step_response_matches_simulation(travelling):
     """A small articulation-command step at 20 km/h: the linear model (inputs: the command and
     the controller's windowed command rate, as the simulation's ``command_rate`` makes them)
     against the nonlinear simulation, both as deviations (the simulation's drift from its
@@ -174,7 +179,7 @@ def test_step_response_matches_simulation():
     from effcompare.cycles import cycle_from_frame
 
     speed, amp, t_step, t_end = 20.0, 0.02, 1.5, 3.0
-    lin = ec.linearize("dc_pump", speed_kmh=speed)
+    lin = travelling
 
     def cycle(a):
         t = np.array([0.0, t_step, t_step + 1e-3, t_end])
@@ -237,3 +242,21 @@ def test_cli_writes_files_and_refuses_bad_input(tmp_path, capsys, standstill):
         err = capsys.readouterr().err.strip()
         assert err.startswith("effcompare: error:") and word in err and "Traceback" not in err, err
         assert len(err.splitlines()) == 1, err
+
+
+def test_state_of_a_settled_run_is_the_held_equilibrium(travelling):
+    """``cycle=``/``at=``: the state of a run held at 0 deg and 20 km/h for 5 s (the slowest mode,
+    -2.7 1/s, has decayed to 1e-6) is the held command's equilibrium, and its linear model the
+    same to the simulation's tolerance."""
+    import pandas as pd
+
+    frame = pd.DataFrame({"time_s": [0.0, 5.0], "articulation_cmd_deg": 0.0, "speed_kmh": 20.0,
+                          "engine_speed_rpm": 1500.0})
+    frame.attrs.update(name="hold_20kmh", source="test: a held command")
+    lin = ec.linearize("dc_pump", cycle=frame, at=5.0)
+    assert lin.operating_point["mechanics"] == "three_dof"
+    np.testing.assert_allclose(lin.u0, travelling.u0)
+    scale = np.array([1e7, 1e7, 1e6, 1.0, 500.0, 1.0, 1e-3, 1e-3, 0.1, 0.1, 0.1, 0.1])
+    print("state difference / scale:", np.abs(lin.x0 - travelling.x0) / scale, "residual", lin.residual)
+    assert np.all(np.abs(lin.x0 - travelling.x0) / scale < 1e-5)  # measured below 2e-8
+    np.testing.assert_allclose(np.sort_complex(lin.eigenvalues), np.sort_complex(travelling.eigenvalues), rtol=1e-4)
