@@ -24,11 +24,12 @@ because the controller reads it; at a hold both are held, the rate at 0), ``spee
 the pressures ``p_*_bar`` of hydraulic architectures, the travelling mechanics' yaw rate and
 lateral velocity), whichever of them the architecture and mechanics give.
 
-Operating points: ``equilibrium`` solves dx/dt = 0 at held inputs by a damped Gauss-Newton
-iteration on the scaled states (minimum-norm steps, which also settle the directions in which
-the equilibrium is not unique: the standstill tire wind-up, whose anchor is wherever the frame
-came to rest), refusing one that does not converge (``RunError`` with the residual); or the
-state of a cycle's run at a time (``api.linearize(cycle=..., at=...)``), where dx/dt need not be 0.
+Operating points: ``equilibrium`` solves dx/dt = 0 at held inputs on the scaled states by damped
+Newton (minimum-norm steps, which leave alone the directions in which the equilibrium is not
+unique: the standstill tire wind-up, whose anchor is wherever the frame came to rest) and, where
+that stalls, pseudo-transient continuation, refusing one that does not converge (``RunError``
+with the residual); or the state of a cycle's run at a time (``api.linearize(cycle=...,
+at=...)``), where dx/dt need not be 0.
 """
 
 from __future__ import annotations
@@ -38,7 +39,6 @@ import functools
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -482,10 +482,3 @@ def lock_joint(a: np.ndarray, b: np.ndarray, phi: int = 0, phi_dot: int = 1) -> 
         raise ValueError("the joint torque does not reach the articulation acceleration: nothing to lock with")
     k = -a[phi_dot, rest] / b[phi_dot]
     return a[np.ix_(rest, rest)] + np.outer(b[rest], k)
-
-
-def as_dict(lin: Linearization) -> dict[str, Any]:
-    """The arrays of linear.npz as a dict (names as lists)."""
-    return {"A": lin.A, "B": lin.B, "C": lin.C, "D": lin.D, "x0": lin.x0, "u0": lin.u0,
-            "state_names": list(lin.state_names), "input_names": list(lin.input_names),
-            "output_names": list(lin.output_names)}
