@@ -111,11 +111,11 @@ def test_hydraulic_mode_matches_hand_formula():
     k_t = N_f mu wb/2 / z_max to k_oil r^2; Coulomb friction linearises at rest to its rounding
     slope, a 3.4e4 N m s/rad damper).
 
-    k_oil = K (A_A^2 / V_A + A_B^2 / V_B) counts both sides as closed volumes. At a dc_pump hold
-    one side is not: its pilot-operated check valve stands open to the low-pressure node (the
-    other side's pressure pilots it; its pressure row of A is tied to p_LP at 1/(45,000 s)), and
-    the low-pressure node with its accumulator is soft, so only the closed side's column is
-    stiff: k_oil = K A_B^2 / V_B, 19.3 rad/s where both sides would give 29.0."""
+    k_oil = K (A_A^2 / V_A + A_B^2 / V_B) counts both sides as closed volumes. At this hold one
+    side is not: its pilot-operated check valve stands open to the low-pressure node (its pressure
+    row of A follows p_LP at 45,000 1/s), and the low-pressure node with its accumulator is soft,
+    so only the closed side's column is stiff: k_oil = K A_B^2 / V_B, 19.3 rad/s where both sides
+    would give 29.0."""
     sets = {"tires.friction_standstill": "1e-9", "friction.coulomb": "0", "friction.static_extra": "0",
             "friction.viscous": "0", "joint.damping": "0", "tires.lateral_damping": "0"}
     lin = ec.linearize("dc_pump", overrides=sets)
