@@ -30,7 +30,7 @@ if TYPE_CHECKING:
     from .solver import SolverOptions
 
 __all__ = ["Run", "Comparison", "Sweep", "simulate", "compare", "size", "list_architectures", "list_cycles",
-           "parameters"]
+           "parameters", "study"]
 
 ArchitectureRef = Union[str, "os.PathLike[str]", Any]  # a name, a .toml file, a ParamSet or an architecture
 CycleRef = Union[str, "os.PathLike[str]", Any]  # a name, a file, a log, a Cycle or a DataFrame
@@ -125,16 +125,24 @@ def list_cycles() -> list[str]:
 
 def parameters(architecture: ArchitectureRef) -> pd.DataFrame:
     """Every parameter of an architecture: columns path, value (in ``unit``, as ``effcompare
-    list`` shows it), unit, source; choices have their options as unit, data files 'file'."""
+    list`` shows it), unit, source; choices have their options as unit, data files 'file';
+    ``range_low``, ``range_high`` (in ``unit``) and ``range_source`` for an uncertain value (NaN
+    and '' otherwise)."""
     import pandas as pd
 
     from .architectures.registry import as_architecture
+    from .units import from_si
 
     _, ps = as_architecture(architecture)
-    rows: list[tuple] = [(k, p.value, p.unit, p.source) for k, p in ps.params.items()]
-    rows += [(k, c.value, "(" + "|".join(c.options) + ")", c.source) for k, c in ps.choices.items()]
-    rows += [(k, str(f.file), "file", f.source) for k, f in ps.files.items()]
-    return pd.DataFrame(rows, columns=["path", "value", "unit", "source"])
+    nan = float("nan")
+    rows: list[tuple] = [
+        (k, p.value, p.unit, p.source, *((from_si(v, p.unit) for v in p.range_si) if p.range_si else (nan, nan)),
+         p.range_source)
+        for k, p in ps.params.items()
+    ]
+    rows += [(k, c.value, "(" + "|".join(c.options) + ")", c.source, nan, nan, "") for k, c in ps.choices.items()]
+    rows += [(k, str(f.file), "file", f.source, nan, nan, "") for k, f in ps.files.items()]
+    return pd.DataFrame(rows, columns=["path", "value", "unit", "source", "range_low", "range_high", "range_source"])
 
 
 # ---------------------------------------------------------------------------- runs
@@ -440,3 +448,35 @@ def size(
         manifest=result["manifest"],
         _result=result,
     )
+
+
+def study(
+    architectures: Sequence[ArchitectureRef] | None = None,
+    cycles: Sequence[CycleRef] | None = None,
+    weights: Mapping[str, float] | None = None,
+    baseline: ArchitectureRef = "valve_hydrostatic",
+    overrides: Mapping[str, Any] | None = None,
+    samples: int | None = None,
+    **kw: Any,
+):
+    """The working-day study (``effcompare study``, effcompare/workday.py): each architecture
+    sized on the cycles (default: the working cycles short_loading and load_and_carry), its
+    saving of the machine's fuel against ``baseline`` per working hour, the 5-95 % band over
+    ``samples`` joint samples of the uncertain parameters (default ``workday.DEFAULT_SAMPLES``)
+    and the saving's sensitivity to each. ``kw``: ``grids``, ``options``, ``seed``, ``batch``,
+    ``min_margin`` (workday.study). Returns a ``Study``: ``table`` (study.csv), ``sensitivity``
+    (sensitivity.csv), ``summary``, ``mix``, ``samples``, ``sweeps``, ``standby``, ``manifest``,
+    ``write(dir)``."""
+    from . import workday
+
+    argv = ["effcompare.study", *map(_ref_label, architectures or []), *map(_ref_label, cycles or [])]
+    return workday.study(architectures, cycles, weights, baseline, overrides,
+                         workday.DEFAULT_SAMPLES if samples is None else samples, argv=argv, **kw)
+
+
+def __getattr__(name: str):
+    if name == "Study":
+        from .workday import Study
+
+        return Study
+    raise AttributeError(f"module 'effcompare.api' has no attribute {name!r}")

@@ -79,6 +79,7 @@ def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None):
 def cmd_list(args):
     from .architectures.registry import default_params_file, names, resolve_architecture
     from .cycles import builtin_cycles, load_cycle
+    from .units import from_si
 
     print("Architectures:")
     for n in names():
@@ -100,7 +101,11 @@ def cmd_list(args):
         arch, ps = resolve_architecture(n)
         print(f"\nParameters of {n} (PATH  default unit  source):")
         for path, prm in ps.params.items():
-            print(f"  {path:40s} {prm.value:>12g} {prm.unit:14s} {prm.source}")
+            rng = ""
+            if prm.range_si is not None:
+                lo, hi = (from_si(v, prm.unit) for v in prm.range_si)
+                rng = f"  [range {lo:g}..{hi:g}: {prm.range_source}]"
+            print(f"  {path:40s} {prm.value:>12g} {prm.unit:14s} {prm.source}{rng}")
         for path, c in ps.choices.items():
             print(f"  {path:40s} {c.value:>12s} {'(' + '|'.join(c.options) + ')':14s} {c.source}")
         for path, f in ps.files.items():
@@ -194,6 +199,35 @@ def cmd_size(args):
     return 0
 
 
+def cmd_study(args: argparse.Namespace) -> int:
+    """The working-day study (effcompare/workday.py): a thin layer over ``workday.study``."""
+    from . import cases
+    from .rundir import claimed
+    from .workday import DEFAULT_SAMPLES, study
+
+    grids: dict[str, list[str]] = {}
+    for item in args.grid or []:
+        arch, sep, rest = item.partition(":")
+        if not sep or "=" not in rest:
+            raise InputError(f"--grid '{item}' is not of the form ARCH:PATH=START:STOP:NUM", key="--grid")
+        grids.setdefault(arch.strip(), []).append(rest.strip())
+    if args.samples is None:
+        samples = DEFAULT_SAMPLES
+    elif args.samples.strip() == "0":
+        samples = 0
+    else:
+        samples = _whole_number(args.samples, "--samples")
+    out_dir = Path(args.output) if args.output else cases.new_output_dir("study")
+    with claimed(out_dir, overwrite=args.overwrite):
+        result = study(args.architecture or None, args.cycle or None, list(args.weight or []) or None,
+                       args.baseline, _parse_sets(args.set), samples, grids=grids or None,
+                       options={"solver": args.solver, "rtol": args.rtol, "dt": args.dt}, seed=args.seed,
+                       argv=sys.argv)
+        result.write(out_dir, overwrite=args.overwrite)
+    print(str(out_dir))
+    return 1 if (result.table.status == "failed").all() else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="effcompare", description="Energy-efficiency comparison of wheel-loader steering architectures."
@@ -284,6 +318,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     common(p)
     p.set_defaults(func=cmd_size)
+    p = sub.add_parser("study", help="size each architecture on the cycles, its fuel saving against a baseline "
+                       "per working hour, the saving's 5-95 %% band and its sensitivity to the assumptions")
+    p.add_argument("-a", "--architecture", action="append", help="default: every built-in architecture")
+    p.add_argument("-c", "--cycle", action="append", help="default: the working cycles short_loading, load_and_carry")
+    p.add_argument("--weight", action="append", metavar="CYCLE=SHARE", help="share of a working hour per cycle")
+    p.add_argument("--baseline", default="valve_hydrostatic", metavar="ARCH",
+                   help="the architecture savings are measured against (default valve_hydrostatic)")
+    p.add_argument("--samples", default=None, metavar="N",
+                   help="joint samples of the uncertain parameters for the saving's band (default 16; 0: none)")
+    p.add_argument("--grid", action="append", metavar="ARCH:PATH=START:STOP:NUM",
+                   help="a sizing axis of one architecture (default: its declared sizing axes)")
+    p.add_argument("--seed", type=int, default=20260422, help="seed of the sample (in the manifest)")
+    common(p)
+    p.set_defaults(func=cmd_study)
     p = sub.add_parser("params", help="a self-contained, editable copy of an architecture's parameters")
     p.add_argument("architecture", metavar="ARCH", help="a built-in architecture or a parameter file")
     p.add_argument("-o", "--output", required=True, metavar="FILE.toml", help="the parameter file to write")

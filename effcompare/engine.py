@@ -306,11 +306,13 @@ class Engine:
         return lo + a * (hi - lo)
 
     def fuel_rate(self, omega, brake_power, p):
-        """Fuel mass rate [kg/s] at engine speed [rad/s] and brake power [W]."""
+        """Fuel mass rate [kg/s] at engine speed [rad/s] and brake power [W], times the traced
+        ``engine.bsfc_scale`` where the parameter set has it (the uncertainty of a synthetic map)."""
+        scale = p["engine.bsfc_scale"] if "engine.bsfc_scale" in p else 1.0
         if self.model == "willans":
-            return fuel_rate(omega, brake_power, p)
+            return scale * fuel_rate(omega, brake_power, p)
         torque = brake_power / omega
-        return self.map_fuel(omega, _ramp(torque, FLOOR_WIDTH))
+        return scale * self.map_fuel(omega, _ramp(torque, FLOOR_WIDTH))
 
     def steering_fuel_rates(self, omega, base_torque, steering_power, p):
         """(fuel due to steering, fuel of the whole machine) [kg/s]."""

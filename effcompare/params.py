@@ -51,6 +51,12 @@ class Param:
     positive: bool = False
     description: str = ""
     origin: str = ""
+    # the range an uncertain value may take (``range = [low, high]`` in the file, in its unit) and
+    # why (``range_source``): what ``effcompare study`` samples and differentiates the saving over
+    range_si: tuple[float, float] | None = None
+    range_source: str = ""
+    # the parameter file's value where an override replaced it (None: not overridden)
+    default_si: float | None = None
 
     @property
     def value(self) -> float:
@@ -152,7 +158,9 @@ class ParamSet:
                 )
             p = params[path]
             value_si = float(raw) if where == "si" else parse_value(str(raw), p.unit, where=where, key=path)
-            params[path] = dataclasses.replace(p, value_si=p.check(value_si, where=where), origin=where)
+            default = p.default_si if p.default_si is not None else p.value_si
+            params[path] = dataclasses.replace(p, value_si=p.check(value_si, where=where), origin=where,
+                                               default_si=default)
         return dataclasses.replace(self, params=params, choices=choices)
 
     def tree(self) -> ParamTree:
@@ -163,7 +171,14 @@ class ParamSet:
         """Every resolved parameter in SI, for the manifest."""
         out: dict[str, dict[str, Any]] = {}
         for k, p in sorted(self.params.items()):
-            out[k] = {"value": p.value_si, "unit": p.si_unit, "source": p.source}
+            out[k] = {"value": p.value_si, "unit": p.si_unit, "source": p.source,
+                      "display": {"value": p.value, "unit": p.unit}}
+            if p.range_si is not None:
+                out[k]["range"] = {"low": from_si(p.range_si[0], p.unit), "high": from_si(p.range_si[1], p.unit),
+                                   "unit": p.unit, "source": p.range_source}
+            if p.default_si is not None and p.default_si != p.value_si:
+                out[k]["override"] = p.origin
+                out[k]["default_display"] = {"value": from_si(p.default_si, p.unit), "unit": p.unit}
         for k, c in sorted(self.choices.items()):
             out[k] = {"value": c.value, "unit": "", "source": c.source}
         for k, f in sorted(self.files.items()):
@@ -400,6 +415,7 @@ def _walk(table: Mapping[str, Any], prefix: str, file: Path, out_p, out_f, out_c
             parse_unit(unit, where=where, key=path)
             lo = item.get("min")
             hi = item.get("max")
+            rng = _read_range(item, path, unit, where)
             p = Param(
                 path=path,
                 value_si=0.0,
@@ -410,10 +426,14 @@ def _walk(table: Mapping[str, Any], prefix: str, file: Path, out_p, out_f, out_c
                 positive=bool(item.get("positive", False)),
                 description=str(item.get("description", "")),
                 origin=where,
+                range_si=rng,
+                range_source=str(item.get("range_source", "")),
             )
             out_p[path] = dataclasses.replace(
                 p, value_si=p.check(to_si(value, unit, where=where, key=path), where=where)
             )
+            if rng is not None:
+                _check_range(out_p[path], where)
         elif "file" in item:
             f = (file.parent / str(item["file"])).resolve()
             if not f.exists():
@@ -430,6 +450,43 @@ def _walk(table: Mapping[str, Any], prefix: str, file: Path, out_p, out_f, out_c
             out_c[path] = ChoiceParam(path, str(item["choice"]), options, str(item.get("source", "")))
         else:
             _walk(item, path + ".", file, out_p, out_f, out_c)
+
+
+def _read_range(item: Mapping[str, Any], path: str, unit: str, where: str) -> tuple[float, float] | None:
+    """``range = [low, high]`` (in the parameter's unit, with a ``range_source``) in SI, or None."""
+    if "range" not in item:
+        if "range_source" in item:
+            raise InputError(f"key '{path}': 'range_source' is given without a 'range'", file=where, key=path)
+        return None
+    rng = item["range"]
+    if (
+        not isinstance(rng, list)
+        or len(rng) != 2
+        or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in rng)
+    ):
+        raise InputError(f"key '{path}': range {rng!r} is not a list of two numbers [low, high] in {unit}",
+                         file=where, key=path)
+    if not str(item.get("range_source", "")).strip():
+        raise InputError(f"key '{path}': the range needs a 'range_source' (where it comes from, or why)",
+                         file=where, key=path)
+    return to_si(rng[0], unit, where=where, key=path), to_si(rng[1], unit, where=where, key=path)
+
+
+def _check_range(p: Param, where: str) -> None:
+    """InputError unless low <= value <= high and both ends pass the parameter's own bounds."""
+    assert p.range_si is not None
+    lo, hi = p.range_si
+    shown = f"[{from_si(lo, p.unit):g}, {from_si(hi, p.unit):g}] {p.unit}"
+    tol = 1e-12 * max(abs(lo), abs(hi), abs(p.value_si))
+    if not (lo - tol <= p.value_si <= hi + tol) or not lo < hi:
+        raise InputError(
+            f"key '{p.path}': range {shown} must satisfy low < high and low <= value <= high "
+            f"(value {p.value:g} {p.unit})",
+            file=where,
+            key=p.path,
+        )
+    for end in (lo, hi):
+        p.check(end, where=where)
 
 
 def load_param_file(path: str | Path) -> ParamSet:
@@ -502,6 +559,9 @@ def param_file_text(ps: ParamSet) -> str:
             e["positive"] = True
         if p.description:
             e["description"] = p.description
+        if p.range_si is not None:
+            e["range"] = [from_si(v, p.unit) for v in p.range_si]
+            e["range_source"] = p.range_source
         entries[k] = e
     for k, c in ps.choices.items():
         entries[k] = {"choice": c.value, "options": list(c.options), "source": c.source}

@@ -812,7 +812,10 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
             fac = jnp.where(en_ <= 1.0, jnp.clip(0.9 * en_**-grow, 0.2, 2.0), jnp.clip(0.9 * en_**-cut, 0.1, 0.9))
             h_next = hh * jnp.where(lu_reject, 0.25, fac)
             h_next = jnp.where(accept & clipped, jnp.maximum(h_next, h), h_next)
-            h_next = jnp.maximum(h_next, options.dt_min)
+            # the step sequence is held fixed under differentiation (forward-mode derivatives of a
+            # run are those of the same steps at the perturbed parameters, as a fixed step's are):
+            # through the controller's err^-1/4 the tangent of a near-zero error estimate is unbounded
+            h_next = jax.lax.stop_gradient(jnp.maximum(h_next, options.dt_min))
             t_new = jnp.where(hh >= t_stop - t, t_stop, t + hh)
             z = jnp.where(accept, z_new.at[m].set(t_new), z)
             st = {

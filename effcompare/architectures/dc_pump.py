@@ -129,6 +129,8 @@ class DCPump(Architecture):
         lp = self.loss_poly
         disp = p.pump.displacement
         scale = disp / lp.displacement_ref_m3_rad  # losses scale with size (assumption)
+        if "pump.loss_scale" in p:  # the synthetic map's losses times a traced factor (its uncertainty)
+            scale = scale * p["pump.loss_scale"]
         beta_abs = sabs(beta, 1e-3)
         w_hat = omega / lp.speed_ref_rad_s
         q_ideal = beta * disp * omega

@@ -180,6 +180,8 @@ class ValveHydrostatic(Architecture):
         lp = self.loss_poly
         disp = p.ls_pump.displacement
         scale = disp / lp.displacement_ref_m3_rad  # losses scale with size (assumption, as dc_pump)
+        if "ls_pump.loss_scale" in p:  # the synthetic map's losses times a traced factor (its uncertainty)
+            scale = scale * p["ls_pump.loss_scale"]
         b = sabs(beta, 1e-3)
         w_hat = omega / lp.speed_ref_rad_s
         dp_hat = sabs(p_out, 1e4) / lp.dp_ref_Pa

@@ -549,28 +549,14 @@ def _figures(doc: Doc, figures):
 
 
 def _assumptions(doc: Doc, run: RunData):
-    doc.h(2, "Assumptions and their sources")
-    params = run.manifest.get("parameters_si") or {}
-    if not params:
+    """Every parameter with its source, in the unit ``effcompare list`` shows (report/study.py)."""
+    from .study import parameter_tables
+
+    if not (run.manifest.get("parameters_si") or {}):
+        doc.h(2, "Parameters and their sources")
         doc.p("The manifest records no parameters, so their sources cannot be listed.")
         return
-    doc.p("Every parameter whose source names an assumption (engineering judgement where the reference paper "
-          "gives no number), per architecture, in SI units as the run used them.")
-    for arch, entries in params.items():
-        doc.h(3, arch)
-        assumed, paper, other = [], 0, 0
-        for name, e in entries.items():
-            src = str(e.get("source", ""))
-            if "assumption" in src.lower():
-                assumed.append([[("code", name)], _value_text(e.get("value")), str(e.get("unit", "")) or "–", src])
-            elif "paper" in src.lower():
-                paper += 1
-            else:
-                other += 1
-        doc.p(f"{len(entries)} parameters in all: {paper} from the paper, {len(assumed)} assumptions"
-              + (f", {other} from other named sources." if other else "."))
-        if assumed:
-            doc.table(["parameter", "value", "unit", "source"], assumed)
+    parameter_tables(doc, run.manifest)
 
 
 def _not_covered(doc: Doc, run: RunData, problems):

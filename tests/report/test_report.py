@@ -173,9 +173,10 @@ def test_markdown_content(built):
     for _arch, names in ASSUMED.items():
         for name in names:
             assert name in md
-    section = md.split("## Assumptions and their sources")[1].split("## What the numbers")[0]
-    assert "pump.displacement" not in section  # paper-sourced, counted but not listed
+    section = md.split("## Parameters and their sources")[1].split("## What the numbers")[0]
+    assert "pump.displacement" in section  # every parameter is listed with its source, the paper's too
     assert "2 from the paper, 4 assumptions" in section
+    assert "Novel Energy-Saving Steer-by-Wire System" in section  # the reference study named
     for p in out["figures"]:
         assert f"](figures/{p.name})" in md
     for ref in re.findall(r"\]\((figures/[^)]+)\)", md):

@@ -1,0 +1,176 @@
+"""``effcompare study`` on a short cycle: two architectures, tiny sizing grids, four samples.
+
+One study (dc_pump against valve_hydrostatic on a 3 s ramp at standstill) is run once for the
+module; its files are checked column by column, each sized design against its grid neighbour,
+the band against the nominal saving, and one elasticity against a central difference of the
+saving (two more studies with that parameter at +-5 %, the designs held at the sized ones).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from effcompare.cli import main
+from effcompare.errors import InputError
+
+CC = "cm^3/rev"
+GRIDS = {
+    "dc_pump": {"pump.displacement": (f"6 {CC}", f"14 {CC}", 3), "charge_pump.displacement": [f"6 {CC}"]},
+    "valve_hydrostatic": {"gear_pump.displacement": (f"5 {CC}", f"14 {CC}", 3)},
+}
+KW = {"samples": 4, "batch": 8}
+
+
+@pytest.fixture(scope="module")
+def ramp(tmp_path_factory):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "make_paper_cycles", Path(__file__).resolve().parent.parent / "scripts" / "make_paper_cycles.py"
+    )
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    t, a = gen.profile([(0, 0.3), (-25, 0.5)], rate=12.0, accel=40.0)
+    f = tmp_path_factory.mktemp("cyc") / "ramp_slow.csv"
+    rows = "\n".join(f"{ti:.6f},{ai:.6f},0,1500,0" for ti, ai in zip(t, a, strict=True))
+    f.write_text(
+        "# name: ramp_slow\n# source: test: one ramp to the right at 12 deg/s\n# mechanics: one_dof\n"
+        "time_s,articulation_cmd_deg,speed_kmh,engine_speed_rpm,engine_base_torque_Nm\n" + rows + "\n"
+    )
+    return f
+
+
+@pytest.fixture(scope="module")
+def result(ramp, tmp_path_factory):
+    import effcompare as ec
+
+    st = ec.study(["dc_pump", "valve_hydrostatic"], [str(ramp)], grids=GRIDS, **KW)
+    out = st.write(tmp_path_factory.mktemp("study") / "out")
+    return st, out
+
+
+@pytest.mark.slow
+def test_study_files_and_columns(result):
+    from effcompare.workday import SENSITIVITY_COLUMNS, STUDY_COLUMNS
+
+    st, out = result
+    table = pd.read_csv(out / "study.csv", keep_default_na=False)
+    assert list(table.columns[: len(STUDY_COLUMNS)]) == list(STUDY_COLUMNS)
+    assert list(table.architecture) == ["dc_pump", "valve_hydrostatic"]
+    for _, r in table.iterrows():
+        assert r["status"] == "ok" and r["reason"] == ""
+        assert "=" in r["design"] and CC in r["design"]
+        for c in ("shaft_energy_J_per_h", "steering_fuel_L_per_h", "machine_fuel_L_per_h", "machine_fuel_saving_pct",
+                  "saving_p05_pct", "saving_p95_pct", "margin"):
+            assert math.isfinite(float(r[c])), c
+        assert float(r["margin"]) > 0 and r["limit"]
+        assert float(r["machine_fuel_L_per_h"]) > float(r["steering_fuel_L_per_h"]) > 0
+    base = table.set_index("architecture").loc["valve_hydrostatic"]
+    dc = table.set_index("architecture").loc["dc_pump"]
+    assert float(base["machine_fuel_saving_pct"]) == 0.0
+    expected = 100 * (1 - float(dc["machine_fuel_L_per_h"]) / float(base["machine_fuel_L_per_h"]))
+    assert float(dc["machine_fuel_saving_pct"]) == pytest.approx(expected, rel=1e-9)
+    # the band of the joint samples contains the nominal saving
+    assert float(dc["saving_p05_pct"]) <= float(dc["machine_fuel_saving_pct"]) <= float(dc["saving_p95_pct"])
+    assert float(dc["saving_p05_pct"]) < float(dc["saving_p95_pct"])
+    sens = pd.read_csv(out / "sensitivity.csv", keep_default_na=False)
+    assert list(sens.columns[: len(SENSITIVITY_COLUMNS)]) == list(SENSITIVITY_COLUMNS)
+    assert set(sens.architecture) == {"dc_pump"}
+    # every uncertain parameter of either architecture, each with its simulated range ends
+    assert {"pump.loss_scale", "charge_pump.hm_efficiency", "priority_valve.spring_pressure",
+            "tires.friction_standstill", "engine.bsfc_scale"} <= set(sens.parameter)
+    assert sens.elasticity.map(lambda x: math.isfinite(float(x))).all()
+    assert sens["method"].str.startswith("jvp").all()
+    moved = sens[sens.parameter == "charge_pump.hm_efficiency"].iloc[0]
+    assert moved["saving_at_high_pct"] > moved["saving_at_low_pct"]  # a better charge pump saves more
+    for name in ("summary.csv", "mix.csv", "samples.csv", "standby.csv", "manifest.json",
+                 "sizing/dc_pump/sweep.csv", "sizing/valve_hydrostatic/sweep.csv"):
+        assert (out / name).is_file(), name
+    assert st.manifest["study"]["seed"] and st.manifest["study"]["samples"] == 4
+
+
+@pytest.mark.slow
+def test_sized_design_is_feasible_and_the_one_below_is_not(result):
+    st, _ = result
+    for arch, path in (("dc_pump", "pump.displacement"), ("valve_hydrostatic", "gear_pump.displacement")):
+        sweep = st.sweeps[arch]
+        design = st.manifest["study"]["designs"][arch]["parameters_si"][path] * 2 * math.pi  # m^3/rev
+        values = np.unique(sweep[path])
+        k = int(np.argmin(np.abs(values - design)))
+        assert np.isclose(values[k], design)
+        assert k > 0, f"{arch}: the sized design is the grid's smallest: nothing below it to check"
+        at = sweep[np.isclose(sweep[path], values[k])].iloc[0]
+        below = sweep[np.isclose(sweep[path], values[k - 1])].iloc[0]
+        assert at["status"] == "ok" and at["margin"] > 0
+        assert below["status"] == "infeasible" and "tracking" in below["reason"]
+
+
+@pytest.mark.slow
+def test_elasticity_agrees_with_a_central_difference(result, ramp):
+    """The largest traced sensitivity against (S(+5 %) - S(-5 %)) / 0.1 / S, the designs fixed."""
+    import effcompare as ec
+
+    st, _ = result
+    sens = st.sensitivity
+    table = st.table.set_index("architecture")
+    s0 = float(table.loc["dc_pump", "machine_fuel_saving_pct"])
+    h = 0.05
+    candidates = []
+    for _, r in sens.iterrows():
+        lo, hi, v = float(r["low"]), float(r["high"]), float(r["value"])
+        if lo < v * (1 - h) and v * (1 + h) < hi:
+            candidates.append(r)
+    top = max(candidates, key=lambda r: abs(r["dsaving_dlnparam_pct"]))
+    fixed = {arch: {k: [float(v)] for k, v in d["parameters_si"].items()}
+             for arch, d in st.manifest["study"]["designs"].items()}
+    for g in fixed.values():  # SI per radian inside; the grid takes contract SI (per rev)
+        for k in g:
+            g[k] = [g[k][0] * 2 * math.pi]
+    savings = []
+    for sign in (-1, 1):
+        value = f"{float(top['value']) * (1 + sign * h)!r} {top['unit']}"
+        s = ec.study(["dc_pump", "valve_hydrostatic"], [str(ramp)], grids=fixed, overrides={top["parameter"]: value},
+                     samples=0, batch=8)
+        savings.append(float(s.table.set_index("architecture").loc["dc_pump", "machine_fuel_saving_pct"]))
+    fd = (savings[1] - savings[0]) / (2 * h) / s0
+    print(f"{top['parameter']}: elasticity {top['elasticity']:.5g}, central difference {fd:.5g}")
+    assert top["elasticity"] == pytest.approx(fd, rel=0.05)
+
+
+def test_bad_input_is_one_sentence(capsys):
+    assert main(["study", "--samples", "-3"]) == 2
+    assert "--samples" in capsys.readouterr().err
+    assert main(["study", "-a", "dc_pump", "--set", "pump.displacment=20"]) == 2
+    assert "pump.displacment" in capsys.readouterr().err
+    assert main(["study", "-a", "dc_pump", "--set", "pump.loss_scale=2"]) == 2  # outside its range
+    assert "range" in capsys.readouterr().err
+
+
+def test_parameter_file_range(tmp_path):
+    from effcompare.params import load_param_file, param_file_text
+
+    def write(entry):
+        f = tmp_path / "x.toml"
+        f.write_text(f'[meta]\narchitecture = "dc_pump"\n[g]\nx = {{ {entry} }}\n')
+        return f
+
+    ok = load_param_file(write('value = 20, unit = "bar", source = "s", range = [15, 25], range_source = "r"'))
+    p = ok.params["g.x"]
+    assert p.range_si == (15e5, 25e5) and p.range_source == "r"
+    again = tmp_path / "y.toml"
+    again.write_text(param_file_text(ok))
+    assert load_param_file(again).params["g.x"].range_si == pytest.approx((15e5, 25e5))
+    for bad, words in (
+        ('value = 20, unit = "bar", source = "s", range = [21, 25], range_source = "r"', "low <= value"),
+        ('value = 20, unit = "bar", source = "s", range = [15, 25]', "range_source"),
+        ('value = 20, unit = "bar", source = "s", range = [15], range_source = "r"', "two numbers"),
+        ('value = 2, unit = "bar", source = "s", positive = true, range = [-1, 3], range_source = "r"',
+         "greater than 0"),
+    ):
+        with pytest.raises(InputError, match=words):
+            load_param_file(write(bad))
