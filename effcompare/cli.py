@@ -167,7 +167,9 @@ def cmd_report(args):
     d = Path(args.dir)
     if not d.is_dir():
         raise InputError("is not a results folder (expected manifest.json and summary.csv in it)", file=str(d))
-    if (d / "sweep.csv").exists():
+    if (d / "study.csv").exists():
+        from .report.study import build_study_report as build_report
+    elif (d / "sweep.csv").exists():
         from .report.sweep import build_sweep_report as build_report
     else:
         from .report import build_report

@@ -30,8 +30,10 @@ def _same_row(api: pd.Series, cli: pd.Series):
 def test_listing_and_parameters():
     assert "dc_pump" in ec.list_architectures() and "static_loading" in ec.list_cycles()
     table = ec.parameters("dc_pump")
-    assert list(table.columns) == ["path", "value", "unit", "source"]
+    assert list(table.columns[:4]) == ["path", "value", "unit", "source"]
     assert table.set_index("path").loc["pump.displacement", "unit"] == "cm^3/rev"
+    loss = table.set_index("path").loc["pump.loss_scale"]  # an uncertain value: its range, in its unit
+    assert (loss["range_low"], loss["range_high"]) == (0.7, 1.3) and loss["range_source"]
 
 
 def test_simulate_equals_the_command_line(tmp_path):

@@ -54,6 +54,7 @@ def test_list_shows_paths_units_sources(capsys):
     assert "pump.displacement" in out and "cm^3/rev" in out and "paper Table 2" in out
     assert "charge_pump.displacement" in out
     assert "static_loading" in out and "lane_change_20kmh" in out
+    assert "[range 0.7..1.3: assumption: the map is synthetic" in out  # pump.loss_scale's range and its reason
 
 
 def test_simulate_writes_the_contract_files(capsys, tmp_path):
