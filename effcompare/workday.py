@@ -200,7 +200,7 @@ def _row(res, i):
 _JVP_PROGRAMS: dict = {}
 
 
-def _jvp_program(arch, mech, options):
+def _jvp_program(arch, mech, options, n_out: int = 1, per: int = 1):
     """The machine fuel of a run and its forward-mode derivative along one tangent, vmapped over
     (parameters, tangent) pairs: one compiled program per architecture, mechanics and options."""
     import jax
@@ -208,13 +208,13 @@ def _jvp_program(arch, mech, options):
 
     from .solver import _traced, jit
 
-    key = (arch, mech, options)
+    key = (arch, mech, options, n_out, per)
     fn = _JVP_PROGRAMS.get(key)
     if fn is None:
 
         def one(p, dp, cyc):
             def fuel(q):
-                return _traced(arch, mech, options, 1, 1, q, cyc)["integrals"]["fuel_machine"]
+                return _traced(arch, mech, options, n_out, per, q, cyc)["integrals"]["fuel_machine"]
 
             value, tangent = jax.jvp(fuel, (p,), (dp,))
             return value, tangent, jnp.isfinite(value) & jnp.isfinite(tangent)
@@ -231,7 +231,7 @@ def _derivatives(a: _Arch, cycles, arrays, paths: list[str], weights, options) -
 
     from .mechanics import MODELS
     from .params import ParamTree
-    from .solver import SolverOptions
+    from .solver import SolverOptions, program_grid
 
     if not paths:
         return float("nan"), {}
@@ -246,7 +246,7 @@ def _derivatives(a: _Arch, cycles, arrays, paths: list[str], weights, options) -
     density = ps.value("engine.fuel_density")
     total, grads = 0.0, np.zeros(k)
     for cycle in cycles:
-        fn = _jvp_program(a.arch, MODELS[cycle.mechanics], opts)
+        fn = _jvp_program(a.arch, MODELS[cycle.mechanics], opts, *program_grid(opts, float(cycle.duration)))
         res = fn(ParamTree(flat), ParamTree(tang), arrays[cycle.name])
         value, tangent, finite = jax.tree_util.tree_map(np.asarray, res)
         if not np.all(finite):
@@ -589,7 +589,8 @@ def study(
                 dma = deriv[a.label].get(k, 0.0) if own is not None else 0.0
                 dmb = deriv[base].get(k, 0.0) if pb is not None else 0.0
                 d = -100.0 * (dma * fb - fa * dmb) / fb**2
-                method = "jvp (forward mode through the adaptive run, its steps held fixed)"
+                method = ("jvp (forward mode through the adaptive run, its steps held fixed)"
+                          if opts.method == "adaptive" else f"jvp (forward mode through the fixed {opts.dt:g} s step)")
                 s_ref = s_jvp
             from .units import from_si
 
