@@ -228,9 +228,9 @@ def parameter_tables(doc: Doc, manifest: dict) -> None:
         doc.table(["parameter", "value", "unit", "source"], rows)
 
 
-def build_study_report(folder) -> dict:
+def build_study_report(run_dir) -> dict:
     """The tornado charts, report.md and report.html of a study folder, from its files alone."""
-    sd = load_study(folder)
+    sd = load_study(run_dir)
     out = sd.dir / "figures"
     figures = []
     base = sd.manifest.get("study", {}).get("baseline", "")
