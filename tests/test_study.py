@@ -74,7 +74,8 @@ def test_study_files_and_columns(result):
     dc = table.set_index("architecture").loc["dc_pump"]
     assert float(base["machine_fuel_saving_pct"]) == 0.0
     expected = 100 * (1 - float(dc["machine_fuel_L_per_h"]) / float(base["machine_fuel_L_per_h"]))
-    assert float(dc["machine_fuel_saving_pct"]) == pytest.approx(expected, rel=1e-9)
+    # from the CSV's values, written with 10 significant digits
+    assert float(dc["machine_fuel_saving_pct"]) == pytest.approx(expected, rel=1e-8)
     # the band of the joint samples contains the nominal saving
     assert float(dc["saving_p05_pct"]) <= float(dc["machine_fuel_saving_pct"]) <= float(dc["saving_p95_pct"])
     assert float(dc["saving_p05_pct"]) < float(dc["saving_p95_pct"])
