@@ -104,7 +104,7 @@ def tornado_figure(sd: StudyData, arch: str, out_dir: Path, n: int = 10) -> Path
     ax.set_yticklabels(labels)
     ax.axvline(nominal, color="k", lw=0.8)
     ax.set_xlabel(f"machine fuel saving against {sd.manifest.get('study', {}).get('baseline', 'the baseline')} [%]")
-    ax.set_title(f"{arch}: saving at each range end (blue: low, red: high; line: nominal {nominal:.2f} %)")
+    ax.set_title(f"{arch}: blue = range low, red = range high, line = nominal {nominal:.2f} %", loc="right")
     fig.tight_layout()
     return _save(fig, out_dir / f"tornado_{safe_name(arch)}.png")
 
