@@ -43,7 +43,7 @@ set_cpu_devices(_cpu_devices())
 __version__ = "0.1.0"
 
 _API = ("simulate", "compare", "size", "list_architectures", "list_cycles", "parameters", "Run", "Comparison", "Sweep",
-        "linearize", "Linearization")
+        "linearize", "Linearization", "study", "Study")
 
 
 def __getattr__(name: str):
