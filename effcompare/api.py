@@ -178,11 +178,13 @@ def _ref_label(ref) -> str:
 
 def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleRef], sets: Mapping[str, Any] | None,
                options: SolverOptions, weight_items: Iterable[str] | None = None, workers: int | str | None = 1,
-               argv: Sequence[str] | None = None) -> Comparison:
+               argv: Sequence[str] | None = None, baseline: str | None = None) -> Comparison:
     """Every architecture on every cycle (what ``simulate`` and ``compare`` run): ``sets`` apply
     to the architectures that have the parameter (each key must belong to one of them);
     ``weight_items`` (``CYCLE=SHARE``) add the weighted mix; ``workers`` as ``--workers``;
-    ``argv`` is the manifest's command line. Progress goes to stderr."""
+    ``argv`` is the manifest's command line; ``baseline``: the architecture the savings columns
+    are measured against (``cases.resolve_baseline``: default valve_hydrostatic when compared,
+    "none" for none). Progress goes to stderr."""
     import pandas as pd
 
     from . import cases as study
@@ -223,6 +225,7 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
             spellings[os.fspath(ref)] = case.cycle.name
         spellings[case.cycle.name] = case.cycle.name
     weights = study.parse_weights(weight_items, spellings)  # None without weights; checked before running
+    saving_baseline = study.resolve_baseline(baseline, [c.arch_label for c in cases])
     n_workers = count_workers(workers, len(cases))
     rows, series = [], {}
     print(
@@ -243,10 +246,12 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
             + (f"  ({row['reason']})" if row["reason"] else ""),
             file=sys.stderr,
         )
-    extra: dict[str, Any] = {"limitations": LIMITATIONS}
+    study.add_savings(rows, saving_baseline)
+    extra: dict[str, Any] = {"limitations": LIMITATIONS, "saving_baseline": saving_baseline}
     mix = None
     if weights is not None:
         mix = study.weighted_mix_rows(rows, weights)
+        study.add_savings(mix, saving_baseline)
         extra["weights"] = weights
         extra["mix_file"] = (
             "mix.csv: one row per architecture, cycle 'weighted_mix' = one working hour of the cycles in the shares "
@@ -305,9 +310,11 @@ def compare(
     *,
     options: SolverOptions | Mapping[str, Any] | None = None,
     workers: int | str = 1,
+    baseline: str | None = None,
 ) -> Comparison:
     """Every architecture on every cycle (``effcompare compare``); the cycles of one architecture
-    run in one batch.
+    run in one batch. ``baseline``: the architecture the savings columns are measured against
+    (default valve_hydrostatic when it is compared; "none": no savings).
 
     ``architectures`` default to all, ``cycles`` to the command line's default cycles. Each
     override applies to the architectures that have the parameter. ``weights``: {cycle: share of
@@ -321,7 +328,8 @@ def compare(
     archs = list(architectures) if architectures else names()
     cycle_refs = list(cycles) if cycles else _builtin_default_cycles()
     argv = ["effcompare.compare", *map(_ref_label, archs), *map(_ref_label, cycle_refs)]
-    return run_matrix(archs, cycle_refs, overrides, _options(options), _weight_items(weights), workers, argv)
+    return run_matrix(archs, cycle_refs, overrides, _options(options), _weight_items(weights), workers, argv,
+                      baseline)
 
 
 def _grid_axes(grid: Mapping[str, Any], ps) -> dict:

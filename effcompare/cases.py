@@ -68,6 +68,30 @@ EXTRA_COLUMNS = (
     "peak_motor_voltage_V",  # electric: largest motor terminal voltage (back-EMF + resistive drop)
     "margin",  # smallest normalised slack over the architecture's limits (> 0 feasible; limits.py)
     "limit",  # the limit that margin is measured against
+    "engine_speed_min_rpm",  # lowest engine speed over the cycle (prescribed: the cycle's lowest)
+    "engine_droop_max_pct",  # governed engine: largest speed droop below the governor's set point [%]; else empty
+    "engine_brake_energy_J",  # governed engine: its brake work (base load + steering + kinetic energy change)
+    "engine_base_work_J",  # governed engine: the base load's work at the actual speed
+    "engine_kinetic_energy_change_J",  # governed engine: J (omega_end^2 - omega_start^2) / 2
+    "engine_balance_residual_J",  # governed engine: brake - base work - shaft energy - kinetic energy change
+    "shaft_energy_saving_pct",  # compare: shaft energy saved against the baseline architecture on this cycle [%]
+    "fuel_saving_pct",  # compare: steering fuel (fuel_g) saved against the baseline [%]
+    "machine_fuel_saving_pct",  # compare: whole-machine fuel (machine_fuel_g) saved against the baseline [%]
+    "saving_baseline",  # compare: the architecture the savings are measured against (empty: none)
+)
+# the savings against a baseline: (column, the row's quantity it compares)
+SAVINGS = (
+    ("shaft_energy_saving_pct", "shaft_energy_J"),
+    ("fuel_saving_pct", "fuel_g"),
+    ("machine_fuel_saving_pct", "machine_fuel_g"),
+)
+DEFAULT_BASELINE = "valve_hydrostatic"
+# the governed engine's energies: they add up over a working hour as the summary's energies do
+ENGINE_ENERGY_COLUMNS = (
+    "engine_brake_energy_J",
+    "engine_base_work_J",
+    "engine_kinetic_energy_change_J",
+    "engine_balance_residual_J",
 )
 
 TIMESERIES_COMMON = (
@@ -144,6 +168,14 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
     # the reasons through the architecture's method: its declared limits unless a class adds its own
     reasons = case.arch.feasibility(metrics, ps)
     solver = out.get("solver", {})
+    nan = float("nan")
+    governed = "engine_brake" in integ  # the governed engine's balance: brake = base + shaft + kinetic change
+    if governed:
+        brake, base_work = float(integ["engine_brake"]), float(integ["engine_base"])
+        kinetic = float(out["engine_kinetic_end"] - out["engine_kinetic_start"])
+        engine_residual = brake - base_work - shaft - kinetic
+    else:
+        brake = base_work = kinetic = engine_residual = nan
     if not bool(out["finite"]):
         status, reason = "failed", "the simulation diverged (non-finite state)"
         if bool(solver.get("stalled", False)):
@@ -157,6 +189,13 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
             reason = (
                 f"energy balance residual {residual:.4g} J is {abs(residual) / max(abs(shaft), 1.0):.2%} "
                 f"of the shaft energy (limit {BALANCE_TOLERANCE:.1%})"
+            )
+        elif governed and not balance_ok(brake, engine_residual):
+            status = "failed"
+            reason = (
+                f"engine energy balance residual {engine_residual:.4g} J is "
+                f"{abs(engine_residual) / max(abs(brake), 1.0):.2%} of the engine's brake work "
+                f"(limit {BALANCE_TOLERANCE:.1%})"
             )
         elif reasons:
             status, reason = "infeasible", "; ".join(reasons)
@@ -192,8 +231,61 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
         "solver_lu_rejections": float(solver.get("lu_rejections", 0)),
         "margin": margin if status != "failed" else float("nan"),
         "limit": limit if status != "failed" else "",
+        "engine_speed_min_rpm": metrics.get("engine_speed_min_rpm", nan),
+        "engine_droop_max_pct": metrics.get("engine_droop_max_pct", nan),
+        "engine_brake_energy_J": brake,
+        "engine_base_work_J": base_work,
+        "engine_kinetic_energy_change_J": kinetic,
+        "engine_balance_residual_J": engine_residual,
+        **{col: nan for col, _ in SAVINGS},
+        "saving_baseline": "",
     }
     return {k: row[k] for k in SUMMARY_COLUMNS + EXTRA_COLUMNS}
+
+
+def _saving(baseline: float, value: float) -> float:
+    """100 (baseline - value) / baseline [%]; NaN where the baseline is not a positive number."""
+    try:
+        b, v = float(baseline), float(value)
+    except (TypeError, ValueError):
+        return float("nan")
+    if not (math.isfinite(b) and math.isfinite(v) and b > 0.0):
+        return float("nan")
+    return 100.0 * (b - v) / b
+
+
+def resolve_baseline(requested: str | None, architectures: Iterable[str]) -> str | None:
+    """The architecture the savings are measured against: ``requested`` (it must be in the
+    comparison), or by default (None) ``DEFAULT_BASELINE`` when the comparison has it; an empty
+    string or "none": no baseline."""
+    labels = list(dict.fromkeys(architectures))
+    if requested is None:
+        return DEFAULT_BASELINE if DEFAULT_BASELINE in labels else None
+    if requested.strip().lower() in ("", "none"):
+        return None
+    if requested not in labels:
+        raise InputError(
+            f"--baseline '{requested}' is not one of the compared architectures {', '.join(labels)}",
+            key="--baseline",
+        )
+    return requested
+
+
+def add_savings(rows: Iterable[dict], baseline: str | None) -> None:
+    """Fill each row's savings (``SAVINGS``) against the baseline's row of the same cycle
+    (variant 0), in place: 100 (baseline - row) / baseline [%], > 0 where the row needs less.
+    Empty (NaN) without a baseline, where either run failed, or where the baseline's quantity
+    is not positive; the baseline's own row saves 0."""
+    rows = list(rows)
+    base = {
+        r["cycle"]: r for r in rows if baseline is not None and r["architecture"] == baseline and int(r["variant"]) == 0
+    }
+    for r in rows:
+        b = base.get(r["cycle"])
+        usable = b is not None and "failed" not in (b["status"], r["status"])
+        for col, key in SAVINGS:
+            r[col] = _saving(b[key], r[key]) if usable and b is not None else float("nan")
+        r["saving_baseline"] = baseline if b is not None else ""
 
 
 # ---------------------------------------------------------------------------- weighted mix
@@ -205,8 +297,8 @@ _ADDITIVE = tuple(
 )
 _PER_HOUR = ("fuel_L_per_h", "machine_fuel_L_per_h")  # share-weighted means
 _MAXED = ("tracking_max_deg", "peak_pressure_bar", "peak_shaft_power_W", "peak_motor_current_A", "peak_bus_power_W",
-          "engine_overload_Nm", "peak_motor_voltage_V")
-_MINNED = ("min_low_pressure_bar", "engine_torque_margin_Nm")
+          "engine_overload_Nm", "peak_motor_voltage_V", "engine_droop_max_pct")
+_MINNED = ("min_low_pressure_bar", "engine_torque_margin_Nm", "engine_speed_min_rpm")
 
 
 def parse_weights(items: Iterable[str] | None, cycles: Mapping[str, str]) -> dict[str, float] | None:
@@ -272,7 +364,7 @@ def weighted_mix_row(rows: Mapping[str, Mapping], weights: Mapping[str, float]) 
     def vals(k):
         return [(w, r[k]) for w, r in zip(ws, rs, strict=False) if not (isinstance(r[k], float) and math.isnan(r[k]))]
 
-    for k in _ADDITIVE:
+    for k in _ADDITIVE + ENGINE_ENERGY_COLUMNS:
         row[k] = sum(w * 3600.0 / r["duration_s"] * r[k] for w, r in zip(ws, rs, strict=False))
     for k in _PER_HOUR:
         row[k] = sum(w * x for w, x in vals(k)) if vals(k) else float("nan")
@@ -319,7 +411,10 @@ def timeseries_frame(case: Case, out: Mapping) -> pd.DataFrame:
     if case.cycle.mechanics in ("three_dof", "switching"):
         cols += TIMESERIES_TRAVEL
     extra = [
-        k for k in ("machine_fuel_rate_g_s", "engine_overload_Nm", "stored_energy_J", "tracking_error_deg") if k in s
+        k
+        for k in ("machine_fuel_rate_g_s", "engine_overload_Nm", "stored_energy_J", "tracking_error_deg",
+                  "engine_speed_set_rpm", "engine_torque_Nm", "engine_droop_pct")
+        if k in s
     ]
     return pd.DataFrame({c: np.asarray(s[c]) for c in cols + extra})
 

@@ -60,7 +60,7 @@ def _builtin_default_cycles():
     return [c for c in DEFAULT_CYCLES if c in have]
 
 
-def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None):
+def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None, baseline=None):
     from . import cases as study
     from .api import run_matrix
     from .rundir import claimed
@@ -70,7 +70,7 @@ def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None):
     n_workers = args.workers if hasattr(args, "workers") else 1
     out_dir = Path(args.output) if args.output else study.new_output_dir(command)
     with claimed(out_dir, overwrite=args.overwrite):  # checked and locked before the first simulation
-        result = run_matrix(arch_refs, cycle_refs, sets, options, weight_items, n_workers, sys.argv)
+        result = run_matrix(arch_refs, cycle_refs, sets, options, weight_items, n_workers, sys.argv, baseline)
         result.write(out_dir, overwrite=args.overwrite)
     print(str(out_dir))
     return result._rows
@@ -127,7 +127,7 @@ def cmd_compare(args):
 
     archs = args.architecture or names()
     cycles = args.cycle or _builtin_default_cycles()
-    rows = _run_cases(args, archs, cycles, _parse_sets(args.set), "compare", args.weight)
+    rows = _run_cases(args, archs, cycles, _parse_sets(args.set), "compare", args.weight, args.baseline)
     return 1 if rows and all(r["status"] == "failed" for r in rows) else 0
 
 
@@ -253,6 +253,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N|auto",
         help="local worker processes for the batches (one per architecture) side by side "
         "(default auto: one per available core; 1 runs in this process)",
+    )
+    p.add_argument(
+        "--baseline",
+        metavar="ARCH",
+        help="the architecture the savings columns (shaft_energy_saving_pct, fuel_saving_pct, "
+        "machine_fuel_saving_pct) are measured against (default valve_hydrostatic when compared; none: no savings)",
     )
     common(p)
     p.set_defaults(func=cmd_compare)

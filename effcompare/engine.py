@@ -34,9 +34,42 @@ first time it is positive; the summary reports ``engine_overload_Nm`` and status
 ``infeasible``: it is never clipped silently.
 
 Fuel due to steering = fuel(base load + steering) - fuel(base load) at the cycle's engine
-speed and base torque: the marginal fuel that a comparison needs. The engine speed of the cycle
-drives every engine-mounted pump and the alternator (the architectures read it from the
-cycle's inputs).
+speed and base torque: the marginal fuel that a comparison needs.
+
+Engine speed: ``engine.governor`` (a ``{choice}``)
+
+``prescribed``
+    The cycle's ``engine_speed_rpm`` is the engine's speed, whatever the load: it drives every
+    engine-mounted pump and the alternator, the fuel is read at it, and a load above the
+    full-load torque is the ``overload`` above (infeasible, ``engine_overload_Nm``).
+
+``governed`` (the default of the shipped vehicle file)
+    Engine speed omega is a state of the simulation, with the rotating inertia J
+    (``engine.inertia``: crank, flywheel, the pump drive reflected to it):
+    J d(omega)/dt = T_e - T_base - P_shaft / omega. The cycle's speed omega_s is the set point
+    of a proportional (droop) all-speed governor: it asks for the brake torque
+    T_dem = T_ref + K (omega_s - omega), K = T_fl(omega_s) / (delta omega_s), so that from the
+    reference load T_ref to the full-load torque at the set point the speed falls by the droop
+    delta (``engine.governor_droop``, a share of the set point). The engine delivers T_dem
+    limited by its full-load curve at the actual speed (above: the engine lugs down, the speed
+    falls further) and by the motoring torque ``engine.friction_torque`` below (fuel cut to the
+    floor: the load drives the engine). ``engine.governor_reference`` sets T_ref: ``base_load``
+    (T_ref = the cycle's base torque: the cycle's speed is what the engine runs at under its
+    base load alone, as a log of the machine measures it, and the steering's own torque droops
+    it further) or ``no_load`` (T_ref = 0: the cycle's speed is the governor's no-load speed,
+    and the base load droops it too). In steady state below full load the speed is
+    omega = omega_s - (T_load - T_ref) / K (:func:`steady_speed`). Pumps and the alternator run
+    at the actual speed (the architectures read it as ``Inputs.engine_speed``), so a heavier
+    steering load lowers the flow it gets. The fuel comes from the map at the actual speed and
+    brake torque T_e; fuel due to steering is fuel(omega, T_e) - fuel(omega, T_e - P_shaft /
+    omega), the steering's marginal fuel at the actual operating point. The run is infeasible
+    for the engine only when the speed droops more than ``engine.droop_max`` below the set
+    point (limits.ENGINE_DROOP: how far and first when); the torque the load asks beyond the
+    full-load curve is still reported (``engine_overload_Nm``), it is no limit there. The
+    governor's actuator (rack, flyweights) is taken as fast against the engine's own time
+    constant J delta omega_s / T_fl (about 50 ms at the defaults): an assumption.
+    Energy: brake work = base-load work + steering shaft energy + change of the engine's kinetic
+    energy J omega^2 / 2 (docs/energy-accounting.md), checked per run.
 
 The default map (architectures/data/engine_bsfc_map_55kw.csv) is SYNTHETIC: an assumption
 shaped like published maps of 50-60 kW turbo-diesels, anchored to the Kubota V3307-DI-T figures
@@ -61,6 +94,10 @@ from .errors import InputError, require_columns
 from .params import file_digest
 
 MODELS = ("bsfc_map", "willans")
+GOVERNORS = ("governed", "prescribed")
+GOVERNOR_REFERENCES = ("base_load", "no_load")
+TORQUE_ROUNDING = 0.5  # [N m] the governed torque's limits (full load, motoring) are rounded over this
+MIN_SPEED = 1.0  # [rad/s] the steering torque P / omega is taken at no less than this (a stalled engine)
 FLOOR_WIDTH = 0.5  # [N m] rounding of the ramp to the zero-torque (motoring/idle) floor
 BSFC_BOUNDS = (100.0, 5000.0)  # [g/kWh] plausible for a map point (light load reaches 1000+)
 RPM = math.pi / 30.0
@@ -275,7 +312,33 @@ def load_full_load_curve(path: str | Path) -> FullLoadCurve:
 class Engine:
     """The engine of one parameter set: static under jit (hash by identity), data as constants."""
 
-    def __init__(self, model: str, bsfc_map: BsfcMap | None = None, full_load: FullLoadCurve | None = None):
+    def __init__(
+        self,
+        model: str,
+        bsfc_map: BsfcMap | None = None,
+        full_load: FullLoadCurve | None = None,
+        governor: str = "prescribed",
+        reference: str = "base_load",
+    ):
+        if governor not in GOVERNORS:
+            raise InputError(
+                f"key 'engine.governor': value '{governor}' is not one of {', '.join(GOVERNORS)}",
+                key="engine.governor",
+            )
+        if reference not in GOVERNOR_REFERENCES:
+            raise InputError(
+                f"key 'engine.governor_reference': value '{reference}' is not one of "
+                f"{', '.join(GOVERNOR_REFERENCES)}",
+                key="engine.governor_reference",
+            )
+        if governor == "governed" and full_load is None:
+            raise InputError(
+                "key 'engine.full_load': engine.governor is 'governed' but no full-load curve is given "
+                "(the governor's droop and torque limit are read from it)",
+                key="engine.full_load",
+            )
+        self.governor = governor
+        self.reference = reference
         if model not in MODELS:
             raise InputError(
                 f"key 'engine.model': value '{model}' is not one of {', '.join(MODELS)}", key="engine.model"
@@ -329,27 +392,93 @@ class Engine:
         """Base + steering torque above the full-load torque [N m] (> 0: the engine cannot deliver it)."""
         return base_torque + steering_power / omega - self.full_load_torque(omega)
 
+    # governed speed ----------------------------------------------------------------
+    @property
+    def governed(self) -> bool:
+        return self.governor == "governed"
+
+    def governor_gain(self, omega_set, p):
+        """K [N m s/rad]: the governor's torque per unit speed error, T_fl(omega_s) / (delta omega_s)."""
+        return self.full_load_torque(omega_set) / (p.engine.governor_droop * omega_set)
+
+    def reference_torque(self, base_torque):
+        """The load at which the governor holds the set point exactly [N m] (governor_reference)."""
+        return base_torque if self.reference == "base_load" else jnp.zeros_like(base_torque)
+
+    def demand_torque(self, omega, omega_set, base_torque, p):
+        """The brake torque the governor asks for [N m] (before the engine's limits)."""
+        return self.reference_torque(base_torque) + self.governor_gain(omega_set, p) * (omega_set - omega)
+
+    def brake_torque(self, omega, omega_set, base_torque, p):
+        """The engine's brake torque [N m]: the governor's demand within [-friction, full load].
+
+        Both limits are rounded over ``TORQUE_ROUNDING`` (C1; exactly the demand or the limit
+        farther than that from the corner), so that the Jacobian the integrator uses is continuous."""
+        demand = self.demand_torque(omega, omega_set, base_torque, p)
+        full = self.full_load_torque(omega)
+        below_full = demand - _ramp(demand - full, TORQUE_ROUNDING)  # min(demand, full)
+        motoring = -p.engine.friction_torque
+        return motoring + _ramp(below_full - motoring, TORQUE_ROUNDING)  # max(., motoring)
+
+    def speed_derivative(self, omega, omega_set, base_torque, steering_power, p):
+        """(d omega / dt [rad/s^2], brake torque [N m], steering torque [N m]) of the governed engine."""
+        brake = self.brake_torque(omega, omega_set, base_torque, p)
+        steer = steering_power / jnp.maximum(omega, MIN_SPEED)
+        return (brake - base_torque - steer) / p.engine.inertia, brake, steer
+
+    def initial_speed(self, omega_set, base_torque, p):
+        """The steady speed at the cycle's first row with no steering load [rad/s] (below full load)."""
+        return steady_speed(self, omega_set, base_torque, 0.0, p)
+
+    def governed_fuel_rates(self, omega, brake_torque, steering_power, p):
+        """(fuel due to steering, fuel of the whole machine) [kg/s] at the actual operating point:
+        fuel(omega, T_e) - fuel(omega, T_e - P_shaft / omega), and fuel(omega, T_e)."""
+        brake_power = brake_torque * omega
+        machine = self.fuel_rate(omega, brake_power, p)
+        return machine - self.fuel_rate(omega, brake_power - steering_power, p), machine
+
     __hash__ = object.__hash__
     __eq__ = object.__eq__
 
 
+def steady_speed(engine: Engine, omega_set, base_torque, steering_torque, p):
+    """The governed engine's steady speed under a constant base and steering torque [rad/s],
+    below full load: the speed at which the governor's demand (``Engine.demand_torque``) equals
+    the load, omega_s - (T_base + T_steer - T_ref) / K. With the ``base_load`` reference the
+    droop is delta T_steer / T_fl(omega_s) of the set point."""
+    base = jnp.asarray(base_torque)
+    load = base + steering_torque
+    return omega_set - (load - engine.reference_torque(base)) / engine.governor_gain(omega_set, p)
+
+
 @functools.lru_cache(maxsize=32)
-def _engine(model: str, map_file: str | None, full_load_file: str | None, digests: tuple = ()) -> Engine:
+def _engine(
+    model: str,
+    map_file: str | None,
+    full_load_file: str | None,
+    digests: tuple = (),
+    governor: str = "prescribed",
+    reference: str = "base_load",
+) -> Engine:
     # ``digests``: the files' contents (sha256) are part of the cache key, as they are of the
     # architecture's (architectures/base.py): a file edited between two builds is read again
     m = load_bsfc_map(map_file) if (model == "bsfc_map" and map_file) else None
     fl = load_full_load_curve(full_load_file) if full_load_file else None
-    return Engine(model, m, fl)
+    return Engine(model, m, fl, governor, reference)
 
 
 def engine_model(paramset) -> Engine:
-    """The engine of a parameter set (cached; Willans line when ``engine.model`` is absent)."""
+    """The engine of a parameter set (cached; Willans line when ``engine.model`` is absent, the
+    prescribed speed when ``engine.governor`` is)."""
     choices = getattr(paramset, "choices", {})
     files = getattr(paramset, "files", {})
     model = choices["engine.model"].value if "engine.model" in choices else "willans"
+    governor = choices["engine.governor"].value if "engine.governor" in choices else "prescribed"
+    reference = choices["engine.governor_reference"].value if "engine.governor_reference" in choices else "base_load"
     mfile = str(files["engine.bsfc_map"].file) if "engine.bsfc_map" in files else None
     ffile = str(files["engine.full_load"].file) if "engine.full_load" in files else None
-    return _engine(model, mfile, ffile, tuple(file_digest(f) for f in (mfile, ffile) if f))
+    digests = tuple(file_digest(f) for f in (mfile, ffile) if f)
+    return _engine(model, mfile, ffile, digests, governor, reference)
 
 
 # ------------------------------------------------------------------------------ default data

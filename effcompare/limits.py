@@ -2,7 +2,8 @@
 
 An architecture lists its limits (:class:`Limit`: a metric of the run, a threshold read from its
 parameter file, a direction) as ``Architecture.limits``; the limits every architecture shares
-(the articulation requirement, the engine's full-load torque) are :data:`COMMON_LIMITS`. From
+(the articulation requirement, the engine's full-load torque or, governed, its speed droop) are
+:data:`COMMON_LIMITS`. From
 that one declaration come
 
 * the ``status``/``reason`` of ``simulate``, ``compare`` and ``size`` (:func:`check`),
@@ -192,9 +193,24 @@ ENGINE_OVERLOAD = Limit(
     ),
 )
 
+ENGINE_DROOP = Limit(
+    name="engine_droop",
+    metric="engine_droop_max_pct",
+    threshold=("engine.droop_max",),
+    direction="max",
+    quantity="engine speed droop below the governor's set point",
+    unit="%",
+    si_to_metric=100.0,
+    digits=2,
+    when="engine_droop_first_s",
+    consequence="(the engine leaves its governor range and lugs toward stall)",
+)
+
 # every architecture is held to these, after its own limits (an own limit is usually the cause
-# when the articulation cannot follow too)
-COMMON_LIMITS: tuple[Limit, ...] = (TRACKING, ENGINE_OVERLOAD)
+# when the articulation cannot follow too). The engine's: the full-load torque with the
+# prescribed speed (engine.governor = prescribed), the speed droop with the governed engine (each
+# metric is absent in the other mode, so its limit is left out)
+COMMON_LIMITS: tuple[Limit, ...] = (TRACKING, ENGINE_OVERLOAD, ENGINE_DROOP)
 
 
 # --------------------------------------------------------------------------------- evaluation
@@ -297,6 +313,9 @@ def batch_margins(limits: Sequence[Limit], rows, ps, overrides: Mapping[str, np.
             v = np.asarray(rows[lim.metric], dtype=float)
         else:
             v = np.full(n, np.nan)
+        if not np.any(np.isfinite(v)):  # the limit applies to no row (the other engine mode's): no threshold read
+            cols.append(np.full(n, np.nan))
+            continue
         thr = np.broadcast_to(np.asarray(lim.threshold_value(get), dtype=float), (n,))
         scale = np.broadcast_to(np.asarray(lim.scale_value(ps, thr), dtype=float), (n,))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -352,9 +371,14 @@ def extrema_metrics(ext: Mapping, *, hydraulic: bool = True, xp=np) -> dict:
         "peak_bus_power_W": g("peak_bus_power"),
         "peak_motor_voltage_V": g("peak_motor_voltage"),
     }
-    if "engine_overload" in ext:
+    if "engine_droop" in ext:  # governed engine: the droop is the limit, a torque excess is no failure
+        m["engine_droop_max_pct"] = ext["engine_droop"]
+        m["engine_droop_first_s"] = -g("engine_droop_first", -xp.inf)
+    elif "engine_overload" in ext:
         m["engine_torque_margin_Nm"] = -ext["engine_overload"]
         m["engine_overload_first_s"] = -g("engine_overload_first", -xp.inf)
+    if "engine_speed_min" in ext:
+        m["engine_speed_min_rpm"] = -ext["engine_speed_min"]
     return m
 
 

@@ -147,7 +147,10 @@ def _combine(per_cycle: dict[str, list[dict]], weights: dict[str, float], n: int
     cycles = list(per_cycle)
     if len(cycles) == 1:
         return per_cycle[cycles[0]]
+    from .cases import ENGINE_ENERGY_COLUMNS
+
     additive = [c for c in SUMMARY_COLUMNS if c.endswith("_J") or c in ("fuel_g", "fuel_L", "machine_fuel_g")]
+    additive += list(ENGINE_ENERGY_COLUMNS)
     out = []
     for i in range(n):
         rows = [per_cycle[c][i] for c in cycles]
@@ -172,6 +175,8 @@ def _combine(per_cycle: dict[str, list[dict]], weights: dict[str, float], n: int
             ("engine_overload_Nm", max),
             ("peak_motor_voltage_V", max),
             ("engine_torque_margin_Nm", min),
+            ("engine_droop_max_pct", max),
+            ("engine_speed_min_rpm", min),
             ("solver_min_step_s", min),
         ):
             vals = [r[k] for r in rows if k in r and not (isinstance(r[k], float) and math.isnan(r[k]))]

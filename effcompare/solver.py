@@ -501,18 +501,75 @@ def inputs_at(cyc: CycleArrays, t, p, mechanics: Mechanics) -> Inputs:
     )
 
 
+ENGINE_STATE_SCALE = 100.0  # [rad/s] scale of the governed engine's speed state (~1000 rpm)
+
+
+def model_initial_state(arch, mech: Mechanics, p, inp0: Inputs):
+    """The model state at the cycle's start, ``[architecture, mechanics, (engine speed)]`` (SI).
+
+    With the governed engine (``engine.governor``, effcompare/engine.py) its speed is the last
+    state, starting at the steady speed under the first row's base load; the architecture and
+    mechanics start from the inputs at that speed."""
+    engine = engine_model(arch.paramset)
+    if engine.governed:
+        omega0 = engine.initial_speed(inp0.engine_speed, inp0.base_torque, p)
+        inp0 = inp0._replace(engine_speed=omega0)
+    xm0 = mech.initial(p, inp0)
+    xa0 = arch.initial_state(p, inp0, inp0.articulation_cmd)
+    parts = [xa0, xm0] + ([jnp.reshape(omega0, (1,))] if engine.governed else [])
+    return jnp.concatenate(parts)
+
+
+def model_state_scale(arch, mech: Mechanics) -> tuple[float, ...]:
+    """The scale of each model state (``model_initial_state``'s layout)."""
+    extra = (ENGINE_STATE_SCALE,) if engine_model(arch.paramset).governed else ()
+    return tuple(arch.state_scale) + tuple(mech.state_scale) + extra
+
+
 def _system(arch, mech: Mechanics, p, cyc: CycleArrays):
-    """f(y, t) -> (dy/dt, aux) for the coupled architecture + mechanics (SI state)."""
+    """f(y, t) -> (dy/dt, aux) for the coupled architecture + mechanics (+ governed engine) (SI
+    state, ``model_initial_state``'s layout).
+
+    Governed engine: the cycle's speed is the governor's set point and the architecture sees the
+    engine's actual speed (``Inputs.engine_speed``); the rates gain the engine's brake power and
+    the base load's power (``engine_brake``, ``engine_base``: the engine balance)."""
     na = len(arch.state_names)
     engine = engine_model(arch.paramset)  # static: map and full-load curve are constants
+    governed = engine.governed
 
     def f(y, t):
         inp = inputs_at(cyc, t, p, mech)
-        xa, xm = y[:na], y[na:]
+        omega_set = inp.engine_speed
+        xa = y[:na]
+        if governed:
+            omega = y[-1]
+            xm = y[na:-1]
+            inp = inp._replace(engine_speed=omega)
+        else:
+            xm = y[na:]
         phi, phid = mech.articulation(xm)
         ev = arch.evaluate(xa, phi, phid, inp, p)
         dxm, msig = mech.derivatives(xm, ev.joint_torque, inp, p)
-        fuel_steer, fuel_machine = engine.steering_fuel_rates(inp.engine_speed, inp.base_torque, ev.shaft_power, p)
+        engine_rates: dict = {}
+        engine_signals: dict = {}
+        if governed:
+            domega, brake, _ = engine.speed_derivative(omega, omega_set, inp.base_torque, ev.shaft_power, p)
+            fuel_steer, fuel_machine = engine.governed_fuel_rates(omega, brake, ev.shaft_power, p)
+            droop = (omega_set - omega) / omega_set
+            engine_rates = {"engine_brake": brake * omega, "engine_base": inp.base_torque * omega}
+            engine_signals = {
+                "engine_speed_set_rpm": omega_set * 30.0 / math.pi,
+                "engine_torque_Nm": brake,
+                "engine_droop_pct": droop * 100.0,
+                "engine_droop_excess": droop - p.engine.droop_max,
+                "engine_kinetic_energy_J": 0.5 * p.engine.inertia * omega * omega,
+            }
+            dy = jnp.concatenate([ev.dx, dxm, jnp.reshape(domega, (1,))])
+        else:
+            fuel_steer, fuel_machine = engine.steering_fuel_rates(inp.engine_speed, inp.base_torque, ev.shaft_power, p)
+            dy = jnp.concatenate([ev.dx, dxm])
+        # governed: the load's torque above the full-load curve at the actual speed (reported; the
+        # engine's inertia carries it while the speed falls); prescribed: the feasibility limit
         overload = engine.overload(inp.engine_speed, inp.base_torque, ev.shaft_power)
         err = inp.articulation_cmd - phi
         rates = {
@@ -522,6 +579,7 @@ def _system(arch, mech: Mechanics, p, cyc: CycleArrays):
             "fuel_steering": fuel_steer,
             "fuel_machine": fuel_machine,
             "tracking_sq": err * err,
+            **engine_rates,
         }
         signals = {
             **ev.signals,
@@ -539,8 +597,9 @@ def _system(arch, mech: Mechanics, p, cyc: CycleArrays):
             "stored_energy_J": ev.stored_energy,
             "tracking_error_deg": jnp.degrees(err),
             **{f"loss_{k}_W": v for k, v in ev.losses.items()},
+            **engine_signals,
         }
-        return jnp.concatenate([ev.dx, dxm]), {"rates": rates, "signals": signals}
+        return dy, {"rates": rates, "signals": signals}
 
     return f
 
@@ -616,6 +675,17 @@ def _extrema(sig):
         # first time it is positive (as -t, so that the running max keeps the earliest)
         "engine_overload": sig["engine_overload_Nm"],
         "engine_overload_first": jnp.where(sig["engine_overload_Nm"] > 0.0, -sig["time_s"], -jnp.inf),
+        # the engine's lowest speed (as -rpm); governed: its largest droop below the set point [%]
+        # and the first time the droop passes engine.droop_max (as -t)
+        "engine_speed_min": -sig["engine_speed_rpm"],
+        **(
+            {
+                "engine_droop": sig["engine_droop_pct"],
+                "engine_droop_first": jnp.where(sig["engine_droop_excess"] > 0.0, -sig["time_s"], -jnp.inf),
+            }
+            if "engine_droop_pct" in sig
+            else {}
+        ),
     }
 
 
@@ -644,11 +714,11 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
     """
     f = _system(arch, mech, p, cyc)
     inp0 = inputs_at(cyc, jnp.asarray(0.0), p, mech)
-    xm0 = mech.initial(p, inp0)
-    xa0 = arch.initial_state(p, inp0, inp0.articulation_cmd)
-    y0 = jnp.concatenate([xa0, xm0])
-    scale = jnp.asarray(tuple(arch.state_scale) + tuple(mech.state_scale))
+    y0 = model_initial_state(arch, mech, p, inp0)
+    scale = jnp.asarray(model_state_scale(arch, mech))
     m = y0.shape[0]  # model states; z[m] is time, z[m + 1:] the integrals
+    ne = 1 if engine_model(arch.paramset).governed else 0  # the governed engine's speed: the last model state
+    na, nm = len(arch.state_names), m - len(arch.state_names) - ne
     duration = cyc.duration
     # the rates' names, in the order of the integrals in z (read off a trace: nothing is computed)
     rate_shapes = jax.eval_shape(lambda: f(y0, jnp.asarray(0.0))[1]["rates"])
@@ -656,7 +726,7 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
     nq = len(rkeys)
     # the states the error norm counts (a Union's selected model; all states otherwise), time excluded
     mw = mech.error_weights(inp0)
-    weights = jnp.concatenate([jnp.ones(xa0.shape[0]), jnp.ones(xm0.shape[0]) if mw is None else mw])
+    weights = jnp.concatenate([jnp.ones(na), jnp.ones(nm) if mw is None else mw, jnp.ones(ne)])
     eye = jnp.eye(m)
 
     def rvec(rates):
@@ -886,12 +956,16 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         "extrema": extrema,
         "stored_start": aux_start["signals"]["stored_energy_J"],
         "stored_end": aux_end["signals"]["stored_energy_J"],
-        "final_state": z_end[:m] * scale,
+        "final_state": z_end[: m - ne] * scale[: m - ne],  # architecture and mechanics
         "finite": alive & jnp.all(jnp.isfinite(z_end)),
         "duration": duration,
         "step": h,  # fixed: the step; adaptive: the mean accepted step
         "solver": stats,
     }
+    if ne:
+        out["engine_kinetic_start"] = aux_start["signals"]["engine_kinetic_energy_J"]
+        out["engine_kinetic_end"] = aux_end["signals"]["engine_kinetic_energy_J"]
+        out["engine_speed_end"] = z_end[m - 1] * scale[m - 1]
     if options.record:
         last = jax.tree_util.tree_map(lambda a: a[None], aux_end["signals"])
         out["series"] = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), series, last)
@@ -906,13 +980,20 @@ def _energy_error(rkeys, rtol, atol):
     energy throughput: ``rtol`` x the sum of their |increments| + ``atol`` x ``ENERGY_RATE_SCALE`` x h,
     so that the errors of the steps add up to at most about ``rtol`` of the energy that flows over
     the cycle, whichever category a steep event falls in. Each fuel integral is held to ``rtol`` of
-    its own increment (+ ``atol`` x ``FUEL_RATE_SCALE`` x h). The largest ratio counts."""
+    its own increment (+ ``atol`` x ``FUEL_RATE_SCALE`` x h). The governed engine's brake and
+    base-load energies (``engine_*``) share a scale of their own, their throughput over the step
+    (tens of kW: in the steering's scale they would loosen its control). The largest ratio counts."""
     energy = np.array([k in ("shaft", "actuator") or k.startswith("loss_") for k in rkeys])
     fuel = np.array([k.startswith("fuel_") for k in rkeys])
+    engine = np.array([k.startswith("engine_") for k in rkeys])
     unknown = [
         k
         for k in rkeys
-        if not (k in ("shaft", "actuator") or k.startswith("loss_") or k.startswith("fuel_") or k in _UNCONTROLLED)
+        if not (
+            k in ("shaft", "actuator")
+            or k.startswith(("loss_", "fuel_", "engine_"))
+            or k in _UNCONTROLLED
+        )
     ]
     if unknown:
         raise ValueError(f"integrals with no error scale: {unknown}")
@@ -923,6 +1004,9 @@ def _energy_error(rkeys, rtol, atol):
             energy, rtol * throughput + atol * ENERGY_RATE_SCALE * h, rtol * jnp.abs(delta) + atol * FUEL_RATE_SCALE * h
         )
         ratio = jnp.where(energy | fuel, jnp.abs(err) / sc, 0.0)
+        if engine.any():  # the governed engine's brake and base-load energies: their own throughput
+            engine_sc = rtol * jnp.sum(jnp.where(engine, jnp.abs(delta), 0.0)) + atol * ENERGY_RATE_SCALE * h
+            ratio = jnp.where(engine, jnp.abs(err) / engine_sc, ratio)
         return jnp.max(ratio)
 
     return norm

@@ -26,7 +26,7 @@ from .figures import CATEGORIES, CATEGORY_LABELS, draw_all
 
 STATUSES = ("ok", "infeasible", "failed")
 REQUIRED_COLUMNS = ("architecture", "cycle", "status")
-TEXT_COLUMNS = ("architecture", "cycle", "status", "reason")
+TEXT_COLUMNS = ("architecture", "cycle", "status", "reason", "saving_baseline")
 LOSS_COLUMNS = tuple(f"loss_{c}_J" for c in CATEGORIES)
 NUMERIC_COLUMNS = (
     "duration_s",
@@ -48,6 +48,17 @@ NUMERIC_COLUMNS = (
     "fuel_L_per_h",
     "peak_motor_current_A",
     "peak_bus_power_W",
+    "engine_speed_min_rpm",
+    "engine_droop_max_pct",
+    "engine_overload_Nm",
+    "shaft_energy_saving_pct",
+    "fuel_saving_pct",
+    "machine_fuel_saving_pct",
+)
+SAVING_COLUMNS = (
+    ("shaft_energy_saving_pct", "shaft energy saving [%]"),
+    ("fuel_saving_pct", "steering fuel saving [%]"),
+    ("machine_fuel_saving_pct", "machine fuel saving [%]"),
 )
 # manifest keys that must have this JSON type when present
 _MANIFEST_TYPES = {
@@ -429,6 +440,9 @@ def _results(doc: Doc, run: RunData):
           "steering; machine fuel is the whole machine's on the cycle. The low pressure is the lowest pressure "
           "on the low-pressure side (– for non-hydraulic architectures).")
 
+    _engine(doc, run, ordered)
+    _savings(doc, run, [(a, c, r) for a, c, r in ordered], "cycle")
+
     if run.mix is not None:
         _mix(doc, run)
 
@@ -445,6 +459,56 @@ def _results(doc: Doc, run: RunData):
             classes.append(None if len(ok) == len(grp) else "status-infeasible")
         doc.table(["architecture", "cycle", "variants", "status counts", "shaft energy min [kJ]",
                    "median [kJ]", "max [kJ]"], rows, classes)
+
+
+def _baseline(run: RunData) -> str:
+    b = run.manifest.get("saving_baseline")
+    if isinstance(b, str) and b:
+        return b
+    col = run.summary["saving_baseline"] if "saving_baseline" in run.summary else None
+    if col is not None and col.notna().any():
+        named = [str(x) for x in col.dropna() if str(x).strip()]
+        return named[0] if named else ""
+    return ""
+
+
+def _savings(doc: Doc, run: RunData, rows, what: str) -> None:
+    """Each architecture's savings against the baseline (summary.csv or mix.csv's extension columns)."""
+    baseline = _baseline(run)
+    have = [r for _, _, r in rows if any(_isnum(r.get(col)) for col, _ in SAVING_COLUMNS)]
+    if not baseline or not have:
+        return
+    doc.h(3, "Savings against the baseline" + (" (mix.csv)" if what == "mix" else ""))
+    doc.p("Energy and fuel each architecture saves against ", ("code", baseline), " on the same "
+          + ("cycle" if what == "cycle" else "working hour") + ": 100 x (baseline - architecture) / baseline; "
+          "> 0 where the architecture needs less. Empty where either run failed.")
+    header = ["architecture"] + (["cycle"] if what == "cycle" else []) + ["status"] + [h for _, h in SAVING_COLUMNS]
+    out, classes = [], []
+    for a, c, r in rows:
+        out.append([[("code", a)]] + ([[("code", c)]] if what == "cycle" else []) + [_status_cell(r)]
+                   + [fmt(r.get(col), 1) for col, _ in SAVING_COLUMNS])
+        classes.append(_row_class(r))
+    doc.table(header, out, classes)
+
+
+def _engine(doc: Doc, run: RunData, ordered) -> None:
+    """The engine's speed on each run: its lowest speed and, governed, its largest droop."""
+    s = run.summary
+    if "engine_droop_max_pct" not in s or not s["engine_droop_max_pct"].notna().any():
+        return
+    doc.h(3, "Engine speed")
+    doc.p("The governed engine (engine.governor = governed): the cycle's engine speed is the governor's set point, "
+          "the pumps and the alternator turn at the engine's actual speed. Droop is the largest fall below the set "
+          "point over the cycle; a run is infeasible for the engine when it exceeds engine.droop_max. Torque "
+          "excess is the largest base plus steering torque above the full-load curve at the actual speed (carried "
+          "by the engine's inertia while the speed falls; reported, not a limit).")
+    rows, classes = [], []
+    for a, c, r in ordered:
+        rows.append([[("code", a)], [("code", c)], _status_cell(r), fmt(r.get("engine_speed_min_rpm"), 0),
+                     fmt(r.get("engine_droop_max_pct"), 2), fmt(r.get("engine_overload_Nm"), 1)])
+        classes.append(_row_class(r))
+    doc.table(["architecture", "cycle", "status", "lowest engine speed [rpm]", "largest droop [%]",
+               "torque excess [N m]"], rows, classes)
 
 
 def _mix(doc: Doc, run: RunData):
@@ -483,6 +547,9 @@ def _mix(doc: Doc, run: RunData):
                ("code", s["architecture"]), ".")
     elif len(ok) == 0:
         doc.p("No architecture is ok on every cycle of the mix, so the mix is not compared.")
+    ordered = m.sort_values("architecture", kind="stable")
+    mix_rows = [(r["architecture"], r["cycle"], r.to_dict()) for _, r in ordered.iterrows()]
+    _savings(doc, run, mix_rows, "mix")
 
 
 def _reading(doc: Doc, run: RunData):
