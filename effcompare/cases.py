@@ -173,7 +173,9 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
     if governed:
         brake, base_work = float(integ["engine_brake"]), float(integ["engine_base"])
         kinetic = float(out["engine_kinetic_end"] - out["engine_kinetic_start"])
-        engine_residual = brake - base_work - shaft - kinetic
+        # the stall's term is 0 unless the speed fell below engine.STALL_SPEED (Engine.stall_faded);
+        # P_shaft / max(omega, MIN_SPEED) at omega < MIN_SPEED is in it too
+        engine_residual = brake - base_work - shaft - kinetic - float(integ.get("engine_stall", 0.0))
     else:
         brake = base_work = kinetic = engine_residual = nan
     if not bool(out["finite"]):

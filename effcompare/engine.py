@@ -98,6 +98,8 @@ GOVERNORS = ("governed", "prescribed")
 GOVERNOR_REFERENCES = ("base_load", "no_load")
 TORQUE_ROUNDING = 0.5  # [N m] the governed torque's limits (full load, motoring) are rounded over this
 MIN_SPEED = 1.0  # [rad/s] the steering torque P / omega is taken at no less than this (a stalled engine)
+STALL_SPEED = 100.0 * math.pi / 30.0  # [rad/s] below this the deceleration fades out (a stalled engine stops
+# falling near 100 rpm instead of turning backwards; such a run is far past any droop limit)
 FLOOR_WIDTH = 0.5  # [N m] rounding of the ramp to the zero-torque (motoring/idle) floor
 BSFC_BOUNDS = (100.0, 5000.0)  # [g/kWh] plausible for a map point (light load reaches 1000+)
 RPM = math.pi / 30.0
@@ -424,7 +426,16 @@ class Engine:
         """(d omega / dt [rad/s^2], brake torque [N m], steering torque [N m]) of the governed engine."""
         brake = self.brake_torque(omega, omega_set, base_torque, p)
         steer = steering_power / jnp.maximum(omega, MIN_SPEED)
-        return (brake - base_torque - steer) / p.engine.inertia, brake, steer
+        accel = (brake - base_torque - steer) / p.engine.inertia
+        return self.stall_faded(accel, omega), brake, steer
+
+    @staticmethod
+    def stall_faded(accel, omega):
+        """The acceleration with a deceleration faded out below ``STALL_SPEED`` (continuous: both
+        sides are 0 where ``accel`` is). The energy the fade holds back, J omega (accel - faded),
+        is booked as the stall's (the ``engine_stall`` rate); it is 0 above the stall speed."""
+        fade = jnp.clip(omega / STALL_SPEED, 0.0, 1.0)
+        return jnp.where(accel < 0.0, accel * fade, accel)
 
     def initial_speed(self, omega_set, base_torque, p):
         """The steady speed at the cycle's first row with no steering load [rad/s] (below full load)."""

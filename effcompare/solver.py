@@ -553,10 +553,15 @@ def _system(arch, mech: Mechanics, p, cyc: CycleArrays):
         engine_rates: dict = {}
         engine_signals: dict = {}
         if governed:
-            domega, brake, _ = engine.speed_derivative(omega, omega_set, inp.base_torque, ev.shaft_power, p)
+            domega, brake, steer = engine.speed_derivative(omega, omega_set, inp.base_torque, ev.shaft_power, p)
             fuel_steer, fuel_machine = engine.governed_fuel_rates(omega, brake, ev.shaft_power, p)
             droop = (omega_set - omega) / omega_set
-            engine_rates = {"engine_brake": brake * omega, "engine_base": inp.base_torque * omega}
+            engine_rates = {
+                "engine_brake": brake * omega,
+                "engine_base": inp.base_torque * omega,
+                # the work a stalled engine's faded deceleration holds back (0 above the stall speed)
+                "engine_stall": (brake - inp.base_torque - steer) * omega - p.engine.inertia * omega * domega,
+            }
             engine_signals = {
                 "engine_speed_set_rpm": omega_set * 30.0 / math.pi,
                 "engine_torque_Nm": brake,

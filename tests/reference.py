@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from effcompare.solver import CycleArrays, _system, inputs_at, jit
+from effcompare.solver import CycleArrays, _system, inputs_at, jit, model_initial_state, model_state_scale
 
 _COLUMNS = ("articulation_cmd", "speed", "engine_speed", "base_torque", "tire_friction")
 
@@ -167,9 +167,7 @@ def reference_solve(
 
     # initial state exactly as simulate() builds it
     inp0 = inputs_at(cyc, jnp.asarray(0.0), params, mech)
-    xm0 = mech.initial_state(params, inp0.articulation_cmd)
-    xa0 = arch.initial_state(params, inp0, inp0.articulation_cmd)
-    y0 = np.asarray(jnp.concatenate([xa0, xm0]), dtype=float)
+    y0 = np.asarray(model_initial_state(arch, mech, params, inp0), dtype=float)
     n = y0.shape[0]
 
     def full(y, t, cyc_):
@@ -198,7 +196,7 @@ def reference_solve(
     scales = _default_integral_scales(keys, {k: float(v) for k, v in rates0.items()}, duration)
     if integral_scale:
         scales.update(integral_scale)
-    state_scale = np.asarray(tuple(arch.state_scale) + tuple(mech.state_scale), dtype=float)
+    state_scale = np.asarray(model_state_scale(arch, mech), dtype=float)
     atol = atol_scale * np.concatenate([state_scale, [scales[k] for k in keys]])
 
     samples = np.asarray([] if sample_times is None else sample_times, dtype=float)

@@ -177,25 +177,26 @@ def test_bad_map_files(tmp_path, edit, fragment):
     assert fragment in str(exc.value) and str(f) in str(exc.value)
 
 
-@pytest.mark.slow
-def test_overloading_cycle_is_reported_not_clipped(tmp_path, dc_pump):
-    """A base load above the full-load curve makes the run infeasible, naming the excess and time.
-
-    Same arch object, mechanics and shapes as tests/test_logs.py's short cycle: one compile.
-    """
+def _overloading(cycle):
+    """``cycle`` with a base load ramped from 60 N m to 300 N m between 1 s and 2 s, at 1500 rpm."""
     import dataclasses
 
-    from effcompare import cases as study
-    from effcompare.cycles import load_cycle
-    from effcompare.solver import SolverOptions
-    from tests.test_logs import native_cycle
+    base = np.interp(cycle.time, [0.0, 1.0, 2.0, 3.0], [60.0, 60.0, 300.0, 300.0])
+    return dataclasses.replace(cycle, base_torque=base, engine_speed=np.full_like(cycle.time, 1500 * RPM))
 
-    native_cycle(tmp_path / "c.csv")
-    c = load_cycle(tmp_path / "c.csv")
-    base = np.interp(c.time, [0.0, 1.0, 2.0, 3.0], [60.0, 60.0, 300.0, 300.0])
-    c = dataclasses.replace(c, base_torque=base, engine_speed=np.full_like(c.time, 1500 * RPM))
-    arch, ps = dc_pump
-    row, _, _ = study.simulate_case(study.Case("dc_pump", arch, ps, c), SolverOptions(record=False))
+
+@pytest.mark.slow
+def test_overloading_cycle_is_reported_not_clipped(native):
+    """Prescribed speed: a base load above the full-load curve makes the run infeasible, naming
+    the excess and time.
+
+    The same program as the prescribed run above (shapes of tests/test_logs.py's short cycle).
+    """
+    from effcompare import cases as study
+    from effcompare.solver import SolverOptions
+
+    case = study.resolve_case("dc_pump", _overloading(native), {"engine.governor": "prescribed"})
+    row, _, _ = study.simulate_case(case, SolverOptions(record=False))
     full = 260.0  # full-load torque at 1500 rpm (between 255 at 1400 and 265 at 1600)
     assert row["status"] == "infeasible"
     assert row["engine_overload_Nm"] > 300.0 - full - 5.0
@@ -205,3 +206,159 @@ def test_overloading_cycle_is_reported_not_clipped(tmp_path, dc_pump):
     assert 1.0 + (full - 60.0 - 25.0) / 240.0 <= first <= 1.0 + (full - 60.0) / 240.0 + 0.01
     # the fuel is not clipped at the full-load curve: the map is extrapolated and the run reported
     assert row["machine_fuel_g"] > 0.0
+
+
+# ------------------------------------------------------------------------------ governed engine
+def _settle(e, p, w_set, base, steer_torque, w0, t_end=2.0):
+    """The governed engine's speed under a constant load from w0, integrated tightly (scipy Radau)."""
+    from scipy.integrate import solve_ivp
+
+    rate = jax.jit(lambda w: e.speed_derivative(w, jnp.asarray(w_set), jnp.asarray(base), steer_torque * w, p)[0])
+    sol = solve_ivp(lambda t, y: [float(rate(jnp.asarray(y[0])))], (0.0, t_end), [w0], method="Radau",
+                    rtol=1e-10, atol=1e-10, dense_output=True)
+    return sol
+
+
+def test_step_load_gives_the_droop_the_governor_parameters_imply(engine, paramset):
+    """A steering torque step at the set point: the speed settles at omega_s (1 - delta T_s /
+    T_fl(omega_s)) (base_load reference), with the time constant J delta omega_s / T_fl(omega_s);
+    from no load with the no_load reference the base load droops it too; a load above the
+    full-load curve lugs the speed down to where the curve meets the load."""
+    p = paramset.tree()
+    assert engine.governed and engine.reference == "base_load"  # the shipped defaults
+    delta, inertia = paramset.value("engine.governor_droop"), paramset.value("engine.inertia")
+    assert delta == pytest.approx(0.07) and inertia == pytest.approx(1.0)
+    w_set, base, steer = 2000 * RPM, 100.0, 20.0
+    full = float(engine.full_load_torque(jnp.asarray(w_set)))
+    assert full == pytest.approx(256.0)
+    sol = _settle(engine, p, w_set, base, steer, w_set)
+    expected = w_set * (1.0 - delta * steer / full)
+    assert sol.y[0, -1] == pytest.approx(expected, rel=1e-9)
+    assert float(eng.steady_speed(engine, w_set, base, steer, p)) == pytest.approx(expected, rel=1e-12)
+    tau = inertia * delta * w_set / full  # [s] 57 ms
+    drop = (w_set - sol.sol(tau)[0]) / (w_set - expected)
+    assert drop == pytest.approx(1.0 - math.exp(-1.0), abs=1e-6)
+
+    no_load = eng.Engine("bsfc_map", engine.map, engine.full_load, "governed", "no_load")
+    sol = _settle(no_load, p, w_set, base, steer, w_set)
+    assert sol.y[0, -1] == pytest.approx(w_set * (1.0 - delta * (base + steer) / full), rel=1e-9)
+    assert float(no_load.initial_speed(w_set, base, p)) == pytest.approx(w_set * (1.0 - delta * base / full))
+
+    # 200 + 40 N m at 2400 rpm, where the curve gives 226 N m: it lugs to 240 N m between
+    # 2200 rpm (244 N m) and 2400 rpm (226 N m), at 2244.4 rpm; on the curve the speed settles with
+    # J / (dT_fl/domega) = 1.2 s (30 s: e^-26)
+    sol = _settle(engine, p, 2400 * RPM, 200.0, 40.0, 2400 * RPM, t_end=30.0)
+    assert sol.y[0, -1] / RPM == pytest.approx(2200.0 + 4.0 / 18.0 * 200.0, abs=0.1)
+
+
+def test_governed_engine_bad_choices(paramset):
+    with pytest.raises(InputError, match="engine.governor"):
+        paramset.with_overrides({"engine.governor": "isochronous"})
+    with pytest.raises(InputError, match="engine.full_load"):
+        eng.Engine("willans", None, None, "governed")
+
+
+@pytest.fixture(scope="module")
+def native(tmp_path_factory):
+    """tests/test_logs.py's short travelling cycle (its arrays' shapes: one program with that file's runs)."""
+    from effcompare.cycles import load_cycle
+    from tests.test_logs import native_cycle
+
+    path = tmp_path_factory.mktemp("native") / "c.csv"
+    native_cycle(path)
+    return load_cycle(path)
+
+
+def test_governed_run_closes_the_engine_energy_balance(dc_pump, native):
+    """brake work = base-load work + steering shaft energy + kinetic energy change, to the
+    integration error; the steering balance as always; the kinetic energy change is J (w_end^2 -
+    w_0^2) / 2 of the engine's speed state; the speed never rises above the set point under load."""
+    from effcompare import cases as study
+    from effcompare.solver import SolverOptions
+
+    arch, ps = dc_pump
+    row, _, out = study.simulate_case(study.Case("dc_pump", arch, ps, native), SolverOptions(record=False))
+    assert row["status"] == "ok", row["reason"]
+    brake = row["engine_brake_energy_J"]
+    assert brake > row["engine_base_work_J"] > 0.0
+    assert abs(row["engine_balance_residual_J"]) <= 1e-5 * brake
+    assert abs(row["balance_residual_rel"]) <= 1e-4
+    w0, w_end = 1500.0 * RPM, float(out["engine_speed_end"])  # base_load reference: starts at the set point
+    expected_kinetic = 0.5 * ps.value("engine.inertia") * (w_end**2 - w0**2)
+    assert row["engine_kinetic_energy_change_J"] == pytest.approx(expected_kinetic, rel=1e-9)
+    assert w_end < 1700.0 * RPM and w_end > 0.97 * 1700.0 * RPM  # the ramp's end, drooped a little
+    assert 0.0 < row["engine_droop_max_pct"] < 3.0 and row["engine_speed_min_rpm"] <= 1500.0
+    from effcompare.mechanics import MODELS
+
+    assert out["final_state"].shape == (len(arch.state_names) + len(MODELS[native.mechanics].state_names),)
+
+
+def test_prescribed_speed_reproduces_the_model_without_an_engine_state(dc_pump, native):
+    """engine.governor = prescribed is the speed-given model: no engine state, the cycle's speed,
+    and the same numbers as that model gives on this cycle (computed by it, to the last digit)."""
+    from effcompare import cases as study
+    from effcompare.solver import SolverOptions
+
+    case = study.resolve_case("dc_pump", native, {"engine.governor": "prescribed"})
+    row, _, out = study.simulate_case(case, SolverOptions(record=False))
+    assert "engine_brake" not in out["integrals"] and "engine_speed_end" not in out
+    assert math.isnan(row["engine_droop_max_pct"]) and row["engine_speed_min_rpm"] == pytest.approx(1500.0)
+    reference = {
+        "shaft_energy_J": 2541.3728831959947,
+        "actuator_work_J": 3.7447678930150667,
+        "loss_pump_torque_J": 1013.5693696945513,
+        "fuel_g": 0.13142884262730625,
+        "machine_fuel_g": 2.993229419392562,
+        "tracking_max_deg": 0.4385724014576272,
+        "peak_pressure_bar": 38.35439724632622,
+    }
+    for k, v in reference.items():
+        assert row[k] == pytest.approx(v, rel=1e-12), k
+    assert row["solver_steps"] == 268
+
+
+def test_savings_against_the_baseline():
+    """Per cycle: 100 (baseline - row) / baseline; the baseline saves 0; failed runs and a missing
+    baseline give none; the default baseline is valve_hydrostatic when compared."""
+    from effcompare import cases as study
+
+    def row(arch, cycle, shaft, fuel, machine, status="ok"):
+        return {"architecture": arch, "cycle": cycle, "variant": 0, "status": status, "shaft_energy_J": shaft,
+                "fuel_g": fuel, "machine_fuel_g": machine}
+
+    rows = [row("valve_hydrostatic", "a", 100.0, 2.0, 50.0), row("dc_pump", "a", 40.0, 1.5, 49.5),
+            row("electric", "a", 120.0, 2.5, 50.5), row("dc_pump", "b", 10.0, 1.0, 9.0),
+            row("valve_hydrostatic", "c", 10.0, 1.0, 9.0, "failed"), row("dc_pump", "c", 5.0, 0.5, 8.0)]
+    assert study.resolve_baseline(None, [r["architecture"] for r in rows]) == "valve_hydrostatic"
+    assert study.resolve_baseline(None, ["dc_pump", "electric"]) is None
+    assert study.resolve_baseline("none", ["dc_pump"]) is None
+    with pytest.raises(InputError, match="--baseline 'electric'"):
+        study.resolve_baseline("electric", ["dc_pump"])
+    study.add_savings(rows, "valve_hydrostatic")
+    vh, dc, el, dc_b, _, dc_c = rows
+    assert vh["shaft_energy_saving_pct"] == 0.0
+    assert dc["shaft_energy_saving_pct"] == pytest.approx(60.0) and dc["fuel_saving_pct"] == pytest.approx(25.0)
+    assert dc["machine_fuel_saving_pct"] == pytest.approx(1.0) and el["fuel_saving_pct"] == pytest.approx(-25.0)
+    assert math.isnan(dc_b["fuel_saving_pct"]) and dc_b["saving_baseline"] == ""  # no baseline on cycle b
+    assert math.isnan(dc_c["shaft_energy_saving_pct"]) and dc_c["saving_baseline"] == "valve_hydrostatic"
+    study.add_savings(rows, None)
+    assert all(math.isnan(r["fuel_saving_pct"]) and r["saving_baseline"] == "" for r in rows)
+
+
+@pytest.mark.slow
+def test_governed_engine_lugs_down_under_an_overload_and_the_droop_limit_says_when(dc_pump, native):
+    """Governed: the same overload slows the engine instead; the run is infeasible by the droop
+    limit (how far, first when), after the load first passed the full-load curve. The engine
+    balance still closes (the stall below 100 rpm is booked)."""
+    from effcompare import cases as study
+    from effcompare.solver import SolverOptions
+
+    arch, ps = dc_pump
+    row, _, _ = study.simulate_case(study.Case("dc_pump", arch, ps, _overloading(native)), SolverOptions(record=False))
+    assert row["status"] == "infeasible", row["reason"]
+    assert "engine speed droop" in row["reason"] and "engine.droop_max" in row["reason"]
+    first = float(row["reason"].split("first at t = ")[1].split(" s")[0])
+    full = 260.0  # full-load torque at 1500 rpm
+    assert 1.0 + (full - 60.0 - 25.0) / 240.0 <= first <= 3.0
+    assert row["engine_droop_max_pct"] > 10.0 and row["engine_overload_Nm"] > 0.0
+    assert abs(row["engine_balance_residual_J"]) <= 1e-4 * row["engine_brake_energy_J"]

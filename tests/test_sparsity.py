@@ -14,7 +14,15 @@ from effcompare import sparsity
 from effcompare.architectures.registry import resolve_architecture
 from effcompare.cycles import resolve_cycle
 from effcompare.mechanics import MODELS
-from effcompare.solver import CycleArrays, SolverOptions, _system, inputs_at, run
+from effcompare.solver import (
+    CycleArrays,
+    SolverOptions,
+    _system,
+    inputs_at,
+    model_initial_state,
+    model_state_scale,
+    run,
+)
 
 
 def _pattern_str(p):
@@ -87,8 +95,8 @@ def test_model_pattern_holds_every_entry_and_the_compressed_jacobian_is_the_full
     mech = MODELS[cyc.mechanics]
     p, ca = ps.tree(), CycleArrays.from_cycle(cyc)
     inp0 = inputs_at(ca, jnp.asarray(0.0), p, mech)
-    y0 = jnp.concatenate([arch.initial_state(p, inp0, inp0.articulation_cmd), mech.initial(p, inp0)])
-    scale = jnp.asarray(tuple(arch.state_scale) + tuple(mech.state_scale))
+    y0 = model_initial_state(arch, mech, p, inp0)
+    scale = jnp.asarray(model_state_scale(arch, mech))
 
     def rhs(z, p, ca):
         dy, _ = _system(arch, mech, p, ca)(z[:-1] * scale, z[-1])
