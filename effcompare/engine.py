@@ -61,8 +61,10 @@ Engine speed: ``engine.governor`` (a ``{choice}``)
     omega = omega_s - (T_load - T_ref) / K (:func:`steady_speed`). Pumps and the alternator run
     at the actual speed (the architectures read it as ``Inputs.engine_speed``), so a heavier
     steering load lowers the flow it gets. The fuel comes from the map at the actual speed and
-    brake torque T_e; fuel due to steering is fuel(omega, T_e) - fuel(omega, T_e - P_shaft /
-    omega), the steering's marginal fuel at the actual operating point. The run is infeasible
+    brake torque T_e; fuel due to steering is that less the fuel of the same engine without the
+    steering load, at its speed under the base load alone and the base torque plus
+    J d(omega_s)/dt (:meth:`Engine.free_operating_point`): over a cycle, the machine's fuel with
+    the steering less the machine's fuel without it. The run is infeasible
     for the engine only when the speed droops more than ``engine.droop_max`` below the set
     point (limits.ENGINE_DROOP: how far and first when); the torque the load asks beyond the
     full-load curve is still reported (``engine_overload_Nm``), it is no limit there. The
@@ -441,12 +443,19 @@ class Engine:
         """The steady speed at the cycle's first row with no steering load [rad/s] (below full load)."""
         return steady_speed(self, omega_set, base_torque, 0.0, p)
 
-    def governed_fuel_rates(self, omega, brake_torque, steering_power, p):
-        """(fuel due to steering, fuel of the whole machine) [kg/s] at the actual operating point:
-        fuel(omega, T_e) - fuel(omega, T_e - P_shaft / omega), and fuel(omega, T_e)."""
-        brake_power = brake_torque * omega
-        machine = self.fuel_rate(omega, brake_power, p)
-        return machine - self.fuel_rate(omega, brake_power - steering_power, p), machine
+    def free_operating_point(self, omega_set, set_rate, base_torque, p):
+        """(speed [rad/s], brake torque [N m]) of the same engine without the steering load: the
+        steady speed under the base load alone (the set point with the ``base_load`` reference)
+        and the base torque plus the torque that follows the set point's slope, J d(omega_s)/dt."""
+        return self.initial_speed(omega_set, base_torque, p), base_torque + p.engine.inertia * set_rate
+
+    def governed_fuel_rates(self, omega, brake_torque, omega_free, torque_free, p):
+        """(fuel due to steering, fuel of the whole machine) [kg/s]: the machine's fuel at the actual
+        operating point, fuel(omega, T_e), less the fuel of the engine without the steering load
+        at its own operating point (``free_operating_point``), so that over a cycle the steering's
+        fuel is the machine's fuel with the steering less the machine's fuel without it."""
+        machine = self.fuel_rate(omega, brake_torque * omega, p)
+        return machine - self.fuel_rate(omega_free, torque_free * omega_free, p), machine
 
     __hash__ = object.__hash__
     __eq__ = object.__eq__

@@ -554,7 +554,9 @@ def _system(arch, mech: Mechanics, p, cyc: CycleArrays):
         engine_signals: dict = {}
         if governed:
             domega, brake, steer = engine.speed_derivative(omega, omega_set, inp.base_torque, ev.shaft_power, p)
-            fuel_steer, fuel_machine = engine.governed_fuel_rates(omega, brake, ev.shaft_power, p)
+            set_rate = _slope_at(_interp_index(cyc, t), cyc.time, cyc.engine_speed)  # d(omega_s)/dt
+            omega_free, torque_free = engine.free_operating_point(omega_set, set_rate, inp.base_torque, p)
+            fuel_steer, fuel_machine = engine.governed_fuel_rates(omega, brake, omega_free, torque_free, p)
             droop = (omega_set - omega) / omega_set
             engine_rates = {
                 "engine_brake": brake * omega,

@@ -239,6 +239,19 @@ def test_step_load_gives_the_droop_the_governor_parameters_imply(engine, paramse
     drop = (w_set - sol.sol(tau)[0]) / (w_set - expected)
     assert drop == pytest.approx(1.0 - math.exp(-1.0), abs=1e-6)
 
+    # the steering's fuel: the machine's less that of the engine without steering (at the set point
+    # under the base load, plus the torque of the set point's ramp): none without a steering load
+    w_free, t_free = engine.free_operating_point(jnp.asarray(w_set), jnp.asarray(0.0), jnp.asarray(base), p)
+    steer_fuel, machine = engine.governed_fuel_rates(jnp.asarray(w_set), jnp.asarray(base), w_free, t_free, p)
+    assert float(steer_fuel) == 0.0 and float(machine) == pytest.approx(float(engine.map_fuel(w_set, base)))
+    _, t_ramp = engine.free_operating_point(jnp.asarray(w_set), jnp.asarray(50.0), jnp.asarray(base), p)
+    assert float(t_ramp) == pytest.approx(base + inertia * 50.0)
+    steer_fuel, _ = engine.governed_fuel_rates(jnp.asarray(expected), jnp.asarray(base + steer), w_free, t_free, p)
+    assert float(steer_fuel) == pytest.approx(
+        float(engine.map_fuel(expected, base + steer)) - float(engine.map_fuel(w_set, base)), rel=1e-12
+    )
+    assert float(steer_fuel) > 0.0
+
     no_load = eng.Engine("bsfc_map", engine.map, engine.full_load, "governed", "no_load")
     sol = _settle(no_load, p, w_set, base, steer, w_set)
     assert sol.y[0, -1] == pytest.approx(w_set * (1.0 - delta * (base + steer) / full), rel=1e-9)

@@ -90,15 +90,15 @@ def library_runs():
 
 
 # (architecture, cycle) -> fragment of the reason of a stated infeasibility (a real finding).
-# valve_hydrostatic on short_loading: the gear pump's torque at the bucket-fill and lift phases
-# pushes the engine past its full-load curve by a few N m (the DC pump and the electric drive
-# take less); dc_pump on lock_to_lock_rated: see KNOWN_INFEASIBLE above; electric on
-# lock_to_lock_rated: 30 deg/s against the scrub torque draws about 10.3 kW from the 48 V bus,
-# just over the 10 kW the alternator is rated for (the power limit the reference paper names).
+# dc_pump on lock_to_lock_rated: see KNOWN_INFEASIBLE above; electric on lock_to_lock_rated:
+# 30 deg/s against the scrub torque draws about 10.3 kW from the 48 V bus, just over the 10 kW the
+# alternator is rated for (the power limit the reference paper names). valve_hydrostatic on
+# short_loading asks a few N m above the full-load curve for a moment at the lift phase: the
+# governed engine (the default) carries it on its inertia with a droop well inside
+# engine.droop_max, so it is ok (with the prescribed speed it is infeasible, tests/test_engine.py).
 KNOWN_PAIRS = {
     ("electric", "lock_to_lock_rated"): "limits.bus_power",
     ("dc_pump", "lock_to_lock_rated"): KNOWN_INFEASIBLE["lock_to_lock_rated"],
-    ("valve_hydrostatic", "short_loading"): "engine overloaded",
 }
 
 
@@ -120,8 +120,11 @@ def test_every_builtin_cycle_runs_on_every_architecture(library_runs, arch, name
     else:
         assert row["status"] == "ok", row["reason"]
     assert row["fuel_g"] > 0.0 and row["machine_fuel_g"] > row["fuel_g"]
-    if not known:
-        assert row["engine_overload_Nm"] == 0.0 and row["engine_torque_margin_Nm"] > 0.0
+    if not known:  # the governed engine stays within its droop limit (a torque excess is no failure there)
+        from effcompare.architectures.registry import resolve_architecture
+
+        droop_max = resolve_architecture(arch)[1].value("engine.droop_max")
+        assert row["engine_droop_max_pct"] < 100.0 * droop_max
     assert ts.time_s.iloc[-1] == pytest.approx(row["duration_s"])
 
 
