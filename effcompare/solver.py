@@ -708,9 +708,11 @@ _UNCONTROLLED = ("tracking_sq",)
 def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int, p, cyc: CycleArrays):
     """Simulate one variant (pure; jit with arch, mech, options, n_out, per static).
 
-    The integrator's state is ``z = [x / scale, t, Q]``: the scaled model state, time (dt/dt = 1)
-    and the running integrals Q of every rate the model books (shaft and actuator power, each loss,
-    the fuel rates, the squared tracking error; dQ/dt = rate(x, t)). The quadratures are part of
+    The integrator's state is ``z = [x / scale, t, Q]``: the scaled model state (architecture,
+    mechanics and, with the governed engine, the engine's speed: ``model_initial_state``), time
+    (dt/dt = 1) and the running integrals Q of every rate the model books (shaft and actuator
+    power, each loss, the fuel rates, the squared tracking error, the governed engine's brake and
+    base-load power; dQ/dt = rate(x, t)). The quadratures are part of
     the ODE the Rosenbrock method solves, with the exact Jacobian of the rates in its rows (their
     columns are zero: nothing depends on Q), so an integral is computed to the method's order from
     its stages and carries the embedded error estimate like any state. The step is accepted only
