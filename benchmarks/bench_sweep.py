@@ -515,7 +515,7 @@ class ScipyLoop:
         import numpy as np
 
         from effcompare.params import ParamTree
-        from effcompare.solver import CycleArrays, _system, inputs_at
+        from effcompare.solver import CycleArrays, _system, inputs_at, model_initial_state
         from tests.reference import _default_integral_scales, _piece, pieces, rate_window
 
         self.np, self.jnp = np, jnp
@@ -538,9 +538,7 @@ class ScipyLoop:
         def init(pvec):
             p = unpack(pvec)
             inp0 = inputs_at(cyc, jnp.asarray(0.0), p, mech)
-            xm0 = mech.initial_state(p, inp0.articulation_cmd)
-            xa0 = arch.initial_state(p, inp0, inp0.articulation_cmd)
-            return jnp.concatenate([xa0, xm0])
+            return model_initial_state(arch, mech, p, inp0)
 
         # tests/reference.py's pieces (between the cycle rows and, with a command-rate window, the
         # rows + the window) and the cycle as the right-hand side sees it inside each
@@ -596,7 +594,9 @@ class ScipyLoop:
         y0 = np.asarray(self.init_j(pv), dtype=float)
         rates0, stored_start = self.sig_j(self.jnp.asarray(y0), 0.0, pv)
         scales = self._scales_fn(self.keys, {k: float(v) for k, v in rates0.items()}, self.duration)
-        state_scale = np.asarray(tuple(self.arch.state_scale) + tuple(self.mech.state_scale), dtype=float)
+        from effcompare.solver import model_state_scale
+
+        state_scale = np.asarray(model_state_scale(self.arch, self.mech), dtype=float)
         atol = atol_scale * np.concatenate([state_scale, [scales[k] for k in self.keys]])
         z = np.concatenate([y0, np.zeros(len(self.keys))])
         nfev = njev = nlu = 0
