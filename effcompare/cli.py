@@ -38,7 +38,7 @@ def _whole_number(text: str, key: str) -> int:
     return int(value)
 
 
-def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None):
+def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None, baseline=None):
     from . import cases as study
     from .api import run_matrix
     from .rundir import claimed
@@ -48,7 +48,7 @@ def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None):
     n_workers = args.workers if hasattr(args, "workers") else 1
     out_dir = Path(args.output) if args.output else study.new_output_dir(command)
     with claimed(out_dir, overwrite=args.overwrite):  # checked and locked before the first simulation
-        result = run_matrix(arch_refs, cycle_refs, sets, options, weight_items, n_workers, sys.argv)
+        result = run_matrix(arch_refs, cycle_refs, sets, options, weight_items, n_workers, sys.argv, baseline)
         result.write(out_dir, overwrite=args.overwrite)
     print(str(out_dir))
     return result._rows
@@ -112,7 +112,7 @@ def cmd_compare(args):
     from .cases import default_cycles
 
     cycles = args.cycle or default_cycles()
-    rows = _run_cases(args, archs, cycles, _parse_sets(args.set), "compare", args.weight)
+    rows = _run_cases(args, archs, cycles, _parse_sets(args.set), "compare", args.weight, args.baseline)
     return 1 if rows and all(r["status"] == "failed" for r in rows) else 0
 
 
@@ -305,6 +305,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N|auto",
         help="local worker processes for the batches (one per architecture) side by side "
         "(default auto: one per available core; 1 runs in this process)",
+    )
+    p.add_argument(
+        "--baseline",
+        metavar="ARCH",
+        help="the architecture the savings columns (shaft_energy_saving_pct, fuel_saving_pct, "
+        "machine_fuel_saving_pct) are measured against (default valve_hydrostatic when compared; none: no savings)",
     )
     common(p)
     p.set_defaults(func=cmd_compare)
