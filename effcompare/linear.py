@@ -20,7 +20,9 @@ integrator) is left out as well (``quadratures``; none of the built-in architect
 Inputs (display units, as the time-series columns): ``articulation_cmd_deg``,
 ``articulation_cmd_rate_deg_s`` (the controller's differentiated set-point, a separate input
 because the controller reads it; at a hold both are held, the rate at 0), ``speed_kmh`` and
-``engine_speed_rpm``. Outputs: time-series signals (``articulation_deg``, ``actuator_force_N``,
+``engine_speed_rpm`` (the engine's actual speed: the governed engine's own speed state and
+governor, ``engine.governor``, are not part of the linear model; the pumps see the speed as an
+input). Outputs: time-series signals (``articulation_deg``, ``actuator_force_N``,
 the pressures ``p_*_bar`` of hydraulic architectures, the travelling mechanics' yaw rate and
 lateral velocity), whichever of them the architecture and mechanics give.
 
