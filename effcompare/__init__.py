@@ -42,7 +42,8 @@ set_cpu_devices(_cpu_devices())
 
 __version__ = "0.1.0"
 
-_API = ("simulate", "compare", "size", "list_architectures", "list_cycles", "parameters", "Run", "Comparison", "Sweep")
+_API = ("simulate", "compare", "size", "list_architectures", "list_cycles", "parameters", "Run", "Comparison", "Sweep",
+        "tune", "Tuning")
 
 
 def __getattr__(name: str):

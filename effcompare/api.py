@@ -28,9 +28,10 @@ if TYPE_CHECKING:
     import pandas as pd
 
     from .solver import SolverOptions
+    from .tuning import Tuning
 
 __all__ = ["Run", "Comparison", "Sweep", "simulate", "compare", "size", "list_architectures", "list_cycles",
-           "parameters"]
+           "parameters", "tune", "Tuning"]  # noqa: F822  (Tuning: module __getattr__)
 
 ArchitectureRef = Union[str, "os.PathLike[str]", Any]  # a name, a .toml file, a ParamSet or an architecture
 CycleRef = Union[str, "os.PathLike[str]", Any]  # a name, a file, a log, a Cycle or a DataFrame
@@ -440,3 +441,33 @@ def size(
         manifest=result["manifest"],
         _result=result,
     )
+
+
+
+def tune(
+    architecture: ArchitectureRef,
+    cycles: Sequence[CycleRef],
+    overrides: Mapping[str, Any] | None = None,
+    weights: Mapping[str, float] | None = None,
+    **options: Any,
+) -> Tuning:
+    """Tune an architecture's controller gains on ``cycles`` (``effcompare tune``): the
+    ``Architecture.tunable`` parameters minimising the weighted, normalised tracking error,
+    overshoot and shaft energy within the declared limits, by gradients through the fixed-step
+    simulation, checked with the adaptive solver. ``weights``: {"tracking" | "overshoot" |
+    "energy": weight} (default 1 each); ``options``: ``parameters`` (paths, default all tunable),
+    ``maxiter``, ``penalty``, ``span``, ``dt``, ``gradient`` (effcompare/tuning.py). Returns a
+    ``Tuning``: ``parameters``, ``objective``, ``paramset``, ``write(dir)`` (tuned.toml and the rest)."""
+    from .tuning import tune as _tune
+
+    argv = ["effcompare.tune", _ref_label(architecture), *map(_ref_label, cycles)]
+    return _tune(architecture, cycles, overrides, weights, argv=options.pop("argv", argv), **options)
+
+
+def __getattr__(name: str):
+    """``Tuning`` (effcompare/tuning.py), imported on first use."""
+    if name == "Tuning":
+        from .tuning import Tuning
+
+        return Tuning
+    raise AttributeError(f"module 'effcompare.api' has no attribute {name!r}")

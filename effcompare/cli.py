@@ -194,6 +194,20 @@ def cmd_size(args):
     return 0
 
 
+def cmd_tune(args):
+    from .cases import new_output_dir
+    from .tuning import tune
+
+    weights = {k: v for k, v in (("tracking", args.weight_tracking), ("overshoot", args.weight_overshoot),
+                                 ("energy", args.weight_energy)) if v is not None}
+    result = tune(args.architecture, list(args.cycle), _parse_sets(args.set), weights, parameters=args.param,
+                  maxiter=_whole_number(args.maxiter, "--maxiter"), penalty=args.penalty, span=args.span,
+                  dt=args.dt, gradient=args.gradient, argv=sys.argv)
+    out = result.write(Path(args.output) if args.output else new_output_dir("tune"), overwrite=args.overwrite)
+    print(str(out))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="effcompare", description="Energy-efficiency comparison of wheel-loader steering architectures."
@@ -284,6 +298,32 @@ def build_parser() -> argparse.ArgumentParser:
     )
     common(p)
     p.set_defaults(func=cmd_size)
+    p = sub.add_parser("tune", help="tune an architecture's controller gains on cycles by gradients through the "
+                       "simulation; writes tuned.toml")
+    p.add_argument("-a", "--architecture", required=True)
+    p.add_argument("-c", "--cycle", action="append", required=True)
+    p.add_argument("--param", action="append", metavar="PATH",
+                   help="a tunable parameter to adjust (repeat; default: every one the architecture declares, "
+                   "as 'effcompare list' shows them)")
+    p.add_argument("--weight-tracking", type=float, default=None,
+                   help="weight of the mean square tracking error, relative to the start's (default 1)")
+    p.add_argument("--weight-overshoot", type=float, default=None,
+                   help="weight of the mean square overshoot past the command, relative to the start's mean "
+                   "square tracking error (default 1)")
+    p.add_argument("--weight-energy", type=float, default=None,
+                   help="weight of the shaft energy, relative to the start's (default 1)")
+    p.add_argument("--maxiter", default="15", metavar="N", help="L-BFGS-B iterations (default 15)")
+    p.add_argument("--penalty", type=float, default=200.0,
+                   help="factor of the squared limit violations in the objective (default 200)")
+    p.add_argument("--span", type=float, default=4.0,
+                   help="each gain stays within start / SPAN .. start x SPAN (and its declared bounds; default 4)")
+    p.add_argument("--gradient", choices=("auto", "forward", "reverse"), default="auto",
+                   help="jax.jacfwd or jax.grad through the fixed step (auto: forward up to 8 variables)")
+    p.add_argument("--dt", type=float, default=None, help="the fixed step of the gradient runs [s] (default 5e-4)")
+    p.add_argument("--set", action="append", metavar="PATH=VALUE", help="override a parameter before tuning")
+    p.add_argument("-o", "--output", metavar="DIR", help="output folder (default: a new folder under results/)")
+    p.add_argument("--overwrite", action="store_true", help="replace an -o folder that already holds files")
+    p.set_defaults(func=cmd_tune)
     p = sub.add_parser("params", help="a self-contained, editable copy of an architecture's parameters")
     p.add_argument("architecture", metavar="ARCH", help="a built-in architecture or a parameter file")
     p.add_argument("-o", "--output", required=True, metavar="FILE.toml", help="the parameter file to write")

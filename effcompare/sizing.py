@@ -1030,13 +1030,9 @@ def refine(
     (1 + n) forward passes beat a reverse pass that stores every step.
     The result is simulated again through the ordinary path and checked against every limit.
     """
-    import jax
-    import jax.numpy as jnp
-    from scipy.optimize import minimize
-
     from . import cases as study
-    from .limits import extrema_metrics, violations
-    from .solver import CycleArrays, SolverOptions, jit, simulate
+    from .optimise import applicable_limits, fixed_step, limit_penalty, minimize, run_fixed, value_and_grad
+    from .solver import SolverOptions
 
     paths = list(axes)
     lo = np.array([axes[k].min() for k in paths])
@@ -1047,59 +1043,26 @@ def refine(
     # function of the parameters, where the adaptive step sequence is piecewise; the refined
     # design is then checked with the sweep's own solver
     check = SolverOptions(**{**solver, "record": False})
-    opts = dataclasses.replace(check, method="fixed")
+    opts = fixed_step(check)
     cases = [study.resolve_case(arch_ref, c, sets) for c in cycle_refs]
     ps = cases[0].paramset
-    arch: Any = cases[0].arch
-    hydraulic = bool(getattr(arch, "hydraulic", True))
-    row = best.get("row") or {}
-    applicable = [
-        lim
-        for lim in arch.all_limits
-        if isinstance(row.get(lim.metric), (int, float)) and math.isfinite(row[lim.metric])
-    ]
+    applicable = applicable_limits(cases[0].arch, best.get("row") or {})
     multi = len(cases) > 1
 
-    def terms(xn):
+    def objective(xn):
         x = xn * scale
-        fuel: Any = 0.0
-        viol: Any = 0.0
+        total: Any = 0.0
         for case in cases:
-            n_out, per, _ = opts.grid(case.cycle.duration)
-            p = case.paramset.tree().replace_paths({k: x[i] for i, k in enumerate(paths)})
-            out = simulate(case.arch, case.mechanics, opts, n_out, per, p, CycleArrays.from_cycle(case.cycle))
+            out, p = run_fixed(case, opts, {k: x[i] for i, k in enumerate(paths)})
             f = out["integrals"]["fuel_steering"] * 1e3
             if multi:
                 f = f * weights[case.cycle.name] * 3600.0 / case.cycle.duration
-            fuel = fuel + f
-            metrics = extrema_metrics(out["extrema"], hydraulic=hydraulic, xp=jnp)
-            g = violations(applicable, metrics, p, case.paramset)
-            viol = viol + sum(jnp.maximum(gi, 0.0) ** 2 for gi in g)
-        return fuel, viol
+            total = total + f + penalty * limit_penalty(applicable, out, p, case)
+        return total
 
-    def objective(xn):
-        fuel, viol = terms(xn)
-        return fuel + penalty * viol
-
-    val = jit(objective)
-    grad = jit(jax.jacfwd(objective))
-    history = []
-
-    def fun(xn):
-        v, g = float(val(jnp.asarray(xn))), np.asarray(grad(jnp.asarray(xn)))
-        history.append((xn.tolist(), v))
-        return v, g
-
-    x0 = x_best / scale
-    grid_obj = float(val(jnp.asarray(x0)))
-    res = minimize(
-        fun,
-        x0,
-        jac=True,
-        method="L-BFGS-B",
-        bounds=list(zip(lo / scale, hi / scale, strict=False)),
-        options={"maxiter": maxiter},
-    )
+    bounds = list(zip(lo / scale, hi / scale, strict=False))
+    res = minimize(value_and_grad(objective), x_best / scale, bounds, maxiter=maxiter)
+    grid_obj = res.start
     x_opt = res.x * scale
     # check through the ordinary path
     rows = []
@@ -1116,8 +1079,8 @@ def refine(
         "feasible": feasible,
         "statuses": {r["cycle"]: [r["status"], r["reason"]] for r in rows},
         "fuel_g": {r["cycle"]: r["fuel_g"] for r in rows},
-        "iterations": int(res.nit),
-        "evaluations": len(history),
+        "iterations": res.iterations,
+        "evaluations": res.evaluations,
         "message": str(res.message),
         "better_than_grid": bool(feasible and res.fun <= grid_obj + 1e-12),
         "constraints": [lim.name for lim in applicable],

@@ -107,6 +107,8 @@ class DCPump(Architecture):
                    note="the charge pump covers the cylinder's differential flow, leakage and swash control "
                    "flow, or the low side sags; it runs all the time, so it is the largest standby loss"),
     )
+    # the articulation controller (section 5): proportional gain, rate feedback, command-rate feedforward
+    tunable = ("control.gain", "control.rate_gain", "control.feedforward")
 
     def __init__(self, paramset):
         super().__init__(paramset)

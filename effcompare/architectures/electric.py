@@ -198,6 +198,8 @@ class Electric(Architecture):
             note="the lead trades motor torque (long lead) against motor speed (short lead)",
         ),
     )
+    # the joint-torque controller: position and rate gains, command-rate feedforward
+    tunable = ("control.gain", "control.rate_gain", "control.feedforward")
 
     def __init__(self, paramset):
         super().__init__(paramset)

@@ -149,6 +149,8 @@ class ValveHydrostatic(Architecture):
                                    note="the variable pump's largest flow must cover the steering demand"),
     }
     sizing_axes = (_PUMP_AXES["gear"],)
+    # the operator model's steering: error correction gain and command-rate feedforward
+    tunable = ("operator.gain", "operator.feedforward")
 
     def __init__(self, paramset):
         super().__init__(paramset)
