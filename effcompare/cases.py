@@ -426,12 +426,32 @@ def new_output_dir(command: str, base: Path = Path("results")) -> Path:
     return d
 
 
+TUNED_SOURCE = "tuned by effcompare tune"  # how a tuned parameter's source begins (effcompare/tuning.py)
+
+
+def controller_gains(arch, ps: ParamSet) -> dict[str, dict[str, Any]]:
+    """The architecture's controller parameters (``Architecture.tunable``) as a run uses them:
+    {path: {value (in the file's unit), unit, origin}}, origin "override" (``--set``), "tuned"
+    (a parameter file written by ``effcompare tune``) or "file" (the parameter file's own value)."""
+    out: dict[str, dict[str, Any]] = {}
+    for path in getattr(arch, "tunable", ()):
+        p = ps.params.get(path)
+        if p is None:
+            continue
+        origin = "override" if p.origin == "--set" else "tuned" if p.source.startswith(TUNED_SOURCE) else "file"
+        value = np.asarray(p.value, dtype=float)
+        out[path] = {"value": float(value) if value.ndim == 0 else value.tolist(), "unit": p.unit, "origin": origin}
+    return out
+
+
 def manifest(
     argv: Iterable[str], cases: list[Case], options: SolverOptions, started: str, extra: dict | None = None
 ) -> dict:
     inputs: dict[str, str] = {}
     params = {}
+    gains = {}
     for c in cases:
+        gains[c.arch_label] = controller_gains(c.arch, c.paramset)
         for src in c.paramset.sources:
             inputs[str(src)] = sha256(src)
         for f in c.paramset.files.values():
@@ -478,6 +498,7 @@ def manifest(
         "cycles": {c.cycle.name: c.cycle.describe() for c in cases},
         "inputs_sha256": inputs,
         "parameters_si": params,
+        "controller_gains": gains,
     }
     if extra:
         m.update(extra)

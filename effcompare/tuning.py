@@ -208,6 +208,10 @@ class Tuning:
     runs: pd.DataFrame
     responses: Mapping[str, pd.DataFrame]
     manifest: dict
+    # the minimised objective and its gradient at normalised variables (x / |start|, 1 for a
+    # start at 0), and the start there: for checking the gradient against the objective
+    _evaluate: Any = dataclasses.field(default=None, repr=False, compare=False)
+    _start: Any = dataclasses.field(default=None, repr=False, compare=False)
 
     def write(self, dir: str | Path, overwrite: bool = False) -> Path:
         """tuned.toml, tune.csv, objective.csv, runs.csv, responses_CYCLE.png, report.md and
@@ -586,4 +590,13 @@ def tune(
         runs=pd.DataFrame(run_rows),
         responses=responses,
         manifest=man,
+        _evaluate=lambda xn: _value_grad(both, xn, coef),
+        _start=xn0,
     )
+
+
+def _value_grad(both, xn, coef) -> tuple[float, np.ndarray]:
+    import jax.numpy as jnp
+
+    (v, _), g = both(jnp.asarray(xn, dtype=float), coef)
+    return float(v), np.asarray(g, dtype=float)

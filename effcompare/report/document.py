@@ -349,6 +349,7 @@ def _setup(doc: Doc, run: RunData):
         doc.table(["setting", "value"], rows)
     else:
         doc.p("The manifest records no solver settings.")
+    _controller_gains(doc, m)
     doc.h(3, "Duty cycles")
     cyc = m.get("cycles") or {}
     rows = []
@@ -377,6 +378,39 @@ def _setup(doc: Doc, run: RunData):
     if notes:
         doc.h(3, "Notes")
         doc.ul([str(n) for n in notes])
+
+
+def gains_lines(manifest: dict) -> list[str]:
+    """One line per architecture naming the controller gains the run used (the manifest's
+    ``controller_gains``: the ``Architecture.tunable`` paths), overrides and tuned values marked."""
+    gains = manifest.get("controller_gains")
+    if not isinstance(gains, dict):
+        return []
+    lines = []
+    for arch, entries in gains.items():
+        if not isinstance(entries, dict) or not entries:
+            lines.append(f"{arch}: no tunable controller parameters declared")
+            continue
+        parts = []
+        for path, e in entries.items():
+            e = e if isinstance(e, dict) else {}
+            origin = str(e.get("origin", "file"))
+            mark = {"override": " (override, --set)", "tuned": " (tuned by effcompare tune)"}.get(origin, "")
+            parts.append(f"{path} = {_value_text(e.get('value'))} {e.get('unit', '')}".rstrip() + mark)
+        origins = {str(e.get("origin", "file")) for e in entries.values() if isinstance(e, dict)}
+        which = ("the parameter file's hand-set values" if origins == {"file"}
+                 else "tuned values" if origins == {"tuned"} else "values from several origins")
+        lines.append(f"{arch} ({which}): " + "; ".join(parts))
+    return lines
+
+
+def _controller_gains(doc: Doc, m: dict):
+    doc.h(3, "Controller gains")
+    lines = gains_lines(m)
+    if lines:
+        doc.ul(lines)
+    else:
+        doc.p("The manifest records no controller gains.")
 
 
 def _ordered_rows(run: RunData):

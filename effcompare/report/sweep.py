@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .document import gains_lines
+
 
 def _fig():
     from matplotlib.figure import Figure
@@ -104,6 +106,9 @@ def build_sweep_report(run_dir) -> dict:
 
     rec = info.get("recommended")
     lines = ["# Sizing sweep", ""]
+    gains = gains_lines(man)
+    if gains:
+        lines += ["Controller gains: " + " / ".join(gains), ""]
     if rec:
         lines += [
             "## Recommended design",

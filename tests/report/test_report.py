@@ -55,6 +55,11 @@ def _manifest():
         },
         "inputs_sha256": {"architectures/dc_pump.toml": "cd" * 32},
         "parameters_si": params,
+        "controller_gains": {
+            "dc_pump": {"control.gain": {"value": 0.08, "unit": "1/deg", "origin": "file"},
+                        "control.rate_gain": {"value": 0.002, "unit": "s/deg", "origin": "override"}},
+            "electric_ehs": {"control.gain": {"value": 12.5, "unit": "kN*m/deg", "origin": "tuned"}},
+        },
         "limitations": ["Steering only: the engine map is a single efficiency.", "No thermal effects."],
     }
 
@@ -182,6 +187,11 @@ def test_markdown_content(built):
         assert (run / ref).is_file()
     assert "No thermal effects." in md
     assert "git_commit" not in md and "not recorded" in md
+    # a line per architecture naming the controller gains, overrides and tuned values marked
+    gains = md.split("### Controller gains")[1].split("###")[0]
+    assert "dc_pump (values from several origins): control.gain = 0.08 1/deg; control.rate_gain = 0.002 s/deg " \
+           "(override, --set)" in gains
+    assert "electric_ehs (tuned values): control.gain = 12.5 kN*m/deg (tuned by effcompare tune)" in gains
 
 
 def test_status_not_ok_is_visible(built):
