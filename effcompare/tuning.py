@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from .cases import TUNED_SOURCE
 from .errors import InputError
 
 WEIGHTS = {"tracking": 1.0, "overshoot": 1.0, "energy": 1.0}  # the objective's default weights
@@ -286,7 +287,7 @@ def _report(t: Tuning, figures: Sequence[str]) -> str:
         "",
         f"Cycles: {', '.join(m['cycles'])}. Parameters tuned: {', '.join(f'`{p}`' for p in m['paths'])}.",
         "",
-        "Objective (normalised by the start's values; effcompare/tune.py): "
+        "Objective (normalised by the start's values; effcompare/tuning.py): "
         f"{w['tracking']:g} x MS tracking error / start + {w['overshoot']:g} x MS overshoot / start's MS tracking "
         f"error + {w['energy']:g} x shaft energy / start + {m['penalty']:g} x sum of squared limit violations "
         f"({', '.join(m['limits']) or 'none applied'}).",
@@ -496,12 +497,15 @@ def tune(
                       "(normalised mean squares and shaft energy, limits as penalties)")
     tuned_values = _assemble(ps, elems, x_opt)
     new_params = dict(ps.params)
+    at_bound = {e.path for e, v, (lo, hi) in zip(elems, x_opt, bounds_si, strict=True) if v <= lo or v >= hi}
     for path in paths:
         p = ps.params[path]
         value = np.asarray(tuned_values[path], dtype=float)
         v_si: Any = float(value) if value.ndim == 0 else value
-        start = f"{p.value:.6g} {p.unit}" if np.ndim(p.value_si) == 0 else f"{np.asarray(p.value_si)} (SI)"
-        src = (f"tuned by effcompare tune on {', '.join(names)}, objective {objective_text}, from {start} "
+        unit = "" if p.unit == "1" else f" {p.unit}"
+        start = f"{p.value:.6g}{unit}" if np.ndim(p.value_si) == 0 else f"{np.asarray(p.value_si).tolist()} (SI)"
+        bound = " (at a bound of its range)" if path in at_bound else ""
+        src = (f"{TUNED_SOURCE} on {', '.join(names)}, objective {objective_text}, from {start}{bound} "
                f"(its source: {p.source})")
         if value.ndim == 0:
             p.check(v_si, where="effcompare tune")
