@@ -116,9 +116,11 @@ def minimize(
     maxiter: int,
     args: tuple = (),
     has_aux: bool = False,
+    progress: Callable[[int, float], None] | None = None,
 ) -> Minimum:
     """Minimise with L-BFGS-B from ``x0`` inside ``bounds``; ``both(x, *args)`` is a
-    :func:`value_and_grad` program (with ``has_aux``: its aux goes into the history).
+    :func:`value_and_grad` program (with ``has_aux``: its aux goes into the history);
+    ``progress(evaluation, value)`` is called after each evaluation.
 
     A point where the run is not finite counts as 1e30 with a zero gradient, so that the line
     search backs off from it.
@@ -135,6 +137,8 @@ def minimize(
             v, aux = v
         v, g = float(v), np.asarray(g, dtype=float)
         history.append((np.asarray(xn, dtype=float).tolist(), v, aux))
+        if progress is not None:
+            progress(len(history), v)
         if not (math.isfinite(v) and np.all(np.isfinite(g))):
             return 1e30, np.zeros_like(g)
         return v, g

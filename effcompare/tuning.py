@@ -478,7 +478,10 @@ def tune(
     bounds = [(lo / s, hi / s) for (lo, hi), s in zip(bounds_si, scale, strict=True)]
     print(f"effcompare: L-BFGS-B over {len(elems)} variables (at most {int(maxiter)} iterations) ...",
           file=sys.stderr, flush=True)
-    res = minimize(both, xn0, bounds, maxiter=int(maxiter), args=(coef,), has_aux=True)
+    def progress(k: int, value: float) -> None:
+        print(f"  evaluation {k}: objective {value:.6g}", file=sys.stderr, flush=True)
+
+    res = minimize(both, xn0, bounds, maxiter=int(maxiter), args=(coef,), has_aux=True, progress=progress)
     x_opt = res.x * scale
     # the raw terms at the optimum: the history's entry for that point (scipy returns an evaluated point)
     r1 = next((np.asarray(a, dtype=float) for x, _, a in reversed(res.history) if np.array_equal(x, res.x)), None)

@@ -97,5 +97,5 @@ def test_api_names_survive_the_submodules_being_imported():
     for m in pkgutil.walk_packages(ec.__path__, "effcompare."):
         if not m.name.startswith("effcompare.data") and not m.name.endswith("__main__"):
             importlib.import_module(m.name)
-    for name in ("simulate", "compare", "size", "list_architectures", "list_cycles", "parameters"):
+    for name in ("simulate", "compare", "size", "list_architectures", "list_cycles", "parameters", "tune", "Tuning"):
         assert callable(getattr(ec, name)) and not isinstance(getattr(ec, name), type(ec)), name
