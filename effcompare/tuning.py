@@ -249,7 +249,7 @@ def _response_figure(out: Path, cycle: str, frame: pd.DataFrame) -> str:
     ax = fig.add_subplot(111)
     t = frame["time_s"]
     ax.plot(t, frame["articulation_cmd_deg"], color="black", lw=1.0, ls="--", label="command")
-    ax.plot(t, frame["before_deg"], color="tab:grey", lw=1.2, label="start gains")
+    ax.plot(t, frame["before_deg"], color="0.7", lw=3.0, label="start gains")  # wide: visible under the tuned
     ax.plot(t, frame["after_deg"], color="tab:blue", lw=1.2, label="tuned gains")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("articulation [deg]")
