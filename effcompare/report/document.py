@@ -396,7 +396,9 @@ def gains_lines(manifest: dict) -> list[str]:
             e = e if isinstance(e, dict) else {}
             origin = str(e.get("origin", "file"))
             mark = {"override": " (override, --set)", "tuned": " (tuned by effcompare tune)"}.get(origin, "")
-            parts.append(f"{path} = {_value_text(e.get('value'))} {e.get('unit', '')}".rstrip() + mark)
+            unit = str(e.get("unit", ""))
+            unit = "" if unit == "1" else unit  # dimensionless
+            parts.append(f"{path} = {_value_text(e.get('value'))} {unit}".rstrip() + mark)
         origins = {str(e.get("origin", "file")) for e in entries.values() if isinstance(e, dict)}
         which = ("the parameter file's hand-set values" if origins == {"file"}
                  else "tuned values" if origins == {"tuned"} else "values from several origins")
