@@ -318,6 +318,12 @@ def _report(t: Tuning, figures: Sequence[str]) -> str:
     if not bad.empty:
         lines += ["Tuned gains that do not finish ok: "
                   + "; ".join(f"{r.cycle}: {r.status} ({r.reason})" for r in bad.itertuples()), ""]
+    if m["iterations"] == 0 or np.array_equal(np.asarray(list(m["tuned_si"].values())),
+                                              np.asarray(list(m["start_si"].values()))):
+        lines += [f"The optimiser made no progress from the start (scipy: {m['message'] or 'no message'}): the "
+                  "tuned gains are the start's. A line search that finds no decrease along the gradient "
+                  "(ABNORMAL) means the fixed-step objective is not smooth enough there at this --dt, or the "
+                  "start is a minimum within the bounds.", ""]
     lines += ["## Responses", ""]
     lines += [f"![{f}]({f})" for f in figures]
     lines += ["", "`tuned.toml` is a self-contained parameter file with the tuned gains (each one's source says "
