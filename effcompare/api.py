@@ -29,9 +29,10 @@ if TYPE_CHECKING:
 
     from .linear import Linearization
     from .solver import SolverOptions
+    from .tuning import Tuning
 
 __all__ = ["Run", "Comparison", "Sweep", "simulate", "compare", "size", "list_architectures", "list_cycles",
-           "parameters", "linearize", "Linearization", "study"]
+           "parameters", "linearize", "Linearization", "study", "tune", "Tuning"]  # noqa: F822  (module __getattr__)
 
 ArchitectureRef = Union[str, "os.PathLike[str]", Any]  # a name, a .toml file, a ParamSet or an architecture
 CycleRef = Union[str, "os.PathLike[str]", Any]  # a name, a file, a log, a Cycle or a DataFrame
@@ -611,12 +612,35 @@ def study(
     return workday.study(architectures, cycles, weights, baseline, overrides,
                          workday.DEFAULT_SAMPLES if samples is None else samples, argv=argv, **kw)
 
+def tune(
+    architecture: ArchitectureRef,
+    cycles: Sequence[CycleRef],
+    overrides: Mapping[str, Any] | None = None,
+    weights: Mapping[str, float] | None = None,
+    **options: Any,
+) -> Tuning:
+    """Tune an architecture's controller gains on ``cycles`` (``effcompare tune``): the
+    ``Architecture.tunable`` parameters minimising the weighted, normalised tracking error,
+    overshoot and shaft energy within the declared limits, by gradients through the fixed-step
+    simulation, checked with the adaptive solver. ``weights``: {"tracking" | "overshoot" |
+    "energy": weight} (default 1 each); ``options``: ``parameters`` (paths, default all tunable),
+    ``maxiter``, ``penalty``, ``span``, ``dt``, ``gradient`` (effcompare/tuning.py). Returns a
+    ``Tuning``: ``parameters``, ``objective``, ``paramset``, ``write(dir)`` (tuned.toml and the rest)."""
+    from .tuning import tune as _tune
+
+    argv = ["effcompare.tune", _ref_label(architecture), *map(_ref_label, cycles)]
+    return _tune(architecture, cycles, overrides, weights, argv=options.pop("argv", argv), **options)
+
 
 def __getattr__(name: str):
     if name == "Study":
         from .workday import Study
 
         return Study
+    if name == "Tuning":
+        from .tuning import Tuning
+
+        return Tuning
     if name == "Linearization":
         from .linear import Linearization
 
