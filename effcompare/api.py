@@ -188,6 +188,7 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
     import pandas as pd
 
     from . import cases as study
+    from . import programs
     from .architectures.registry import as_architecture, build
     from .cases import LIMITATIONS
     from .cycles import as_cycle
@@ -195,6 +196,7 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
     from .workers import workers as count_workers
 
     started = study.now_utc()
+    since = programs.mark()
     sets = dict(sets or {})
     cycles = [as_cycle(c) for c in cycle_refs]
     cases: list = []
@@ -245,7 +247,7 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
             + (f"  ({row['reason']})" if row["reason"] else ""),
             file=sys.stderr,
         )
-    extra: dict[str, Any] = {"limitations": LIMITATIONS}
+    extra: dict[str, Any] = {"limitations": LIMITATIONS, "programs": programs.summary(programs.events(since))}
     mix = None
     if weights is not None:
         mix = study.weighted_mix_rows(rows, weights)

@@ -362,6 +362,15 @@ def _run_group(cases: list[Case], options: SolverOptions):
     return run_cycles(first.arch, mech, first.paramset.tree(), [c.cycle for c in cases], options)
 
 
+def _run_group_logged(cases: list[Case], options: SolverOptions):
+    """``_run_group`` on a worker process: its results and the worker's program events
+    (effcompare/programs.py), which the manifest reports with the calling process's."""
+    from . import programs
+
+    since = programs.mark()
+    return _run_group(cases, options), programs.events(since)
+
+
 def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions(), workers: int = 1):
     """Run many cases; the cycles of one architecture share one vmapped call (mechanics/union.py).
 
@@ -394,9 +403,14 @@ def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions(), 
 
         try:
             with spawn_pool(n) as pool:
-                outs_per_job = list(
-                    pool.map(_run_group, [[cases[i] for i in idx] for idx in jobs], [options] * len(jobs))
+                logged = list(
+                    pool.map(_run_group_logged, [[cases[i] for i in idx] for idx in jobs], [options] * len(jobs))
                 )
+            outs_per_job = [outs for outs, _ in logged]
+            from . import programs
+
+            for _, events in logged:
+                programs.merge(events)
         except BrokenProcessPool as exc:  # a worker could not start (e.g. a calling script without a main guard)
             print(f"effcompare: the worker processes stopped ({exc}); running in this process", file=sys.stderr)
             outs_per_job = [_run_group([cases[i] for i in idx], options) for idx in jobs]

@@ -76,7 +76,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
-from . import linalg, sparsity
+from . import linalg, programs, sparsity
 from .engine import engine_model
 from .mechanics import Inputs, Mechanics
 from .params import tracing
@@ -1010,7 +1010,69 @@ def _compiled(arch, mech, options, n_out, per, batched, over_cycles=False, devic
             )
     if over_cycles:
         fn = jax.vmap(fn, in_axes=(None, 0))
-    return jit(fn)
+    what = (arch, mech, options, n_out, per, batched, over_cycles, devices)
+    return Program(fn, ", ".join(programs.describe(w) for w in what), devices if batched else 1)
+
+
+class Program:
+    """A simulation program: the function ``fn`` of (params, cycle arrays), its ``jitted`` form,
+    the text of the static arguments that determine it (``description``: with the arguments'
+    shapes it names the program in the store, effcompare/programs.py) and the devices a batch is
+    split over. ``executable`` compiles it (from the store where it is enabled)."""
+
+    def __init__(self, fn, description: str, devices: int = 1):
+        self.fn = fn
+        self.jitted = jit(fn)
+        self.description = description
+        self.devices = devices
+
+    def __call__(self, *args):
+        return executable(self, *args)(*args)
+
+    def lower(self, *args):
+        """``jax.jit(fn).lower``: the program traced in this process."""
+        return self.jitted.lower(*args)
+
+    def compile(self, *args):
+        """A callable of ``args``'s structure running the compiled program: the stored export
+        where the store has it, else exported now (and stored), else (the store off, or the
+        export failed: logged) ``jitted`` compiled directly."""
+        leaves, tree = jax.tree_util.tree_flatten(args)
+        leaves = [np.asarray(x) for x in leaves]
+        if programs.store() is None:
+            programs.log(None, "traced", "the program store is off")
+            return self.lower(*args).compile()
+        shapes = tuple((x.shape, str(x.dtype)) for x in leaves)
+        name = programs.program_name(self.description, str(tree), shapes, COMPILER_OPTIONS)
+        if name is None:
+            programs.log(None, "traced", "the program's description holds an object address")
+            return self.lower(*args).compile()
+        exported, how, reason = programs.load(name), "loaded", ""
+        if exported is None:
+            how = "exported"
+            try:
+                flat = jax.jit(lambda *xs: self.fn(*jax.tree_util.tree_unflatten(tree, xs)))
+                exported = jax.export.export(flat)(*(jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves))
+            except Exception as exc:  # e.g. a custom call without a stability guarantee
+                programs.log(name, "traced", f"export failed: {type(exc).__name__}: {str(exc)[:300]}")
+                return self.lower(*args).compile()
+            reason = programs.save(name, exported)
+        kw = {}
+        if self.devices > 1:  # the exported call runs in a context of the devices it was exported for
+            from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+            mesh = Mesh(np.array(jax.devices()[: self.devices]), ("variants",))
+            n_params = len(jax.tree_util.tree_leaves(args[0]))
+            split, whole = NamedSharding(mesh, PartitionSpec("variants")), NamedSharding(mesh, PartitionSpec())
+            kw = {"in_shardings": tuple([split] * n_params + [whole] * (len(leaves) - n_params)),
+                  "out_shardings": split}
+        compiled = jit(exported.call, **kw).lower(*leaves).compile()
+        programs.log(name, how, reason)
+
+        def call(*a):
+            return compiled(*(np.asarray(x) for x in jax.tree_util.tree_leaves(a)))
+
+        return call
 
 
 def batch_devices(n: int) -> int:
@@ -1065,7 +1127,8 @@ def executable(jitted, *args):
     with _EXECUTABLES_LOCK:
         ex = _EXECUTABLES.get(key)
         if ex is None:
-            ex = _EXECUTABLES[key] = jitted.lower(*args).compile()
+            ex = _EXECUTABLES[key] = (jitted.compile(*args) if isinstance(jitted, Program)
+                                      else jitted.lower(*args).compile())
             while len(_EXECUTABLES) > _EXECUTABLES_KEEP:  # the oldest go: their code is unmapped
                 _EXECUTABLES.popitem(last=False)
         _EXECUTABLES.move_to_end(key)
@@ -1168,7 +1231,7 @@ def run(arch, mech, params, cycle, options: SolverOptions = SolverOptions(), *, 
     if batched:
         out = call_batched(fn, params, cyc, threads, devices=d)
     else:
-        out = jax.tree_util.tree_map(np.asarray, fn(params, cyc))
+        out = jax.tree_util.tree_map(np.asarray, executable(fn, params, cyc)(params, cyc))
     if "series" in out:
         out["series"] = trim_series(out["series"], options, float(cycle.duration), axis=1 if batched else 0)
     return out
@@ -1194,7 +1257,7 @@ def run_cycles(arch, mech, params, cycles, options: SolverOptions = SolverOption
     sel = [mech.index(c.mechanics) if union else 0 for c in cycles]
     stacked = CycleArrays.stack(cycles, sel, rows=program_rows(max(c.time.size for c in cycles)))
     fn = _compiled(arch, mech, options.for_batch(len(cycles)), n_out, per, False, True)
-    out = jax.tree_util.tree_map(np.asarray, fn(params, stacked))
+    out = jax.tree_util.tree_map(np.asarray, executable(fn, params, stacked)(params, stacked))
     results = []
     for i, c in enumerate(cycles):
         r = jax.tree_util.tree_map(lambda a, i=i: a[i], out)

@@ -14,15 +14,19 @@ def enable_compilation_cache() -> str | None:
     Compiling is most of a short run's time (about 5-10 s per program on 2 cores, one program
     per architecture in ``compare``); with the cache a repeated ``compare`` reads the executables back (benchmarks/).
     ``JAX_COMPILATION_CACHE_DIR`` set: JAX uses it as it is. ``EFFCOMPARE_CACHE=0``: no cache.
-    Otherwise ``$XDG_CACHE_HOME/effcompare/jax`` (default ``~/.cache/effcompare/jax``).
-    Returns the folder in use, or None.
+    Otherwise ``$EFFCOMPARE_CACHE_DIR/jax`` or ``$XDG_CACHE_HOME/effcompare/jax`` (default
+    ``~/.cache/effcompare/jax``). The exported programs go beside it (effcompare/programs.py:
+    ``programs/``, so that a repeated command does not trace them again either).
+    Returns the folder of the compilation cache in use, or None.
     """
+    from . import programs
+
+    programs.enable()
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return os.environ["JAX_COMPILATION_CACHE_DIR"]
     if os.environ.get("EFFCOMPARE_CACHE", "1").strip() in ("0", "false", "no", "off"):
         return None
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    folder = os.path.join(base, "effcompare", "jax")
+    folder = str(programs.cache_base() / "jax")
     try:
         os.makedirs(folder, exist_ok=True)
     except OSError:  # a read-only home: run without the cache

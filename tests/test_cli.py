@@ -84,6 +84,7 @@ def test_compilation_cache_switch(monkeypatch, tmp_path):
     JAX_COMPILATION_CACHE_DIR respected, else a folder under XDG_CACHE_HOME."""
     import jax
 
+    from effcompare import programs
     from effcompare.workers import enable_compilation_cache
 
     monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
@@ -94,13 +95,21 @@ def test_compilation_cache_switch(monkeypatch, tmp_path):
     monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
     monkeypatch.setenv("EFFCOMPARE_CACHE", "1")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("EFFCOMPARE_CACHE_DIR", raising=False)
     before = jax.config.jax_compilation_cache_dir
     try:
         folder = enable_compilation_cache()
         assert folder == str(tmp_path / "effcompare" / "jax")
         assert jax.config.jax_compilation_cache_dir == folder
+        assert programs.store() == tmp_path / "effcompare" / "programs"  # the exported programs beside it
+        monkeypatch.setenv("EFFCOMPARE_CACHE_DIR", str(tmp_path / "own"))
+        assert enable_compilation_cache() == str(tmp_path / "own" / "jax")
+        assert programs.store() == tmp_path / "own" / "programs"
+        monkeypatch.setenv("EFFCOMPARE_PROGRAM_CACHE", "0")  # the program store alone off
+        assert enable_compilation_cache() == str(tmp_path / "own" / "jax") and programs.store() is None
     finally:
         jax.config.update("jax_compilation_cache_dir", before)
+        programs.disable()
 
 
 def test_compare_on_worker_processes_equals_in_process(capsys, tmp_path):
