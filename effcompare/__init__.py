@@ -1,11 +1,16 @@
 """effcompare: energy-efficiency comparison of wheel-loader steering architectures."""
 
 import os as _os
+import sys as _sys
 
-import jax as _jax
-
+# JAX is not imported here (``effcompare --help`` and ``import effcompare`` need none of it): its
+# two settings that effcompare fixes are passed by the environment variables JAX reads when it is
+# imported, or set directly where it already is.
 # Pressures in Pa next to volumes in m^3 and a stiff implicit step: float64 throughout.
-_jax.config.update("jax_enable_x64", True)
+if "jax" in _sys.modules:
+    _sys.modules["jax"].config.update("jax_enable_x64", True)
+else:
+    _os.environ["JAX_ENABLE_X64"] = "1"
 
 
 def _cpu_devices() -> int:
@@ -31,8 +36,11 @@ def _cpu_devices() -> int:
 def set_cpu_devices(n: int) -> bool:
     """Ask JAX for ``n`` CPU devices; False (and nothing changed) once JAX's backend has started,
     where the count is fixed."""
+    if "jax" not in _sys.modules:  # JAX reads it when imported
+        _os.environ["JAX_NUM_CPU_DEVICES"] = str(int(n))
+        return True
     try:
-        _jax.config.update("jax_num_cpu_devices", int(n))
+        _sys.modules["jax"].config.update("jax_num_cpu_devices", int(n))
     except RuntimeError:  # the backend is up: its device count stays
         return False
     return True

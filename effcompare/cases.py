@@ -222,6 +222,155 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
     return {k: row[k] for k in SUMMARY_COLUMNS + EXTRA_COLUMNS}
 
 
+class _Variant:
+    """A parameter set with some SI values replaced (one variant of a sweep), as the limits read
+    it: ``value`` gives the variant's own value of a swept path, everything else is the base
+    set's (choices, files, sources). What ``ParamSet.with_overrides(..., where="si")`` would give
+    the limits, without building a parameter set per variant."""
+
+    def __init__(self, ps, values: Mapping[str, float]):
+        self._ps, self._values = ps, values
+
+    def value(self, path: str) -> float:
+        return self._values[path] if path in self._values else self._ps.value(path)
+
+    def __getattr__(self, name: str):
+        return getattr(self._ps, name)
+
+
+def _finite_array(x) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    return np.where(np.isfinite(x), x, np.nan)
+
+
+def summarize_batch(case: Case, out: Mapping, overrides: Mapping[str, np.ndarray], n: int) -> list[dict]:
+    """summary.csv rows of the first ``n`` variants of a batched result (numpy arrays with a
+    leading variant axis), variant i being ``case`` with ``overrides[path][i]`` (SI) for each swept
+    path: the rows ``summarize`` gives for each variant's own parameter set, computed over the
+    batch at once. Each limit's margin over the batch (``limits.batch_margins``, thresholds moving
+    with the swept paths); a reason's text only for the variants that break a limit."""
+    from .architectures.base import Architecture
+    from .limits import batch_margins, smallest
+
+    ps, arch = case.paramset, case.arch
+    out = {k: (v if not isinstance(v, Mapping) else dict(v)) for k, v in out.items()}
+
+    def cut(a):
+        return np.asarray(a)[:n]
+
+    swept = {k: np.asarray(v, dtype=float)[:n] for k, v in overrides.items()}
+    if type(arch).feasibility is not Architecture.feasibility:  # its own reasons: one variant at a time
+        rows = []
+        for i in range(n):
+            single = ps.with_overrides({k: float(v[i]) for k, v in swept.items()}, where="si")
+            sub = Case(case.arch_label, arch, single, case.cycle)
+            rows.append(summarize(sub, _take(out, i)))
+        return rows
+    integ = {k: cut(v).astype(float) for k, v in out["integrals"].items()}
+    ext = {k: cut(v) for k, v in out["extrema"].items()}
+    solver = {k: cut(v) for k, v in out.get("solver", {}).items()}
+    shaft, actuator = integ["shaft"], integ["actuator"]
+    losses = {c: integ[f"loss_{c}"] for c in CATEGORIES}
+    stored = cut(out["stored_end"]).astype(float) - cut(out["stored_start"]).astype(float)
+    total = 0.0
+    for v in losses.values():  # in summarize's order: sum() from 0 over the categories
+        total = total + v
+    residual = shaft - actuator - total - stored
+    duration = cut(out["duration"]).astype(float)
+    density = np.broadcast_to(np.asarray(swept.get("engine.fuel_density", ps.value("engine.fuel_density")),
+                                         dtype=float), (n,))
+    fuel_kg = integ["fuel_steering"]
+    hydraulic = bool(getattr(arch, "hydraulic", True))
+    metrics = {k: _finite_array(np.broadcast_to(v, (n,))) for k, v in extrema_metrics(ext, hydraulic=hydraulic).items()}
+    metrics["tracking_rms_deg"] = np.sqrt(np.maximum(integ["tracking_sq"], 0.0) / duration) * (180.0 / math.pi)
+    limits = arch.all_limits
+    margin_table, names = batch_margins(limits, metrics, ps, swept)
+    best, label = smallest(margin_table, names)
+    broken_any = np.zeros(n, bool)
+    for j, lim in enumerate(limits):  # a limit breaks where its margin says so (NaN: not applicable)
+        broken_any |= margin_table[:, j] < 0.0
+        if lim.inclusive:
+            broken_any |= margin_table[:, j] == 0.0
+    finite = cut(out["finite"]).astype(bool)
+    stalled = solver["stalled"].astype(bool) if "stalled" in solver else np.zeros(n, bool)
+    bal_ok = np.abs(residual) <= BALANCE_TOLERANCE * np.maximum(np.abs(shaft), 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        efficiency = np.where(shaft != 0, actuator / np.where(shaft != 0, shaft, 1.0), np.nan)
+    overload = _finite_array(ext["engine_overload"]) if "engine_overload" in ext else None
+    nan = float("nan")
+
+    def col(d, k):
+        return d[k].astype(float) if k in d else np.full(n, nan)
+
+    steps, rejected, min_step = col(solver, "steps"), col(solver, "rejected"), col(solver, "min_step")
+    lu = solver["lu_rejections"].astype(float) if "lu_rejections" in solver else np.zeros(n)
+    rows = []
+    for i in range(n):
+        if not finite[i]:
+            status, reason = "failed", "the simulation diverged (non-finite state)"
+            if stalled[i]:
+                reason = (
+                    f"the adaptive step control stalled at t = {float(solver['stalled_at'][i]):.4g} s (more steps "
+                    "than max_steps_per_sample in one output interval): the model is too stiff or discontinuous there"
+                )
+        elif not bal_ok[i]:
+            r, sh = float(residual[i]), float(shaft[i])
+            status = "failed"
+            reason = (
+                f"energy balance residual {r:.4g} J is {abs(r) / max(abs(sh), 1.0):.2%} "
+                f"of the shaft energy (limit {BALANCE_TOLERANCE:.1%})"
+            )
+        elif broken_any[i]:
+            one = _Variant(ps, {k: float(v[i]) for k, v in swept.items()})
+            reasons = check(limits, {k: float(v[i]) for k, v in metrics.items()}, one)[0]
+            status, reason = ("infeasible", "; ".join(reasons)) if reasons else ("ok", "")
+        else:
+            status, reason = "ok", ""
+        dens = float(density[i])
+        fk, d = float(fuel_kg[i]), float(duration[i])
+        machine = float(integ["fuel_machine"][i])
+        row = {
+            "architecture": case.arch_label,
+            "cycle": case.cycle.name,
+            "variant": 0,
+            "status": status,
+            "reason": reason,
+            "duration_s": d,
+            "shaft_energy_J": float(shaft[i]),
+            "actuator_work_J": float(actuator[i]),
+            **{f"loss_{c}_J": float(v[i]) for c, v in losses.items()},
+            "stored_energy_change_J": float(stored[i]),
+            "balance_residual_J": float(residual[i]),
+            "fuel_g": fk * 1e3,
+            "fuel_L": fk / dens * 1e3,
+            "machine_fuel_g": machine * 1e3,
+            "steering_efficiency": float(efficiency[i]),
+            **{k: float(metrics[k][i]) for k in ("tracking_rms_deg", "tracking_max_deg", "peak_pressure_bar",
+                                                 "min_low_pressure_bar", "peak_shaft_power_W", "peak_motor_current_A",
+                                                 "peak_bus_power_W", "peak_motor_voltage_V")},
+            "balance_residual_rel": float(residual[i]) / max(abs(float(shaft[i])), 1.0),
+            "fuel_L_per_h": fk / dens * 1e3 * 3600.0 / d,
+            "machine_fuel_L_per_h": machine / dens * 1e3 * 3600.0 / d,
+            "engine_overload_Nm": max(float(overload[i]), 0.0) if overload is not None else nan,
+            "engine_torque_margin_Nm": -float(overload[i]) if overload is not None else nan,
+            "solver_steps": float(steps[i]),
+            "solver_rejected_steps": float(rejected[i]),
+            "solver_min_step_s": float(min_step[i]),
+            "solver_lu_rejections": float(lu[i]),
+            "margin": float(best[i]) if status != "failed" else nan,
+            "limit": str(label[i]) if status != "failed" else "",
+        }
+        rows.append({k: row[k] for k in SUMMARY_COLUMNS + EXTRA_COLUMNS})
+    return rows
+
+
+def _take(tree, i):
+    """Variant ``i`` of a batched result (nested dicts of arrays with a leading variant axis)."""
+    if isinstance(tree, Mapping):
+        return {k: _take(v, i) for k, v in tree.items()}
+    return np.asarray(tree)[i] if np.ndim(tree) else tree
+
+
 # ---------------------------------------------------------------------------- weighted mix
 MIX_CYCLE = "weighted_mix"
 _STATUS_ORDER = {"ok": 0, "infeasible": 1, "failed": 2}

@@ -112,12 +112,6 @@ def display(path: str, contract_value: float, ps) -> str:
     return f"{from_si(internal, unit):.4g} {unit}"
 
 
-def _slice(tree, i):
-    import jax
-
-    return jax.tree_util.tree_map(lambda a: np.asarray(a)[i] if np.ndim(a) else a, tree)
-
-
 def run_chunk(arch_ref, sets: dict, cycle_ref, points: dict, solver: dict, chunk_size: int) -> list[dict]:
     """Simulate one chunk of variants on one cycle (a task: rebuilds everything from names)."""
     from . import cases as study
@@ -129,12 +123,7 @@ def run_chunk(arch_ref, sets: dict, cycle_ref, points: dict, solver: dict, chunk
     padded = {k: np.concatenate([v, np.repeat(v[-1:], chunk_size - n)]) for k, v in points.items()}
     batch, _ = broadcast_batch(case.paramset.tree(), padded)
     out = run(case.arch, case.mechanics, batch, case.cycle, SolverOptions(**{**solver, "record": False}), batched=True)
-    rows = []
-    for i in range(n):
-        single = case.paramset.with_overrides({k: float(v[i]) for k, v in points.items()}, where="si")
-        sub = study.Case(case.arch_label, case.arch, single, case.cycle)
-        rows.append(study.summarize(sub, _slice(out, i)))
-    return rows
+    return study.summarize_batch(case, out, points, n)  # the chunk's rows at once, no parameter set per variant
 
 
 def _combine(per_cycle: dict[str, list[dict]], weights: dict[str, float], n: int) -> list[dict]:

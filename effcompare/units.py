@@ -43,11 +43,18 @@ def _clean(text: str) -> str:
     return text.strip().replace("·", "*").replace("³", "^3").replace("²", "^2")
 
 
+@functools.lru_cache(maxsize=1024)
+def _unit(unit: str) -> pint.Unit:
+    """``unit`` parsed by pint, once per spelling (pint's parser takes ~1 ms a call, and parameter
+    files, sweeps and reports name the same few units thousands of times)."""
+    ureg = registry()
+    return ureg.Unit(_clean(unit)) if unit.strip() not in ("", "1", "-") else ureg.dimensionless
+
+
 def parse_unit(unit: str, *, where: str = "", key: str = "") -> pint.Unit:
     """Parse a unit string, or raise InputError naming where it came from."""
-    ureg = registry()
     try:
-        return ureg.Unit(_clean(unit)) if unit.strip() not in ("", "1", "-") else ureg.dimensionless
+        return _unit(unit)
     except Exception as exc:  # pint raises several kinds
         raise InputError(
             f"key '{key}': unit '{unit}' is not a unit this tool knows ({type(exc).__name__})",
@@ -66,6 +73,7 @@ def to_si(value: float, unit: str, *, where: str = "", key: str = "") -> float:
     return float(q.to_base_units().magnitude)
 
 
+@functools.lru_cache(maxsize=1024)
 def si_unit_label(unit: str) -> str:
     """Compact SI label for the base units of ``unit`` (for manifests)."""
     u = parse_unit(unit)
@@ -74,11 +82,15 @@ def si_unit_label(unit: str) -> str:
     return label or "1"
 
 
+@functools.lru_cache(maxsize=1024)
+def _si_magnitude(unit: str) -> float:
+    """One ``unit`` in SI base units (the divisor of ``from_si``)."""
+    return float(registry().Quantity(1.0, parse_unit(unit)).to_base_units().magnitude)
+
+
 def from_si(value_si: float, unit: str) -> float:
     """Inverse of :func:`to_si`."""
-    u = parse_unit(unit)
-    q = registry().Quantity(1.0, u).to_base_units()
-    return float(value_si) / float(q.magnitude)
+    return float(value_si) / _si_magnitude(unit)
 
 
 def parse_value(text: str, unit: str, *, where: str = "", key: str = "") -> float:
