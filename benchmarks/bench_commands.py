@@ -31,6 +31,7 @@ import argparse
 import datetime as dt
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -70,16 +71,25 @@ def _env(cache_dir: str) -> dict:
     return env
 
 
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def timed(cmd: list[str], env: dict, timeout: float) -> dict:
+    """One run: its wall time and, beside it, the CPU seconds of the process and its children
+    (user + system): on a loaded machine the wall time grows with the other processes' share of
+    the cores, the CPU time much less."""
     ld0 = load()
+    c0 = _children_cpu()
     t0 = time.perf_counter()
     try:
         p = subprocess.run(cmd, cwd=str(REPO), env=env, capture_output=True, text=True, timeout=timeout)
         rc, err = p.returncode, p.stderr
     except subprocess.TimeoutExpired:
         rc, err = 124, "timed out"
-    return {"wall_s": time.perf_counter() - t0, "returncode": rc, "load_before": ld0, "load_after": load(),
-            "stderr_tail": err.strip().splitlines()[-3:]}
+    return {"wall_s": time.perf_counter() - t0, "cpu_s": _children_cpu() - c0, "returncode": rc,
+            "load_before": ld0, "load_after": load(), "stderr_tail": err.strip().splitlines()[-3:]}
 
 
 def run_command(name: str, repeat: int, timeout: float) -> dict:
@@ -99,19 +109,23 @@ def run_command(name: str, repeat: int, timeout: float) -> dict:
                     r["programs"] = {k: progs.get(k) for k in ("exported", "loaded", "traced")}
                 shutil.rmtree(out, ignore_errors=True)
                 pair[label] = r
-                print(f"  {name} {label}: {r['wall_s']:.1f} s rc {r['returncode']} programs {r.get('programs')} "
-                      f"load {r['load_after']}", flush=True)
+                print(f"  {name} {label}: {r['wall_s']:.1f} s (cpu {r['cpu_s']:.1f} s) rc {r['returncode']} "
+                      f"programs {r.get('programs')} load {r['load_after']}", flush=True)
             runs.append(pair)
         finally:
             shutil.rmtree(cache, ignore_errors=True)
     ok = [p for p in runs if p["cold"]["returncode"] == 0 and p["warm"]["returncode"] == 0]
     cold = min((p["cold"]["wall_s"] for p in ok), default=float("nan"))
     warm = min((p["warm"]["wall_s"] for p in ok), default=float("nan"))
+    cold_cpu = min((p["cold"]["cpu_s"] for p in ok), default=float("nan"))
+    warm_cpu = min((p["warm"]["cpu_s"] for p in ok), default=float("nan"))
     return {
         "name": name,
         "command": " ".join(["python", "-m", "effcompare", *args, "-o", "TMP"]),
         "cold_s": cold,
         "warm_s": warm,
+        "cold_cpu_s": cold_cpu,
+        "warm_cpu_s": warm_cpu,
         "cold_target_s": cold_target,
         "warm_target_s": warm_target,
         "cold_target_met": cold <= cold_target,
@@ -127,8 +141,9 @@ def run_startup(repeat: int) -> list[dict]:
         times = [timed(cmd, env, 120.0) for _ in range(repeat)]
         best = min(t["wall_s"] for t in times)
         out.append({"name": name, "command": " ".join(["python", *cmd[1:]]), "wall_s": best,
+                    "cpu_s": min(t["cpu_s"] for t in times),
                     "target_s": STARTUP_TARGET_S, "target_met": best < STARTUP_TARGET_S, "runs": times})
-        print(f"  {name}: {best:.2f} s", flush=True)
+        print(f"  {name}: {best:.2f} s (cpu {min(t['cpu_s'] for t in times):.2f} s)", flush=True)
     return out
 
 

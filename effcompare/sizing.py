@@ -471,6 +471,7 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
     import tempfile
 
     from . import cases as study
+    from . import programs
     from .architectures.registry import as_architecture, build
     from .cycles import as_cycle
     from .limits import describe
@@ -552,6 +553,7 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
         }
         digests = {c: _chunk_digest(fingerprint, c) for c in names}
         started = study.now_utc()
+        since = programs.mark()
         tasks = []
         for cref, cname in zip(task_refs, names, strict=False):
             for k0 in range(0, n, chunk):
@@ -597,6 +599,8 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
         SolverOptions(**{**solver, "record": False}),
         started,
         {
+            # this process's programs (a sweep on worker processes or Dask loads or exports its own)
+            "programs": programs.summary(programs.events(since)),
             "sweep": {
                 "axes": {k: {"values_si": v.tolist(), "unit": ps.params[k].unit} for k, v in axes.items()},
                 "variants": n,
