@@ -198,6 +198,7 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
     import pandas as pd
 
     from . import cases as study
+    from . import programs
     from .architectures.registry import as_architecture, build
     from .cases import LIMITATIONS
     from .cycles import as_cycle
@@ -205,6 +206,7 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
     from .workers import workers as count_workers
 
     started = study.now_utc()
+    since = programs.mark()
     sets = dict(sets or {})
     cycles = [as_cycle(c) for c in cycle_refs]
     cases: list = []
@@ -257,7 +259,8 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
             file=sys.stderr,
         )
     study.add_savings(rows, saving_baseline)
-    extra: dict[str, Any] = {"limitations": LIMITATIONS, "saving_baseline": saving_baseline}
+    extra: dict[str, Any] = {"limitations": LIMITATIONS, "saving_baseline": saving_baseline,
+                             "programs": programs.summary(programs.events(since))}
     mix = None
     if weights is not None:
         mix = study.weighted_mix_rows(rows, weights)
