@@ -426,11 +426,29 @@ def new_output_dir(command: str, base: Path = Path("results")) -> Path:
     return d
 
 
+def controller_description(arch, ps: ParamSet) -> dict:
+    """Which controller gains a case runs with (the manifest's ``controllers``): the architecture's
+    ``control.schedule`` choice where it has one ("tuned" or "fixed", the hand-set gains) and
+    every parameter it declares ``tunable`` (with "fixed", those it declares ``hand_set_gains``),
+    in its file's unit."""
+    schedule = ps.choices.get("control.schedule")
+    paths = getattr(arch, "tunable", ()) or ()
+    if schedule is not None and schedule.value == "fixed":
+        paths = getattr(arch, "hand_set_gains", paths)
+    gains = {}
+    for path in paths:
+        if path in ps.params:
+            prm = ps.params[path]
+            gains[path] = {"value": prm.value, "unit": prm.unit, "source": prm.source}
+    return {"schedule": schedule.value if schedule is not None else None, "gains": gains}
+
+
 def manifest(
     argv: Iterable[str], cases: list[Case], options: SolverOptions, started: str, extra: dict | None = None
 ) -> dict:
     inputs: dict[str, str] = {}
     params = {}
+    controllers = {}
     for c in cases:
         for src in c.paramset.sources:
             inputs[str(src)] = sha256(src)
@@ -439,6 +457,7 @@ def manifest(
         if c.cycle.path is not None:
             inputs[str(c.cycle.path)] = c.cycle.sha256
         params[c.arch_label] = c.paramset.resolved_si()
+        controllers[c.arch_label] = controller_description(c.arch, c.paramset)
     import jax
 
     m = {
@@ -478,6 +497,7 @@ def manifest(
         "cycles": {c.cycle.name: c.cycle.describe() for c in cases},
         "inputs_sha256": inputs,
         "parameters_si": params,
+        "controllers": controllers,
     }
     if extra:
         m.update(extra)

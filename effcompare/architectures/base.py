@@ -99,6 +99,8 @@ class Architecture(abc.ABC, metaclass=_ArchitectureType):
     limits: tuple[Limit, ...] = ()
     # the parameters it is sized by (``size``'s default grid; see limits.SizingAxis)
     sizing_axes: tuple[SizingAxis, ...] = ()
+    # controller parameters effcompare tune may adjust (paths in the parameter file)
+    tunable: tuple[str, ...] = ()
 
     def __init__(self, paramset: ParamSet):
         self.paramset = paramset

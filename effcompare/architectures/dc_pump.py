@@ -5,8 +5,23 @@ to the piston side (node 1, "A") and rod side (node 2, "B") of the steering cyli
 pilot-operated check valves connect each side to a low-pressure node kept near 25 bar by a
 fixed charge pump, a low-pressure relief and (optionally, volume 0 = none) a gas accumulator;
 relief valves protect both cylinder sides (to the low-pressure node). A servovalve (2nd order,
-eq. 16) strokes the swash plate; a proportional controller on articulation angle sets the
-displacement (section 5), with our feedforward of the command rate (``control.feedforward``).
+eq. 16) strokes the swash plate; a controller on articulation angle sets the displacement, with
+our feedforward of the command rate (``control.feedforward``). ``control.schedule`` picks it:
+
+* ``"tuned"`` (default): the protections of a production pump control. The position term is a
+  flow gain [L/min per deg] read from ``[control.table]`` by engine speed (``jnp.interp`` over
+  three speeds), divided by the pump's full flow at that speed, so the loop does not change with
+  engine speed or pump size (a displacement gain set for 1500 rpm is 1.7x as stiff at 2600 rpm).
+  High-pass load-pressure feedback (``control.pressure_feedback``, a conductance, on p_A - p_B
+  less its low-pass over ``control.pressure_feedback_time``: the state ``dp_filt``) damps the
+  oil-column mode (the frame on the oil springs, about 17-19 rad/s with damping ratio 0.05-0.09
+  without it), as a leakage across the cylinder would, without a position error under a steady
+  load. A pressure cut-off takes the displacement that fills a side back as that side's pressure,
+  led by its rate over ``control.cutoff_lead``, nears ``control.pressure_limit`` (over
+  ``control.cutoff_band``; a smooth min), as the cut-off of a variable pump in service does.
+* ``"fixed"``: the hand-set proportional controller of section 5 (``control.gain`` per radian
+  inside a tanh, ``control.rate_gain``, the feedforward), the same at every engine speed.
+
 The command rate is the command's change over the last ``control.rate_window`` (20 ms;
 ``solver.command_rate``): continuous, where the slope of the table's linear interpolation jumps
 at every row and kicks the servovalve at every row of a rounded corner (``rate_window = 0``
@@ -49,6 +64,10 @@ from ..mechanics import Inputs, actuator_kinematics
 from .base import Architecture, Evaluation, tracking_reasons, zero_losses  # noqa: F401  (tracking_reasons: for plug-in authors)
 
 BAR = 1e5
+# rounding of the pressure cut-off's min (in swash fraction)
+CUTOFF_ROUNDING = 0.02
+# pressure difference over which the tuned feedforward's metering side blends from B to A [Pa]
+METER_SIDE_ROUNDING = 3.0 * BAR
 
 
 def cylinder_areas(p, arrangement: str):
@@ -67,8 +86,10 @@ class DCPump(Architecture):
     name = "dc_pump"
     hydraulic = True
     description = "pump displacement-controlled steer-by-wire (closed circuit, variable pump)"
-    state_names = ("p_A", "p_B", "p_LP", "spool", "spool_rate", "swash", "check_lift_A", "check_lift_B")
-    state_scale = (1e7, 1e7, 1e6, 1.0, 500.0, 1.0, 1e-3, 1e-3)
+    # dp_filt: the tuned controller's low-passed load pressure p_A - p_B (its high-pass pressure
+    # feedback is p_A - p_B - dp_filt); a controller signal, it stores no energy
+    state_names = ("p_A", "p_B", "p_LP", "spool", "spool_rate", "swash", "check_lift_A", "check_lift_B", "dp_filt")
+    state_scale = (1e7, 1e7, 1e6, 1.0, 500.0, 1.0, 1e-3, 1e-3, 1e7)
     extra_columns = {"p_LP_bar": "p_LP_bar", "swash_frac": "swash_frac"}
     # At the relief setting the relief flow follows the pressure at its gain (10 L/min per bar): the
     # default rtol 1e-3 of 275 bar lets each step's pressure be 0.27 bar off, ~3 L/min of relief
@@ -108,10 +129,27 @@ class DCPump(Architecture):
                    "flow, or the low side sags; it runs all the time, so it is the largest standby loss"),
     )
 
+    # the tuned controller's gains (control.schedule = "tuned"); control.pressure_limit is a
+    # setting against the relief, not a gain
+    tunable: tuple[str, ...] = (
+        "control.table.flow_gain_1",
+        "control.table.flow_gain_2",
+        "control.table.flow_gain_3",
+        "control.feedforward",
+        "control.pressure_feedback",
+        "control.pressure_feedback_time",
+        "control.cutoff_band",
+        "control.cutoff_lead",
+    )
+
+    # the hand-set controller's gains (control.schedule = "fixed")
+    hand_set_gains: tuple[str, ...] = ("control.gain", "control.rate_gain", "control.feedforward")
+
     def __init__(self, paramset):
         super().__init__(paramset)
         self.geometry = paramset.choice("joint.geometry")
         self.arrangement = paramset.choice("cylinder.arrangement")
+        self.schedule = paramset.choice("control.schedule")
         loss_map = load_loss_map(paramset.files["pump.loss_map"].file)
         self.loss_map = loss_map
         self.loss_poly = fit_loss_polynomial(loss_map)
@@ -147,6 +185,61 @@ class DCPump(Architecture):
         torque = beta * disp * dp_port + t_loss
         return q, dp_port, torque, g * dp_port**2, t_loss * omega
 
+    def controller(self, phi, phi_dot, dsdphi, a1, a2, omega, p1, p2, dp1, dp2, dp_filt, inp: Inputs, p):
+        """Swash-plate command, the rate of the load-pressure filter state and signals.
+
+        ``control.schedule = "fixed"``: the hand-set proportional controller of section 5 (gain
+        per radian of articulation error inside a tanh, articulation-rate term, command-rate
+        feedforward), no pressure terms. ``"tuned"`` (module docstring): a flow gain scheduled over
+        engine speed, the same feedforward, high-pass load-pressure feedback and the pressure
+        cut-off.
+        """
+        ctl = p.control
+        err = inp.articulation_cmd - phi  # [rad]
+        # the pump fills side B to turn left (rate > 0) and side A to turn right
+        fill_area = a2 + (a1 - a2) * jax.nn.sigmoid(-inp.articulation_cmd_rate / 1e-3)
+        flow_per_rad = -dsdphi * fill_area
+        q_full = p.pump.displacement * omega  # [m^3/s] at full displacement
+        ff = ctl.feedforward * inp.articulation_cmd_rate * flow_per_rad / q_full
+        ff_arg = jnp.arctanh(jnp.clip(ff, -0.95, 0.95))
+        dp_load = p1 - p2
+        if self.schedule == "fixed":
+            rate_err = inp.articulation_cmd_rate - phi_dot  # [rad/s]
+            beta_cmd = -ctl.max_swash * jnp.tanh(ctl.gain * err + ctl.rate_gain * rate_err + ff_arg)
+            # the filter state follows the load pressure all the same (unused here)
+            return beta_cmd, (dp_load - dp_filt) / ctl.pressure_feedback_time, {"swash_cmd_frac": beta_cmd}
+        # the side at the higher pressure meters the motion: the pump fills it against an opposing
+        # load, or draws from it when the load (or, near no load, the area difference at the
+        # low pressure) drives the frame while the other side refills through its check valve
+        meter_area = a2 + (a1 - a2) * jax.nn.sigmoid((p1 - p2) / METER_SIDE_ROUNDING)
+        ff = ctl.feedforward * inp.articulation_cmd_rate * (-dsdphi * meter_area) / q_full
+        ff_arg = jnp.arctanh(jnp.clip(ff, -0.95, 0.95))
+        tab = p.control.table
+        # flow per radian of error at this engine speed [m^3/s/rad]: a flow gain, so the loop's
+        # dynamics do not change with pump speed or pump size (the displacement is flow / q_full)
+        speeds = jnp.stack([tab.speed_1, tab.speed_2, tab.speed_3])
+        gains = jnp.stack([tab.flow_gain_1, tab.flow_gain_2, tab.flow_gain_3])
+        flow_gain = jnp.interp(inp.engine_speed, speeds, gains)
+        # high-pass load-pressure feedback: the flow a leakage conductance control.pressure_feedback
+        # across the cylinder would take, on the load pressure's change only (a steady load, the
+        # tires wound up at a hold, leaves no position error); it damps the oil-column mode
+        dp_hp = dp_load - dp_filt
+        u = (flow_gain * err + ctl.pressure_feedback * dp_hp) / q_full + ff_arg
+        beta_req = -ctl.max_swash * jnp.tanh(u)
+        # pressure cut-off: the displacement that fills a side is taken back as that side's pressure,
+        # led by its rate, nears control.pressure_limit (zero at the limit, reversing above it),
+        # over control.cutoff_band: a smooth min, no switch
+        room_a = (ctl.pressure_limit - p1 - ctl.cutoff_lead * dp1) / ctl.cutoff_band
+        room_b = (ctl.pressure_limit - p2 - ctl.cutoff_lead * dp2) / ctl.cutoff_band
+        eps = CUTOFF_ROUNDING
+        beta_cmd = beta_req - spos(beta_req - room_a, eps) + spos(-room_b - beta_req, eps)
+        signals = {
+            "swash_cmd_frac": beta_cmd,
+            "swash_request_frac": beta_req,
+            "pressure_feedback_bar": dp_hp / BAR,
+        }
+        return beta_cmd, (dp_load - dp_filt) / ctl.pressure_feedback_time, signals
+
     # ------------------------------------------------------------------ interface
     def initial_state(self, p, inp: Inputs, phi0):
         lp_ = p.low_pressure
@@ -154,10 +247,10 @@ class DCPump(Architecture):
         q_charge = p.charge_pump.displacement * omega
         p0 = lp_.relief_cracking + q_charge / lp_.relief_gain
         z = jnp.zeros_like(phi0)
-        return jnp.stack([p0 + z, p0 + z, p0 + z, z, z, z, z, z])
+        return jnp.stack([p0 + z, p0 + z, p0 + z, z, z, z, z, z, z])
 
     def evaluate(self, x, phi, phi_dot, inp: Inputs, p) -> Evaluation:
-        p1, p2, plp, y, ydot, beta, lift1, lift2 = (x[i] for i in range(8))
+        p1, p2, plp, y, ydot, beta, lift1, lift2, dp_filt = (x[i] for i in range(9))
         fl, cyl = p.fluid, p.cylinder
         K, rho = fl.bulk_modulus, fl.density
         a1, a2 = cylinder_areas(p, self.arrangement)
@@ -170,21 +263,7 @@ class DCPump(Architecture):
         omega = p.pump.speed_ratio * inp.engine_speed
         num = p.numerics
 
-        # --- controller (section 5) and swash-plate servo (eq. 16)
-        ctl = p.control
-        err = inp.articulation_cmd - phi  # [rad]; control.gain is per radian inside
-        # the pump fills side B to turn left (rate > 0) and side A to turn right
-        fill_area = a2 + (a1 - a2) * jax.nn.sigmoid(-inp.articulation_cmd_rate / 1e-3)
-        flow_per_rad = -dsdphi * fill_area
-        ff = ctl.feedforward * inp.articulation_cmd_rate * flow_per_rad / (p.pump.displacement * omega)
-        rate_err = inp.articulation_cmd_rate - phi_dot  # [rad/s]
-        beta_cmd = -ctl.max_swash * jnp.tanh(
-            ctl.gain * err + ctl.rate_gain * rate_err + jnp.arctanh(jnp.clip(ff, -0.95, 0.95))
-        )
-        sv = p.servo
-        w_sv = 2 * math.pi * sv.natural_frequency
-        u_sv = jnp.tanh(sv.loop_gain * (beta_cmd - beta))
-        yddot = w_sv**2 * (u_sv - y) - 2.0 * sv.damping * w_sv * ydot
+        # --- swash plate: its rate follows the servovalve spool (eq. 16), its control flow
         beta_dot = y / p.swash.full_stroke_time
         q_ctrl = p.swash.control_volume * sabs(beta_dot, 1e-2) + p.swash.control_leakage
 
@@ -241,6 +320,17 @@ class DCPump(Architecture):
         acc = dict(volume=lpr.accumulator_volume, precharge_gauge=lpr.accumulator_precharge)
         dplp = qlp / (lpr.volume / K + accumulator_capacitance(plp, **acc))
 
+        # --- controller (section 5) and swash-plate servo (eq. 16); the pressure terms of the
+        # tuned controller read this instant's pressures and their rates, both functions of the
+        # state (the pump's flow follows the swash position, not its command: no algebraic loop)
+        beta_cmd, dp_filt_dot, ctl_signals = self.controller(
+            phi, phi_dot, dsdphi, a1, a2, omega, p1, p2, dp1, dp2, dp_filt, inp, p
+        )
+        sv = p.servo
+        w_sv = 2 * math.pi * sv.natural_frequency
+        u_sv = jnp.tanh(sv.loop_gain * (beta_cmd - beta))
+        yddot = w_sv**2 * (u_sv - y) - 2.0 * sv.damping * w_sv * ydot
+
         # --- actuator force, friction (eq. 10), joint torque
         f_hyd = p1 * a1 - p2 * a2
         f_fric = actuator_friction(sdot, p)
@@ -269,7 +359,6 @@ class DCPump(Architecture):
             "p_B_bar": p2 / BAR,
             "p_LP_bar": plp / BAR,
             "swash_frac": beta,
-            "swash_cmd_frac": beta_cmd,
             "spool_frac": y,
             "pump_flow_lpm": q_pump * 6e4,
             "actuator_position_m": s,
@@ -281,5 +370,6 @@ class DCPump(Architecture):
             "check_valve_lift_B_mm": lift2 * 1e3,
             "cavitation_flow_lpm": (q_v1 + q_v2 + q_vlp) * 6e4,
         }
-        dx = jnp.stack([dp1, dp2, dplp, ydot, yddot, beta_dot, dlift1, dlift2])
+        signals.update(ctl_signals)
+        dx = jnp.stack([dp1, dp2, dplp, ydot, yddot, beta_dot, dlift1, dlift2, dp_filt_dot])
         return Evaluation(dx, torque, shaft, f_net * sdot, losses, stored, signals)

@@ -180,6 +180,9 @@ class Electric(Architecture):
                         "voltage)",
         ),
     )
+    # the drive's own limits need no controller terms: the current clip at limits.motor_current is
+    # in the current command (current_command), the bus voltage bounds the speed
+    tunable: tuple[str, ...] = ("control.gain", "control.rate_gain", "control.feedforward")
     sizing_axes = (
         SizingAxis(
             "motor.torque_constant",

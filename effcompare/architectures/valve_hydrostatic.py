@@ -149,6 +149,10 @@ class ValveHydrostatic(Architecture):
                                    note="the variable pump's largest flow must cover the steering demand"),
     }
     sizing_axes = (_PUMP_AXES["gear"],)
+    # the operator model's correction (his own limits, the largest wheel speed and the deflection
+    # stop, are in the model); the steering unit meters flow by wheel speed, whatever the engine
+    # speed, so nothing is scheduled over it
+    tunable: tuple[str, ...] = ("operator.gain", "operator.feedforward")
 
     def __init__(self, paramset):
         super().__init__(paramset)

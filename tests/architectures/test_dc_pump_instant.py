@@ -16,7 +16,7 @@ def _states(n, seed=0):
             x=np.array([
                 rng.uniform(-0.5, 260) * bar, rng.uniform(-0.5, 260) * bar, rng.uniform(5, 30) * bar,
                 rng.uniform(-1, 1), rng.uniform(-50, 50), rng.uniform(-1, 1),
-                rng.uniform(0, 2.5e-3), rng.uniform(0, 2.5e-3),
+                rng.uniform(0, 2.5e-3), rng.uniform(0, 2.5e-3), rng.uniform(-250, 250) * bar,
             ]),
             phi=rng.uniform(-0.6, 0.6), phid=rng.uniform(-0.8, 0.8),
             inp=Inputs(jnp.asarray(0.0), jnp.asarray(rng.uniform(-0.5, 0.5)), jnp.asarray(rng.uniform(-0.5, 0.5)),
