@@ -369,6 +369,7 @@ def _setup(doc: Doc, run: RunData):
                      rng("speed_kmh"), rng("articulation_deg"), rng("engine_rpm"), str(info.get("source", "–"))])
     doc.table(["cycle", "mechanics", "duration [s]", "speed [km/h]", "articulation command [deg]",
                "engine speed [rpm]", "source"], rows)
+    _controllers(doc, m)
     inputs = m.get("inputs_sha256") or {}
     if inputs:
         doc.h(3, "Input files")
@@ -377,6 +378,25 @@ def _setup(doc: Doc, run: RunData):
     if notes:
         doc.h(3, "Notes")
         doc.ul([str(n) for n in notes])
+
+
+def _controllers(doc: Doc, m: dict) -> None:
+    """Which controller gains each architecture ran with (the manifest's ``controllers``)."""
+    ctl = m.get("controllers") or {}
+    if not ctl:
+        return
+    doc.h(3, "Controllers")
+    rows = []
+    for arch, info in ctl.items():
+        info = info if isinstance(info, dict) else {}
+        schedule = info.get("schedule")
+        label = {"tuned": "tuned (scheduled, with its protections)", "fixed": "hand-set (fixed)"}.get(
+            str(schedule), "its own" if schedule is None else str(schedule))
+        gains = info.get("gains") or {}
+        text = "; ".join(f"{k} = {_value_text(g.get('value'))} {g.get('unit', '')}".rstrip()
+                         for k, g in gains.items() if isinstance(g, dict)) or "none declared"
+        rows.append([[("code", str(arch))], label, text])
+    doc.table(["architecture", "controller", "gains"], rows)
 
 
 def _ordered_rows(run: RunData):

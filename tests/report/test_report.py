@@ -55,6 +55,12 @@ def _manifest():
         },
         "inputs_sha256": {"architectures/dc_pump.toml": "cd" * 32},
         "parameters_si": params,
+        "controllers": {
+            "dc_pump": {"schedule": "tuned", "gains": {
+                "control.table.flow_gain_2": {"value": 8.0, "unit": "L/min/deg", "source": "tuned"}}},
+            "electric_ehs": {"schedule": None, "gains": {
+                "control.gain": {"value": 10.0, "unit": "kN*m/deg", "source": "assumption"}}},
+        },
         "limitations": ["Steering only: the engine map is a single efficiency.", "No thermal effects."],
     }
 
@@ -153,6 +159,15 @@ def test_expected_files_exist(built):
         assert p.parent == run / "figures" and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # atomic writes leave no temp files behind
     assert not [p for p in run.rglob("*") if ".tmp-" in p.name]
+
+
+def test_report_says_which_controller_gains_ran(built):
+    _, out = built
+    md = out["report_md"].read_text(encoding="utf-8")
+    assert "Controllers" in md
+    line = next(row for row in md.splitlines() if "control.table.flow_gain_2" in row)
+    assert "tuned (scheduled" in line and "= 8 L/min/deg" in line
+    assert any("control.gain = 10 kN*m/deg" in row and "its own" in row for row in md.splitlines())
 
 
 def test_html_is_self_contained(built):
