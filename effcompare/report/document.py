@@ -380,6 +380,11 @@ def _setup(doc: Doc, run: RunData):
         doc.ul([str(n) for n in notes])
 
 
+def _gain_unit(g: dict) -> str:
+    unit = str(g.get("unit", ""))
+    return "" if unit == "1" else unit
+
+
 def _controllers(doc: Doc, m: dict) -> None:
     """Which controller gains each architecture ran with (the manifest's ``controllers``)."""
     ctl = m.get("controllers") or {}
@@ -393,7 +398,7 @@ def _controllers(doc: Doc, m: dict) -> None:
         label = {"tuned": "tuned (scheduled, with its protections)", "fixed": "hand-set (fixed)"}.get(
             str(schedule), "its own" if schedule is None else str(schedule))
         gains = info.get("gains") or {}
-        text = "; ".join(f"{k} = {_value_text(g.get('value'))} {g.get('unit', '')}".rstrip()
+        text = "; ".join(f"{k} = {_value_text(g.get('value'))} {_gain_unit(g)}".rstrip()
                          for k, g in gains.items() if isinstance(g, dict)) or "none declared"
         rows.append([[("code", str(arch))], label, text])
     doc.table(["architecture", "controller", "gains"], rows)

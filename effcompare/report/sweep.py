@@ -147,7 +147,8 @@ def build_sweep_report(run_dir) -> dict:
             lines += ["Limit with the smallest margin, variants: "
                       + ", ".join(f"`{k}` {v}" for k, v in binding.items() if k == k and k) + ".", ""]
     for arch, ctl in (man.get("controllers") or {}).items():
-        gains = ", ".join(f"`{k}` = {g['value']:g} {g['unit']}" for k, g in (ctl.get("gains") or {}).items())
+        gains = ", ".join(f"`{k}` = {g['value']:g}" + ("" if g["unit"] in ("", "1") else f" {g['unit']}")
+                          for k, g in (ctl.get("gains") or {}).items())
         schedule = ctl.get("schedule")
         lines += [f"Controller of `{arch}`: " + ("its own" if schedule is None else f"`control.schedule` = {schedule}")
                   + (f"; gains {gains}" if gains else "") + " (every variant).", ""]
