@@ -117,3 +117,13 @@ def test_pressure_feedback_damps_the_oil_column_mode(dc_pump):
     print(f"fixed: w_n {wn_f:.1f} rad/s zeta {zeta_f:.3f}; tuned: w_n {wn_t:.1f} rad/s zeta {zeta_t:.3f}")
     assert 10.0 < wn_f < 30.0 and zeta_f < 0.1
     assert zeta_t > 0.1 and zeta_t > 2.0 * zeta_f
+
+
+@pytest.mark.parametrize("name", ["dc_pump", "valve_hydrostatic", "electric"])
+def test_tunable_paths_are_numeric_parameters_of_the_file(name):
+    from effcompare.architectures.registry import resolve_architecture
+
+    arch, ps = resolve_architecture(name)
+    assert arch.tunable, name
+    for path in (*arch.tunable, *getattr(arch, "hand_set_gains", ())):
+        assert path in ps.params, (name, path)
