@@ -12,6 +12,9 @@ our feedforward of the command rate (``control.feedforward``). ``control.schedul
   flow gain [L/min per deg] read from ``[control.table]`` by engine speed (``jnp.interp`` over
   three speeds), divided by the pump's full flow at that speed, so the loop does not change with
   engine speed or pump size (a displacement gain set for 1500 rpm is 1.7x as stiff at 2600 rpm).
+  The feedforward uses the area of the side at the higher pressure, the side that meters the
+  motion (against an opposing load the filled side; when the load drives the frame, the side
+  the pump draws from, while the other refills through its check valve).
   High-pass load-pressure feedback (``control.pressure_feedback``, a conductance, on p_A - p_B
   less its low-pass over ``control.pressure_feedback_time``: the state ``dp_filt``) damps the
   oil-column mode (the frame on the oil springs, about 17-19 rad/s with damping ratio 0.05-0.09
@@ -191,19 +194,18 @@ class DCPump(Architecture):
         ``control.schedule = "fixed"``: the hand-set proportional controller of section 5 (gain
         per radian of articulation error inside a tanh, articulation-rate term, command-rate
         feedforward), no pressure terms. ``"tuned"`` (module docstring): a flow gain scheduled over
-        engine speed, the same feedforward, high-pass load-pressure feedback and the pressure
-        cut-off.
+        engine speed, the feedforward through the metering side's area, high-pass load-pressure
+        feedback and the pressure cut-off.
         """
         ctl = p.control
         err = inp.articulation_cmd - phi  # [rad]
-        # the pump fills side B to turn left (rate > 0) and side A to turn right
-        fill_area = a2 + (a1 - a2) * jax.nn.sigmoid(-inp.articulation_cmd_rate / 1e-3)
-        flow_per_rad = -dsdphi * fill_area
         q_full = p.pump.displacement * omega  # [m^3/s] at full displacement
-        ff = ctl.feedforward * inp.articulation_cmd_rate * flow_per_rad / q_full
-        ff_arg = jnp.arctanh(jnp.clip(ff, -0.95, 0.95))
         dp_load = p1 - p2
         if self.schedule == "fixed":
+            # the pump fills side B to turn left (rate > 0) and side A to turn right
+            fill_area = a2 + (a1 - a2) * jax.nn.sigmoid(-inp.articulation_cmd_rate / 1e-3)
+            ff = ctl.feedforward * inp.articulation_cmd_rate * (-dsdphi * fill_area) / q_full
+            ff_arg = jnp.arctanh(jnp.clip(ff, -0.95, 0.95))
             rate_err = inp.articulation_cmd_rate - phi_dot  # [rad/s]
             beta_cmd = -ctl.max_swash * jnp.tanh(ctl.gain * err + ctl.rate_gain * rate_err + ff_arg)
             # the filter state follows the load pressure all the same (unused here)
