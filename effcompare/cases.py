@@ -740,19 +740,40 @@ def new_output_dir(command: str, base: Path = Path("results")) -> Path:
 TUNED_SOURCE = "tuned by effcompare tune"  # how a tuned parameter's source begins (effcompare/tuning.py)
 
 
-def controller_gains(arch, ps: ParamSet) -> dict[str, dict[str, Any]]:
-    """The architecture's controller parameters (``Architecture.tunable``) as a run uses them:
-    {path: {value (in the file's unit), unit, origin}}, origin "override" (``--set``), "tuned"
-    (a parameter file written by ``effcompare tune``) or "file" (the parameter file's own value)."""
+def controller_gains(arch, ps: ParamSet, paths=None) -> dict[str, dict[str, Any]]:
+    """The architecture's controller parameters (``paths``, default ``Architecture.tunable``) as a
+    run uses them: {path: {value (in the file's unit), unit, source, origin}}, origin "override"
+    (``--set``), "tuned" (a parameter file written by ``effcompare tune``) or "file"."""
     out: dict[str, dict[str, Any]] = {}
-    for path in getattr(arch, "tunable", ()):
+    for path in getattr(arch, "tunable", ()) if paths is None else paths:
         p = ps.params.get(path)
         if p is None:
             continue
         origin = "override" if p.origin == "--set" else "tuned" if p.source.startswith(TUNED_SOURCE) else "file"
         value = np.asarray(p.value, dtype=float)
-        out[path] = {"value": float(value) if value.ndim == 0 else value.tolist(), "unit": p.unit, "origin": origin}
+        out[path] = {"value": float(value) if value.ndim == 0 else value.tolist(), "unit": p.unit,
+                     "source": p.source, "origin": origin}
     return out
+
+
+def controller_description(arch, ps: ParamSet) -> dict:
+    """Which controller a case runs with (the manifest's ``controllers``): the architecture's
+    ``control.schedule`` choice where it has one ("tuned", or "fixed": the hand-set gains) and the
+    gains it runs with (``controller_gains``: every ``tunable`` parameter, or with "fixed" those it
+    declares ``hand_set_gains``)."""
+    schedule = ps.choices.get("control.schedule")
+    return {"schedule": schedule.value if schedule is not None else None,
+            "gains": controller_gains(arch, ps, tunable_paths(arch, ps))}
+
+
+def tunable_paths(arch, ps: ParamSet) -> tuple[str, ...]:
+    """The controller parameters that act in this parameter set: the architecture's ``tunable``
+    ones, or with ``control.schedule = "fixed"`` those it declares ``hand_set_gains``."""
+    schedule = ps.choices.get("control.schedule")
+    paths = tuple(getattr(arch, "tunable", ()) or ())
+    if schedule is not None and schedule.value == "fixed":
+        paths = tuple(getattr(arch, "hand_set_gains", paths))
+    return paths
 
 
 def manifest(
@@ -760,9 +781,8 @@ def manifest(
 ) -> dict:
     inputs: dict[str, str] = {}
     params = {}
-    gains = {}
+    controllers = {}
     for c in cases:
-        gains[c.arch_label] = controller_gains(c.arch, c.paramset)
         for src in c.paramset.sources:
             inputs[str(src)] = sha256(src)
         for f in c.paramset.files.values():
@@ -770,6 +790,7 @@ def manifest(
         if c.cycle.path is not None:
             inputs[str(c.cycle.path)] = c.cycle.sha256
         params[c.arch_label] = c.paramset.resolved_si()
+        controllers[c.arch_label] = controller_description(c.arch, c.paramset)
     import jax
 
     m = {
@@ -809,7 +830,7 @@ def manifest(
         "cycles": {c.cycle.name: c.cycle.describe() for c in cases},
         "inputs_sha256": inputs,
         "parameters_si": params,
-        "controller_gains": gains,
+        "controllers": controllers,
     }
     if extra:
         m.update(extra)

@@ -402,7 +402,9 @@ def tune(
     if overrides:
         ps = ps.with_overrides(dict(overrides))
         arch = build(ps)
-    declared = tuple(getattr(arch, "tunable", ()))
+    from .cases import tunable_paths
+
+    declared = tunable_paths(arch, ps)  # the gains of the controller this parameter set selects
     if not declared:
         raise InputError(f"architecture '{ps.architecture}' declares no tunable controller parameters",
                          key="-a")

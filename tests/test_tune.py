@@ -40,7 +40,9 @@ def step_cycle(tmp_path_factory):
 def tuned(step_cycle, tmp_path_factory):
     import effcompare as ec
 
-    t = ec.tune("dc_pump", [step_cycle], parameters=["control.gain"], maxiter=3)
+    # the hand-set proportional controller (control.schedule = "fixed"), whose gain is control.gain
+    t = ec.tune("dc_pump", [step_cycle], overrides={"control.schedule": "fixed"}, parameters=["control.gain"],
+                maxiter=3)
     out = t.write(tmp_path_factory.mktemp("tune") / "dc")
     return t, out
 

@@ -360,7 +360,6 @@ def _setup(doc: Doc, run: RunData):
         doc.table(["setting", "value"], rows)
     else:
         doc.p("The manifest records no solver settings.")
-    _controller_gains(doc, m)
     doc.h(3, "Duty cycles")
     cyc = m.get("cycles") or {}
     rows = []
@@ -381,6 +380,7 @@ def _setup(doc: Doc, run: RunData):
                      rng("speed_kmh"), rng("articulation_deg"), rng("engine_rpm"), str(info.get("source", "–"))])
     doc.table(["cycle", "mechanics", "duration [s]", "speed [km/h]", "articulation command [deg]",
                "engine speed [rpm]", "source"], rows)
+    _controllers(doc, m)
     inputs = m.get("inputs_sha256") or {}
     if inputs:
         doc.h(3, "Input files")
@@ -391,39 +391,52 @@ def _setup(doc: Doc, run: RunData):
         doc.ul([str(n) for n in notes])
 
 
+def _gain_unit(g: dict) -> str:
+    unit = str(g.get("unit", ""))
+    return "" if unit == "1" else unit  # dimensionless
+
+
+_ORIGIN_MARK = {"override": " (override, --set)", "tuned": " (tuned by effcompare tune)"}
+_SCHEDULE_LABEL = {"tuned": "tuned (scheduled, with its protections)", "fixed": "hand-set (fixed)"}
+
+
+def _gains_text(gains: dict) -> str:
+    return "; ".join(f"{k} = {_value_text(g.get('value'))} {_gain_unit(g)}".rstrip()
+                     + _ORIGIN_MARK.get(str(g.get("origin", "file")), "")
+                     for k, g in gains.items() if isinstance(g, dict)) or "none declared"
+
+
+def _controller_label(info: dict) -> str:
+    schedule = info.get("schedule")
+    if schedule is not None:
+        return _SCHEDULE_LABEL.get(str(schedule), str(schedule))
+    origins = {str(g.get("origin", "file")) for g in (info.get("gains") or {}).values() if isinstance(g, dict)}
+    return ("the parameter file's values" if origins <= {"file"} else "tuned values" if origins == {"tuned"}
+            else "values from several origins")
+
+
 def gains_lines(manifest: dict) -> list[str]:
-    """One line per architecture naming the controller gains the run used (the manifest's
-    ``controller_gains``: the ``Architecture.tunable`` paths), overrides and tuned values marked."""
-    gains = manifest.get("controller_gains")
-    if not isinstance(gains, dict):
+    """One line per architecture naming the controller and the gains the run used (the
+    manifest's ``controllers``), overrides and tuned values marked."""
+    ctl = manifest.get("controllers")
+    if not isinstance(ctl, dict):
         return []
-    lines = []
-    for arch, entries in gains.items():
-        if not isinstance(entries, dict) or not entries:
-            lines.append(f"{arch}: no tunable controller parameters declared")
-            continue
-        parts = []
-        for path, e in entries.items():
-            e = e if isinstance(e, dict) else {}
-            origin = str(e.get("origin", "file"))
-            mark = {"override": " (override, --set)", "tuned": " (tuned by effcompare tune)"}.get(origin, "")
-            unit = str(e.get("unit", ""))
-            unit = "" if unit == "1" else unit  # dimensionless
-            parts.append(f"{path} = {_value_text(e.get('value'))} {unit}".rstrip() + mark)
-        origins = {str(e.get("origin", "file")) for e in entries.values() if isinstance(e, dict)}
-        which = ("the parameter file's hand-set values" if origins == {"file"}
-                 else "tuned values" if origins == {"tuned"} else "values from several origins")
-        lines.append(f"{arch} ({which}): " + "; ".join(parts))
-    return lines
+    return [f"{arch} ({_controller_label(info)}): {_gains_text(info.get('gains') or {})}"
+            for arch, info in ctl.items() if isinstance(info, dict)]
 
 
-def _controller_gains(doc: Doc, m: dict):
-    doc.h(3, "Controller gains")
-    lines = gains_lines(m)
-    if lines:
-        doc.ul(lines)
-    else:
+def _controllers(doc: Doc, m: dict) -> None:
+    """Which controller and gains each architecture ran with (the manifest's ``controllers``)."""
+    ctl = m.get("controllers") or {}
+    doc.h(3, "Controllers")
+    if not ctl:
         doc.p("The manifest records no controller gains.")
+        return
+    rows = []
+    for arch, info in ctl.items():
+        info = info if isinstance(info, dict) else {}
+        rows.append([[("code", str(arch))], _controller_label(info), _gains_text(info.get("gains") or {})])
+    doc.table(["architecture", "controller", "gains"], rows)
 
 
 def _ordered_rows(run: RunData):

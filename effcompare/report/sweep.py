@@ -108,7 +108,7 @@ def build_sweep_report(run_dir) -> dict:
     lines = ["# Sizing sweep", ""]
     gains = gains_lines(man)
     if gains:
-        lines += ["Controller gains: " + " / ".join(gains), ""]
+        lines += ["Controllers (every variant): " + " / ".join(gains), ""]
     if rec:
         lines += [
             "## Recommended design",

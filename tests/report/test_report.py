@@ -55,10 +55,13 @@ def _manifest():
         },
         "inputs_sha256": {"architectures/dc_pump.toml": "cd" * 32},
         "parameters_si": params,
-        "controller_gains": {
-            "dc_pump": {"control.gain": {"value": 0.08, "unit": "1/deg", "origin": "file"},
-                        "control.rate_gain": {"value": 0.002, "unit": "s/deg", "origin": "override"}},
-            "electric_ehs": {"control.gain": {"value": 12.5, "unit": "kN*m/deg", "origin": "tuned"}},
+        "controllers": {
+            "dc_pump": {"schedule": "tuned", "gains": {
+                "control.table.flow_gain_2": {"value": 8.0, "unit": "L/min/deg", "source": "tuned", "origin": "file"},
+                "control.pressure_feedback": {"value": 0.1, "unit": "L/min/bar", "source": "s", "origin": "override"}}},
+            "electric_ehs": {"schedule": None, "gains": {
+                "control.gain": {"value": 12.5, "unit": "kN*m/deg", "source": "tuned by effcompare tune on x",
+                                 "origin": "tuned"}}},
         },
         "limitations": ["Steering only: the engine map is a single efficiency.", "No thermal effects."],
     }
@@ -160,6 +163,17 @@ def test_expected_files_exist(built):
     assert not [p for p in run.rglob("*") if ".tmp-" in p.name]
 
 
+def test_report_says_which_controller_gains_ran(built):
+    _, out = built
+    md = out["report_md"].read_text(encoding="utf-8")
+    assert "Controllers" in md
+    line = next(row for row in md.splitlines() if "control.table.flow_gain_2" in row)
+    assert "tuned (scheduled" in line and "= 8 L/min/deg" in line
+    assert "control.pressure_feedback = 0.1 L/min/bar (override, --set)" in line
+    assert any("control.gain = 12.5 kN*m/deg (tuned by effcompare tune)" in row and "tuned values" in row
+               for row in md.splitlines())
+
+
 def test_html_is_self_contained(built):
     run, out = built
     page = out["report_html"].read_text(encoding="utf-8")
@@ -188,11 +202,9 @@ def test_markdown_content(built):
         assert (run / ref).is_file()
     assert "No thermal effects." in md
     assert "git_commit" not in md and "not recorded" in md
-    # a line per architecture naming the controller gains, overrides and tuned values marked
-    gains = md.split("### Controller gains")[1].split("###")[0]
-    assert "dc_pump (values from several origins): control.gain = 0.08 1/deg; control.rate_gain = 0.002 s/deg " \
-           "(override, --set)" in gains
-    assert "electric_ehs (tuned values): control.gain = 12.5 kN*m/deg (tuned by effcompare tune)" in gains
+    # a row per architecture naming its controller and gains, overrides and tuned values marked
+    gains = md.split("### Controllers")[1].split("###")[0]
+    assert "tuned (scheduled, with its protections)" in gains and "(override, --set)" in gains
 
 
 def test_status_not_ok_is_visible(built):
