@@ -323,6 +323,12 @@ def enable_compilation_cache() -> str | None:
 
 
 def main(argv=None) -> int:
+    """The command line (``argv`` None: ``sys.argv``, and Ctrl-C/SIGTERM end the run within a
+    second with exit 130/143, its unfinished output removed: effcompare/interrupt.py)."""
+    if argv is None:
+        from .interrupt import install
+
+        install()
     ap = build_parser()
     args = ap.parse_args(argv)
     if args.command != "list":

@@ -32,6 +32,12 @@ from pathlib import Path
 from .errors import InputError, RunError
 
 _HELD: dict[str, list] = {}  # lock file -> [fd, depth]: a process may claim its own folder again
+# what an interrupted process removes on its way out (``abandon``): the folders it claimed (lock
+# file -> (destination, the nearest folder that existed before)) and its staging folders (those
+# not kept on failure)
+_CLAIMS: dict[str, tuple[Path, Path]] = {}
+_STAGES: set[Path] = set()
+_KEPT: set[Path] = set()  # staging folders kept on failure (a sweep's state, to resume from)
 
 
 def lock_path(dest: Path) -> Path:
@@ -92,6 +98,7 @@ def claimed(dest: Path, *, overwrite: bool = False,
         _remove_created(dest.parent, existing)
         raise
     _HELD[key] = [fd, 1]
+    _CLAIMS[key] = (dest, existing)
     try:
         check(dest, overwrite=overwrite, resumable=resumable)  # again, under the lock: a run may just have ended
         for stale in dest.parent.glob(f".{dest.name}.tmp-*"):  # left by a killed run (every writer holds the lock)
@@ -99,6 +106,7 @@ def claimed(dest: Path, *, overwrite: bool = False,
         yield dest
     finally:
         del _HELD[key]
+        _CLAIMS.pop(key, None)
         with contextlib.suppress(OSError):
             os.unlink(lock)
         os.close(fd)
@@ -171,16 +179,40 @@ def staged(dest: Path, holder: Path | None = None, *, keep_on_failure: bool = Fa
         stage.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise RunError(f"{exc.filename or stage}: the output folder cannot be created ({exc.strerror})") from None
+    (_KEPT if keep_on_failure else _STAGES).add(holder)
     try:
         yield stage
         publish(stage, dest)
+        _STAGES.discard(holder)
+        _KEPT.discard(holder)
         shutil.rmtree(holder, ignore_errors=True)
     except BaseException as exc:
+        _STAGES.discard(holder)
+        _KEPT.discard(holder)
         if not keep_on_failure:
             shutil.rmtree(holder, ignore_errors=True)
         if isinstance(exc, OSError):
             raise RunError(f"{exc.filename or stage}: the results cannot be written ({exc.strerror})") from None
         raise
+
+
+def abandon() -> tuple[list[Path], list[Path]]:
+    """Remove what this process's unfinished runs hold (for an interrupted process on its way
+    out, from any thread): the staging folders, the lock files, and the folders made for a
+    destination that was never written. Returns (the destinations given up, the state folders
+    kept to resume from)."""
+    for holder in list(_STAGES):
+        shutil.rmtree(holder, ignore_errors=True)
+    _STAGES.clear()
+    given_up = []
+    for lock, (dest, existing) in list(_CLAIMS.items()):
+        with contextlib.suppress(OSError):
+            os.unlink(lock)
+        if not dest.exists():
+            _remove_created(dest.parent, existing)
+        given_up.append(dest)
+    _CLAIMS.clear()
+    return given_up, sorted(_KEPT)
 
 
 def write_folder(dest: Path, write: Callable[[Path], object], *, overwrite: bool = False) -> Path:

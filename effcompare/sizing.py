@@ -944,6 +944,9 @@ def _worker_init(devices: int = 1):
     unit), ``devices`` CPU devices (the cores shared out among the workers)."""
     os.environ["EFFCOMPARE_THREADS"] = "1"
     from . import set_cpu_devices
+    from .interrupt import ignore_in_worker
+
+    ignore_in_worker()  # a Ctrl-C at the terminal reaches the whole group: the parent ends the workers
     from .cli import enable_compilation_cache
 
     set_cpu_devices(devices)  # before the worker's first JAX operation
@@ -957,10 +960,15 @@ def spawn_pool(n_workers: int):
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
+    from .interrupt import quiet_resource_tracker, start_workers
+
+    quiet_resource_tracker()
     devices = max(1, available_cores() // max(1, n_workers))
-    return ProcessPoolExecutor(
+    pool = ProcessPoolExecutor(
         n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init, initargs=(devices,)
     )
+    start_workers(pool)
+    return pool
 
 
 def _execute_local_processes(arch_ref, label, sets, todo, chunk, solver, n_workers, save, bar):
