@@ -224,6 +224,16 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
         spellings[case.cycle.name] = case.cycle.name
     weights = study.parse_weights(weight_items, spellings)  # None without weights; checked before running
     n_workers = count_workers(workers, len(cases))
+    # bounded work, checked before the first simulation (effcompare/bounds.py): the series of a
+    # long cycle are recorded at a coarser interval, and the whole must fit the memory there is
+    from .bounds import check_memory, estimate_bytes, interval_note, recording_options
+
+    longest = max(c.duration for c in cycles)
+    requested = options.output_interval
+    options = recording_options(options, longest)
+    check_memory(estimate_bytes([(c.cycle.duration, c.cycle.time.size) for c in cases], options),
+                 "run fewer or shorter cycles at a time (a log: a coarser resample_interval, or start/end), "
+                 "or a coarser --output-interval")
     rows, series = [], {}
     print(
         f"effcompare: {len(cases)} runs ({', '.join(sorted({c.arch_label for c in cases}))} on "
@@ -244,6 +254,7 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
             file=sys.stderr,
         )
     extra: dict[str, Any] = {"limitations": LIMITATIONS}
+    note = interval_note(requested, options.output_interval, longest)
     mix = None
     if weights is not None:
         mix = study.weighted_mix_rows(rows, weights)
@@ -260,6 +271,8 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
             )
     argv = list(sys.argv if argv is None else argv)
     man = study.manifest(argv, cases, options, started, extra)
+    if note:
+        man["solver"]["output_interval_note"] = note
     columns = list(study.SUMMARY_COLUMNS + study.EXTRA_COLUMNS)
     return Comparison(
         summary=pd.DataFrame(rows, columns=columns),

@@ -194,8 +194,17 @@ def cmd_size(args):
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a usage error as one line, as every other bad input (exit 2)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        from .errors import short
+
+        self.exit(2, f"{self.prog}: error: {short(message, 400)} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="effcompare", description="Energy-efficiency comparison of wheel-loader steering architectures."
     )
     sub = ap.add_subparsers(dest="command", required=True)
@@ -219,6 +228,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="adaptive: relative (and scaled absolute) tolerance (default 1e-3)")
         p.add_argument("--dt", type=float, default=None,
                        help="fixed: the integrator step [s]; adaptive: the first step (default 5e-4)")
+        p.add_argument("--output-interval", type=float, default=None, metavar="SECONDS",
+                       help="time-series sample spacing [s] (default 0.01; a cycle longer than 262,144 samples is "
+                       "recorded at the coarser interval that fits, stated in the manifest)")
 
     p = sub.add_parser("simulate", help="one architecture on one cycle")
     p.add_argument("-a", "--architecture", required=True)

@@ -14,7 +14,6 @@ Values are linearly interpolated between rows.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
 import math
@@ -24,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError, require_columns
+from .bounds import MAX_ROWS, check_cycle_size
+from .errors import InputError, csv_rows, exists, path_error, require_columns
 from .paths import CYCLE_DIR
 
 REQUIRED = ("time_s", "articulation_cmd_deg", "speed_kmh", "engine_speed_rpm")
@@ -104,7 +104,7 @@ def resolve_cycle(name_or_path: str) -> Cycle:
         log, _, mapping = name_or_path.rpartition("::")
         return load_log(mapping, log or None)
     p = Path(name_or_path)
-    if p.suffix.lower() == ".csv" or p.exists():
+    if p.suffix.lower() == ".csv" or exists(p):
         return load_cycle(p)
     import difflib
 
@@ -156,6 +156,9 @@ def load_cycle(path: str | Path) -> Cycle:
         raise InputError("cycle file does not exist", file=where) from None
     except IsADirectoryError:
         raise InputError("is a folder, not a cycle file", file=where) from None
+    except (OSError, ValueError) as exc:  # ValueError: a NUL byte in the name
+        raise (path_error(exc, where, "cycle file") if isinstance(exc, OSError)
+               else InputError("is not a file name (it holds a NUL byte)", file=where)) from None
     return cycle_from_bytes(raw, where=where, path=path)
 
 
@@ -179,7 +182,9 @@ def cycle_from_bytes(raw: bytes, *, where: str, path: Path | None = None) -> Cyc
         body.append(line)
     if not body:
         raise InputError("has no CSV rows (expected a header row with time_s, articulation_cmd_deg, ...)", file=where)
-    rows = list(csv.reader(body))
+    if len(body) - 1 > MAX_ROWS:  # before parsing them
+        check_cycle_size(0.0, len(body) - 1, where)
+    rows = csv_rows(body, where)
     columns = [c.strip() for c in rows[0]]
     require_columns(columns, REQUIRED, where)
     data: dict[str, list[float]] = {c: [] for c in columns}
@@ -213,6 +218,7 @@ def cycle_from_bytes(raw: bytes, *, where: str, path: Path | None = None) -> Cyc
             file=where,
             key="time_s",
         )
+    check_cycle_size(float(t[-1] - t[0]), n, where)
     for c, (lo, hi) in BOUNDS.items():
         if c not in data:
             continue

@@ -47,7 +47,6 @@ its numbers are assumptions. Defaults in architectures/vehicle_compact_loader.to
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import functools
 import math
@@ -57,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .components.smooth import spos
-from .errors import InputError, require_columns
+from .errors import InputError, csv_rows, require_columns
 from .params import file_digest
 
 MODELS = ("bsfc_map", "willans")
@@ -113,7 +112,7 @@ def _read_table(path: Path, required: tuple[str, ...], what: str) -> tuple[dict[
         body.append(s)
     if not body:
         raise InputError(f"has no rows (expected a header row with {', '.join(required)})", file=where)
-    rows = list(csv.reader(body))
+    rows = csv_rows(body, where)
     columns = [c.strip() for c in rows[0]]
     require_columns(columns, required, where)
     data: dict[str, list[float]] = {c: [] for c in required}

@@ -54,7 +54,6 @@ time that does not increase, a gap longer than ``max_gap``, a value outside the 
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
 import math
@@ -63,8 +62,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .bounds import check_cycle_size
 from .cycles import BOUNDS, MECHANICS, OPTIONAL, REQUIRED, Cycle, cycle_from_bytes
-from .errors import InputError
+from .errors import InputError, csv_rows, path_error
 from .units import parse_unit, parse_value, registry
 
 TARGET_UNITS = {
@@ -92,6 +92,14 @@ MAPPING_KEYS = {
 COLUMN_KEYS = {"column", "unit", "scale", "offset", "constant"}
 
 
+def _finite(v: int | float) -> bool:
+    """A finite float (a TOML integer too large for a float is not)."""
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
 def _read_mapping(path: Path) -> dict:
     where = str(path)
     try:
@@ -101,8 +109,13 @@ def _read_mapping(path: Path) -> dict:
         raise InputError("log mapping file does not exist", file=where) from None
     except IsADirectoryError:
         raise InputError("is a folder, not a log mapping file", file=where) from None
+    except UnicodeDecodeError:
+        raise InputError("is not a UTF-8 text (TOML) file", file=where) from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"is not valid TOML ({exc})", file=where) from None
+    except (OSError, ValueError) as exc:
+        raise (path_error(exc, where, "log mapping file") if isinstance(exc, OSError)
+               else InputError("is not a file name (it holds a NUL byte)", file=where)) from None
     unknown = sorted(set(data) - MAPPING_KEYS)
     if unknown:
         raise InputError(
@@ -146,6 +159,9 @@ def _read_log(path: Path, delimiter: str) -> tuple[list[str], list[list[str]], b
         raise InputError("log file does not exist", file=where) from None
     except IsADirectoryError:
         raise InputError("is a folder, not a log file", file=where) from None
+    except (OSError, ValueError) as exc:
+        raise (path_error(exc, where, "log file") if isinstance(exc, OSError)
+               else InputError("is not a file name (it holds a NUL byte)", file=where)) from None
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:
@@ -153,7 +169,7 @@ def _read_log(path: Path, delimiter: str) -> tuple[list[str], list[list[str]], b
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise InputError("has no rows (expected a header row naming the logged signals)", file=where)
-    rows = list(csv.reader(lines, delimiter=delimiter))
+    rows = csv_rows(lines, where, delimiter)
     header = [c.strip() for c in rows[0]]
     return header, rows[1:], raw
 
@@ -252,7 +268,7 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
         for k in ("scale", "offset", "constant"):
             if k in c:
                 v = c[k]
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not _finite(v):
                     raise InputError(
                         f"key '{key}.{k}': value {v!r} is not a finite number", file=mwhere, key=f"{key}.{k}"
                     )
@@ -357,6 +373,7 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
             f"({dt:g} s)",
             file=lwhere,
         )
+    check_cycle_size(hi - lo, int(min((hi - lo) / dt, 2.0**62)) + 1, lwhere, log=True)  # before the grid is built
     n = int(math.floor((hi - lo) / dt + 1e-9)) + 1
     grid = lo + np.arange(n) * dt
 

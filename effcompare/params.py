@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, path_error
 from .units import from_si, parse_unit, parse_value, si_unit_label, to_si
 
 
@@ -118,10 +118,20 @@ class ParamSet:
     def __contains__(self, path: str) -> bool:
         return path in self.params
 
+    def _missing(self, path: str, what: str) -> InputError:
+        files = ", ".join(str(f) for f in self.sources) or "(no file)"
+        return InputError(f"key '{path}': the {what} is missing; architecture '{self.architecture}' needs it (read "
+                          f"from {files}){_suggest(path, list(self.params) + list(self.choices))}",
+                          file=str(self.sources[0]) if self.sources else None, key=path)
+
     def value(self, path: str) -> float:
+        if path not in self.params:
+            raise self._missing(path, "parameter")
         return self.params[path].value_si
 
     def choice(self, path: str) -> str:
+        if path not in self.choices:
+            raise self._missing(path, "choice")
         return self.choices[path].value
 
     def with_overrides(self, overrides: Mapping[str, Any], *, where: str = "--set") -> ParamSet:
@@ -373,8 +383,15 @@ def _read_toml(path: Path) -> dict:
             return tomllib.load(fh)
     except FileNotFoundError:
         raise InputError("file does not exist", file=str(path)) from None
+    except IsADirectoryError:
+        raise InputError("is a folder, not a parameter file", file=str(path)) from None
+    except UnicodeDecodeError:
+        raise InputError("is not a UTF-8 text (TOML) file", file=str(path)) from None
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"is not valid TOML ({exc})", file=str(path)) from None
+    except (OSError, ValueError) as exc:
+        raise (path_error(exc, str(path), "parameter file") if isinstance(exc, OSError)
+               else InputError("is not a file name (it holds a NUL byte)", file=str(path))) from None
 
 
 def _walk(table: Mapping[str, Any], prefix: str, file: Path, out_p, out_f, out_c) -> None:
@@ -447,7 +464,11 @@ def load_param_file(path: str | Path) -> ParamSet:
     files: dict[str, FileParam] = {}
     choices: dict[str, ChoiceParam] = {}
     sources = [path]
-    for inc in meta.get("include", []):
+    includes = meta.get("include", [])
+    if not isinstance(includes, list) or not all(isinstance(i, str) and i for i in includes):
+        raise InputError(f"key 'meta.include': value {includes!r} is not a list of file names", file=str(path),
+                         key="meta.include")
+    for inc in includes:
         inc_path = (path.parent / inc).resolve()
         if not inc_path.is_file():
             raise InputError(f"key 'meta.include': the included file '{inc}' does not exist (looked for {inc_path})",

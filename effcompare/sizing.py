@@ -498,6 +498,7 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
         ps = ps.with_overrides(sets)
         arch = build(ps)
     arch_text = _reference(arch_ref)
+    default_note = None  # printed once the inputs have passed their checks (an error is the one line)
     if isinstance(grid, dict):
         axes = {k: np.asarray(v, dtype=float) for k, v in grid.items()}
     else:
@@ -509,11 +510,8 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
                     f"architecture '{ps.architecture}' declares no sizing axes: give --grid PATH=START:STOP:NUM",
                     key="--grid",
                 )
-            print(
-                f"effcompare: no --grid: the sizing axes of {ps.architecture}: "
-                f"{' '.join('--grid ' + g for g in grid_items)}",
-                file=sys.stderr,
-            )
+            default_note = (f"effcompare: no --grid: the sizing axes of {ps.architecture}: "
+                            f"{' '.join('--grid ' + g for g in grid_items)}")
         axes = parse_grid(grid_items, ps)
     _check_counts(axes, chunk, max_variants)
     points = grid_points(axes)
@@ -536,8 +534,8 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
             weights_[c] = float(w)
         except ValueError:
             raise InputError(f"--weight '{item}': share '{w}' is not a number", key="--weight") from None
-        if not 0 <= weights_[c]:
-            raise InputError(f"--weight '{item}': share must be >= 0", key="--weight")
+        if not (0 <= weights_[c] and math.isfinite(weights_[c])):
+            raise InputError(f"--weight '{item}': share must be a finite number >= 0", key="--weight")
     total = sum(weights_.values())
     if total <= 0:
         raise InputError("--weight: the shares add up to 0", key="--weight")
@@ -546,6 +544,8 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
     workers(n_workers, 1)  # a bad --workers stops here, before anything runs
     if scheduler:
         check_scheduler(scheduler)
+    if default_note:
+        print(default_note, file=sys.stderr)
     if out_dir is None and new_dir:
         out_dir = study.new_output_dir("size")
     scratch = tempfile.TemporaryDirectory(prefix="effcompare-size-") if out_dir is None else None

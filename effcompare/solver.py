@@ -255,7 +255,8 @@ class SolverOptions:
 
 
 def solver_options(args, record: bool = True) -> SolverOptions:
-    """SolverOptions from the command line's --solver, --dt, --rtol (with the defaults where absent)."""
+    """SolverOptions from the command line's --solver, --dt, --rtol, --output-interval (with the
+    defaults where absent)."""
     from .errors import InputError
 
     d = SolverOptions()
@@ -267,8 +268,13 @@ def solver_options(args, record: bool = True) -> SolverOptions:
             raise InputError(f"{key} {v!r} is not allowed: it must be a positive number", key=key)
     if rtol is not None and rtol >= 0.1:
         raise InputError(f"--rtol {rtol!r} is not allowed: it must be below 0.1 (1e-3 is the default)", key="--rtol")
+    interval = getattr(args, "output_interval", None)
+    if interval is not None and not (math.isfinite(interval) and 1e-4 <= interval <= 60.0):
+        raise InputError(f"--output-interval {interval!r} is not allowed: it must be a time in seconds from 1e-4 to 60 "
+                         "(0.01 is the default)", key="--output-interval")
     return SolverOptions(
         dt=d.dt if dt is None else float(dt),
+        output_interval=d.output_interval if interval is None else float(interval),
         record=record,
         method=method,
         rtol=d.rtol if rtol is None else float(rtol),

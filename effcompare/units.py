@@ -47,7 +47,11 @@ def parse_unit(unit: str, *, where: str = "", key: str = "") -> pint.Unit:
     """Parse a unit string, or raise InputError naming where it came from."""
     ureg = registry()
     try:
-        return ureg.Unit(_clean(unit)) if unit.strip() not in ("", "1", "-") else ureg.dimensionless
+        u = ureg.Unit(_clean(unit)) if unit.strip() not in ("", "1", "-") else ureg.dimensionless
+        base = ureg.Quantity(1.0, u).to_base_units()  # what every use does with it (an exponent can overflow)
+        if not math.isfinite(float(base.magnitude)):
+            raise OverflowError(unit)
+        return u
     except Exception as exc:  # pint raises several kinds
         raise InputError(
             f"key '{key}': unit '{unit}' is not a unit this tool knows ({type(exc).__name__})",
@@ -62,7 +66,11 @@ _NUMBER = re.compile(r"^\s*[-+]?(\d+(\.\d*)?|\.\d+)([eE][-+]?\d+)?\s*$")
 def to_si(value: float, unit: str, *, where: str = "", key: str = "") -> float:
     """Convert ``value`` in ``unit`` to SI base units (angles in radians)."""
     u = parse_unit(unit, where=where, key=key)
-    q = registry().Quantity(float(value), u)
+    try:
+        q = registry().Quantity(float(value), u)
+    except OverflowError:  # a TOML integer beyond a float's range
+        raise InputError(f"key '{key}': value {str(value)[:40]}... is too large for a number", file=where or None,
+                         key=key) from None
     return float(q.to_base_units().magnitude)
 
 

@@ -12,7 +12,7 @@ import os
 from importlib import metadata
 from pathlib import Path
 
-from ..errors import InputError
+from ..errors import InputError, exists
 from ..params import ParamSet, load_param_file
 from ..paths import ARCHITECTURE_DIR
 from .base import Architecture
@@ -63,7 +63,7 @@ def resolve_architecture(name_or_path: str) -> tuple[Architecture, ParamSet]:
         path = _DEFAULT_FILES[name_or_path]
     else:
         path = Path(name_or_path)
-        if not path.exists() or path.suffix.lower() != ".toml":
+        if not exists(path) or path.suffix.lower() != ".toml":
             best = difflib.get_close_matches(name_or_path, list(_REGISTRY), n=3, cutoff=0.4)
             hint = f"; did you mean {', '.join(best)}?" if best else ""
             raise InputError(

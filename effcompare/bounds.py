@@ -1,0 +1,144 @@
+"""Bounds on the work a run takes on, checked before the first simulation.
+
+- **Cycle length.** A cycle (a cycle file or an imported log) lasts at most
+  ``MAX_DURATION_S`` (12 h: a whole working shift with margin) and has at most ``MAX_ROWS`` rows
+  (2^22: an 8-hour log at 100 Hz is 2.88 million); a longer one is refused as bad input with how
+  to shorten it (split it, or a coarser ``resample_interval`` / ``start``/``end`` for a log).
+  It lasts at least ``MIN_DURATION_S``.
+- **Recorded time series.** A recorded run keeps at most ``MAX_RECORDED_SAMPLES`` samples per
+  case: a cycle longer than that many output intervals is recorded at a coarser interval
+  (``recording_options``: the smallest of 1, 2, 5 x 10^k s that fits), stated in the manifest's
+  ``solver.output_interval_s`` and ``solver.output_interval_note``. The integration itself is
+  unchanged: the adaptive steps are chosen by the error control (at most ``max_step``), the
+  energies are integrated at every step; only the samples of the series are fewer.
+- **Memory.** ``estimate_bytes`` is the peak resident memory a comparison is expected to reach:
+  a fixed base (the interpreter, JAX and the compiled programs) plus, per case, the cycle's
+  arrays and its recorded series; the coefficients are measured (``BASE_BYTES``,
+  ``BYTES_PER_SERIES_VALUE``, ``BYTES_PER_CYCLE_ROW``). ``check_memory`` refuses a run whose
+  estimate exceeds the memory available (``available_bytes``: /proc/meminfo's MemAvailable,
+  or what a cgroup limit leaves, whichever is less) with one sentence giving both and how to
+  shorten the run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Iterable
+
+from .errors import InputError
+
+MAX_DURATION_S = 12 * 3600.0
+MIN_DURATION_S = 1e-3
+MAX_ROWS = 1 << 22
+MAX_RECORDED_SAMPLES = 1 << 18  # 43.7 min at the default 10 ms; an 8-hour cycle is recorded every 200 ms
+STEPS_PER_SECOND = 400_000  # adaptive: attempts per simulated second before a run counts as stalled
+# (max_steps_per_sample, 4000, at the default 10 ms interval; scaled with a coarser interval)
+
+# measured on dc_pump (one_dof, 46 recorded signals) with /usr/bin/time -v: peak RSS of
+# `simulate` on 300 s and 1200 s cycles at 10 ms (30,000 and 120,000 samples, 3,001 and 12,001 rows)
+BASE_BYTES = 900 * 2**20
+BYTES_PER_SERIES_VALUE = 60  # a recorded sample of one signal: XLA's buffer, the host copies, the frame, the CSV text
+BYTES_PER_CYCLE_ROW = 6 * 8 * 12  # six columns of float64: the file's values, the padded program arrays, copies
+SERIES_SIGNALS = 60  # an upper bound on the signals one case records (the widest architecture on 3-DOF)
+
+
+def check_cycle_size(duration: float, rows: int, where: str, *, log: bool = False) -> None:
+    """InputError unless a cycle of ``duration`` seconds and ``rows`` rows is within the bounds."""
+    shorten = ("set a coarser resample_interval, or start/end, in the mapping file" if log
+               else "split it into shorter cycle files")
+    if not math.isfinite(duration) or duration > MAX_DURATION_S:
+        raise InputError(f"the cycle lasts {duration:.6g} s, longer than the {MAX_DURATION_S:.0f} s "
+                         f"({MAX_DURATION_S / 3600:.0f} h) a run takes on: {shorten}", file=where, key="time_s")
+    if not duration >= MIN_DURATION_S:
+        raise InputError(f"the cycle lasts {duration:.6g} s, shorter than {MIN_DURATION_S:g} s: it needs rows that "
+                         "span a time", file=where, key="time_s")
+    if rows > MAX_ROWS:
+        raise InputError(f"the cycle has {rows:,} rows, more than the {MAX_ROWS:,} a run takes on: {shorten}",
+                         file=where, key="time_s")
+
+
+def _nice_ceiling(x: float) -> float:
+    """The smallest of 1, 2, 5 x 10^k at or above ``x``."""
+    k = math.floor(math.log10(x))
+    for m in (1.0, 2.0, 5.0, 10.0):
+        v = m * 10.0**k
+        if v >= x * (1 - 1e-12):
+            return float(f"{v:.12g}")
+    return 10.0 ** (k + 1)
+
+
+def recording_options(options, duration: float):
+    """``options`` (SolverOptions) for a recorded run of a cycle of ``duration`` seconds: the same
+    when its samples fit ``MAX_RECORDED_SAMPLES``, else at the coarser ``output_interval`` that
+    fits (``max_steps_per_sample`` scaled with it, so that the stall criterion stays
+    ``STEPS_PER_SECOND``). Runs without time series are returned as they are."""
+    if not options.record or duration / options.output_interval <= MAX_RECORDED_SAMPLES:
+        return options
+    interval = _nice_ceiling(duration / MAX_RECORDED_SAMPLES)
+    steps = max(options.max_steps_per_sample, int(math.ceil(STEPS_PER_SECOND * interval)))
+    return dataclasses.replace(options, output_interval=interval, max_steps_per_sample=steps)
+
+
+def interval_note(requested: float, used: float, longest: float) -> str | None:
+    if used == requested:
+        return None
+    return (f"the time series are recorded every {used:g} s, not {requested:g} s: the longest cycle "
+            f"({longest:.6g} s) would need more than {MAX_RECORDED_SAMPLES:,} samples (effcompare/bounds.py); "
+            "the integration and the energies are unchanged")
+
+
+def estimate_bytes(cases: Iterable[tuple[float, int]], options) -> int:
+    """The peak memory of a run of ``cases`` ((duration, rows) each) under ``options``."""
+    total = BASE_BYTES
+    for duration, rows in cases:
+        rows_p = max(512, 1 << (max(int(rows), 1) - 1).bit_length())
+        total += BYTES_PER_CYCLE_ROW * rows_p
+        if options.record:
+            n = max(1, math.ceil(duration / options.output_interval))
+            n_p = max(2048, 1 << (n - 1).bit_length())
+            total += BYTES_PER_SERIES_VALUE * SERIES_SIGNALS * n_p
+    return int(total)
+
+
+def _read_int(path: str) -> int | None:
+    try:
+        with open(path) as f:
+            text = f.read().strip()
+    except OSError:
+        return None
+    return int(text) if text.isdigit() else None
+
+
+def available_bytes() -> int | None:
+    """The memory this process may still take: MemAvailable (/proc/meminfo), or less where a cgroup
+    limit (v2 memory.max, v1 memory.limit_in_bytes) minus the cgroup's use is less; None if unknown."""
+    avail = None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        avail = None
+    for limit_file, usage_file in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+                                   ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
+                                    "/sys/fs/cgroup/memory/memory.usage_in_bytes")):
+        limit, used = _read_int(limit_file), _read_int(usage_file)
+        if limit is not None and used is not None and limit < 1 << 60:
+            left = max(limit - used, 0)
+            avail = left if avail is None else min(avail, left)
+    override = os.environ.get("EFFCOMPARE_MEMORY_AVAILABLE", "").strip()  # tests: a machine of that size
+    if override.isdigit():
+        avail = int(override)
+    return avail
+
+
+def check_memory(estimate: int, how: str) -> None:
+    """InputError when ``estimate`` bytes exceed what is available (``how``: how to shorten the run)."""
+    avail = available_bytes()
+    if avail is not None and estimate > avail:
+        gib = 2.0**30
+        raise InputError(f"the run would need about {estimate / gib:.1f} GiB of memory and {avail / gib:.1f} GiB is "
+                         f"available: {how}", key="memory")
