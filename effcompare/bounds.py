@@ -38,9 +38,14 @@ STEPS_PER_SECOND = 400_000  # adaptive: attempts per simulated second before a r
 
 # measured on dc_pump (one_dof, 46 recorded signals) with /usr/bin/time -v: peak RSS of
 # `simulate` on 300 s and 1200 s cycles at 10 ms (30,000 and 120,000 samples, 3,001 and 12,001 rows)
+# (576 MB and 704 MB: 530 MB of base and ~30 bytes per recorded value; the coefficients below are
+# about twice that, so that the check refuses only what would not fit)
 BASE_BYTES = 900 * 2**20
 BYTES_PER_SERIES_VALUE = 60  # a recorded sample of one signal: XLA's buffer, the host copies, the frame, the CSV text
 BYTES_PER_CYCLE_ROW = 6 * 8 * 12  # six columns of float64: the file's values, the padded program arrays, copies
+# reading a cycle file or log is Python-level parsing: peak memory ~60x the file's size (an 8-hour
+# 100 Hz log of 88.5 MB: 5.2 GB peak and 344 s in load_log, measured with /usr/bin/time -v)
+IMPORT_BYTES_PER_FILE_BYTE = 64
 SERIES_SIGNALS = 60  # an upper bound on the signals one case records (the widest architecture on 3-DOF)
 
 
@@ -100,6 +105,17 @@ def estimate_bytes(cases: Iterable[tuple[float, int]], options) -> int:
             n_p = max(2048, 1 << (n - 1).bit_length())
             total += BYTES_PER_SERIES_VALUE * SERIES_SIGNALS * n_p
     return int(total)
+
+
+def check_file_import(size: int, where: str, *, log: bool = False) -> None:
+    """InputError when reading a cycle file or log of ``size`` bytes would not fit in memory."""
+    avail = available_bytes()
+    need = IMPORT_BYTES_PER_FILE_BYTE * int(size)
+    if avail is not None and need > avail:
+        gib = 2.0**30
+        how = ("split the log, or export it at a lower rate" if log else "split it into shorter cycle files")
+        raise InputError(f"the file is {size / 2**20:.0f} MiB: reading it takes about {need / gib:.1f} GiB of memory "
+                         f"and {avail / gib:.1f} GiB is available: {how}", file=where)
 
 
 def _read_int(path: str) -> int | None:

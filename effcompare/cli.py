@@ -197,7 +197,7 @@ def cmd_size(args):
 class _Parser(argparse.ArgumentParser):
     """argparse with a usage error as one line, as every other bad input (exit 2)."""
 
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str):
         from .errors import short
 
         self.exit(2, f"{self.prog}: error: {short(message, 400)} (see '{self.prog} --help')\n")

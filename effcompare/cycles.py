@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bounds import MAX_ROWS, check_cycle_size
+from .bounds import MAX_ROWS, check_cycle_size, check_file_import
 from .errors import InputError, csv_rows, exists, path_error, require_columns
 from .paths import CYCLE_DIR
 
@@ -151,6 +151,8 @@ def load_cycle(path: str | Path) -> Cycle:
     path = Path(path)
     where = str(path)
     try:
+        if path.is_file():
+            check_file_import(path.stat().st_size, where)
         raw = path.read_bytes()
     except FileNotFoundError:
         raise InputError("cycle file does not exist", file=where) from None

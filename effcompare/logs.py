@@ -62,7 +62,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bounds import check_cycle_size
+from .bounds import check_cycle_size, check_file_import
 from .cycles import BOUNDS, MECHANICS, OPTIONAL, REQUIRED, Cycle, cycle_from_bytes
 from .errors import InputError, csv_rows, path_error
 from .units import parse_unit, parse_value, registry
@@ -154,6 +154,8 @@ def _linear_unit(unit: str, target: str, where: str, key: str) -> tuple[float, f
 def _read_log(path: Path, delimiter: str) -> tuple[list[str], list[list[str]], bytes]:
     where = str(path)
     try:
+        if path.is_file():
+            check_file_import(path.stat().st_size, where, log=True)
         raw = path.read_bytes()
     except FileNotFoundError:
         raise InputError("log file does not exist", file=where) from None

@@ -357,9 +357,16 @@ def _reference(ref) -> str:
 MAX_VARIANTS = 1_000_000  # the largest grid size runs without --max-variants
 
 
-def _check_counts(axes: dict, chunk: object, max_variants: object) -> None:
+# the sweep's measured rate: dc_pump on static_loading (11.2 s), 2.4 ms per variant in batches of
+# 1024 on 2 CPU cores (benchmarks/README.md), i.e. about 2.2e-4 s per variant and simulated second
+SECONDS_PER_VARIANT_SECOND = 2.4e-3 / 11.2
+
+
+def _check_counts(axes: dict, chunk: object, max_variants: object, cycle_seconds: float | None = None) -> None:
     """InputError for a --chunk below 1 or a grid of more than ``max_variants`` variants (its size
-    is the product of the axes' points, counted before anything is built or run)."""
+    is the product of the axes' points, counted before anything is built or run; with
+    ``cycle_seconds``, the cycles' total duration, the message gives the time it would take at
+    ``SECONDS_PER_VARIANT_SECOND``)."""
     if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
         raise InputError(f"--chunk {chunk!r} is not allowed: it must be a whole number >= 1", key="--chunk")
     if isinstance(max_variants, bool) or not isinstance(max_variants, (int, np.integer)) or max_variants < 1:
@@ -368,7 +375,13 @@ def _check_counts(axes: dict, chunk: object, max_variants: object) -> None:
     n = math.prod(len(v) for v in axes.values())
     if n > max_variants:
         shape = " x ".join(f"{len(v)} {k}" for k, v in axes.items())
-        raise InputError(f"the grid has {n:,} variants ({shape}), more than the bound of {max_variants:,}: "
+        took = ""
+        if cycle_seconds:
+            t = n * cycle_seconds * SECONDS_PER_VARIANT_SECOND
+            when = f"{t / 3600:.3g} h" if t >= 3600 else f"{t:.3g} s"
+            took = (f" (about {when} at the measured {SECONDS_PER_VARIANT_SECOND * 1e3:.2g} ms per variant and "
+                    f"simulated second on 2 cores, for {cycle_seconds:.4g} s of cycles)")
+        raise InputError(f"the grid has {n:,} variants ({shape}), more than the bound of {max_variants:,}{took}: "
                          "give fewer points or raise --max-variants", key="--grid")
 
 
@@ -513,10 +526,10 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
             default_note = (f"effcompare: no --grid: the sizing axes of {ps.architecture}: "
                             f"{' '.join('--grid ' + g for g in grid_items)}")
         axes = parse_grid(grid_items, ps)
-    _check_counts(axes, chunk, max_variants)
+    cycles = [as_cycle(c) for c in cycle_refs]
+    _check_counts(axes, chunk, max_variants, sum(c.duration for c in cycles))
     points = grid_points(axes)
     n = len(next(iter(points.values())))
-    cycles = [as_cycle(c) for c in cycle_refs]
     # what a task gets: names and paths as given (a worker or a Dask task reads them), objects resolved
     task_refs = [c if isinstance(c, (str, os.PathLike)) else cyc for c, cyc in zip(cycle_refs, cycles, strict=False)]
     task_arch = arch_ref if isinstance(arch_ref, (str, os.PathLike)) else ps
