@@ -10,7 +10,7 @@ import os
 import sys
 from pathlib import Path
 
-from .errors import InputError, RunError
+from .errors import InputError, RunError, short
 
 DEFAULT_CYCLES = ("static_loading", "lane_change_20kmh", "short_loading")
 
@@ -198,8 +198,6 @@ class _Parser(argparse.ArgumentParser):
     """argparse with a usage error as one line, as every other bad input (exit 2)."""
 
     def error(self, message: str):
-        from .errors import short
-
         self.exit(2, f"{self.prog}: error: {short(message, 400)} (see '{self.prog} --help')\n")
 
 
@@ -348,14 +346,14 @@ def main(argv=None) -> int:
     try:
         return int(args.func(args) or 0)
     except InputError as exc:
-        print(f"effcompare: error: {exc}", file=sys.stderr)
+        print(f"effcompare: error: {short(str(exc), 2000)}", file=sys.stderr)
         return 2
     except RunError as exc:
-        print(f"effcompare: run failed: {exc}", file=sys.stderr)
+        print(f"effcompare: run failed: {short(str(exc), 2000)}", file=sys.stderr)
         return 1
     except OSError as exc:  # a fault of the file system: the path and what went wrong, no traceback
-        where = f"{exc.filename}: " if exc.filename else ""
-        print(f"effcompare: run failed: {where}{exc.strerror or exc}", file=sys.stderr)
+        where = f"{short(exc.filename)}: " if exc.filename else ""
+        print(f"effcompare: run failed: {where}{short(exc.strerror or str(exc))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("effcompare: interrupted", file=sys.stderr)

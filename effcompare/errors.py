@@ -38,7 +38,9 @@ class RunError(Exception):
 def short(text: str, limit: int = 240) -> str:
     """``text`` as a message names it: at most ``limit`` characters (a generated path can be
     thousands), its start and end kept, on one line."""
-    text = " ".join(str(text).splitlines())
+    # on one line, and printable whatever the stream's encoding (a lone surrogate from an
+    # undecodable command-line byte, a control character) as a backslash escape
+    text = " ".join(str(text).splitlines()).encode("utf-8", "backslashreplace").decode("utf-8")
     return text if len(text) <= limit else f"{text[: limit // 2]}...{text[-limit // 3:]}"
 
 

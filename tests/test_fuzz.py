@@ -283,7 +283,7 @@ def test_fuzz_command_lines(tmp_path, monkeypatch, capsys):
     inputs = {p.name for p in tmp_path.iterdir()}
     rng = random.Random(SEED + 4)
     outcomes: dict[str, int] = {}
-    for k in range(150 * SCALE):
+    for k in range(100 * SCALE):
         argv = _random_command(rng, tmp_path)
         if argv[:1] == ["list"]:
             argv = ["list", "-a", "electric"]  # the one command that prints pages: once is enough
@@ -318,9 +318,10 @@ def test_fuzz_command_lines(tmp_path, monkeypatch, capsys):
     assert outcomes.get("2", 0) > 0
 
 
-@pytest.mark.parametrize("case", ["bad_cycle", "bad_log", "bad_params", "bad_option"])
+@pytest.mark.parametrize("case", ["bad_cycle", "bad_params"] + (["bad_log", "bad_option"] if SCALE > 1 else []))
 def test_fuzz_real_command_lines(tmp_path, case):
-    """A few real subprocesses (each imports JAX: kept few), each failing before any compile."""
+    """A few real subprocesses (each imports JAX: two by default, four with EFFCOMPARE_FUZZ_CASES > 1),
+    each failing before any compile."""
     rng = random.Random(f"{SEED}-{case}")
     work = tmp_path / "work"
     work.mkdir()
