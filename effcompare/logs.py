@@ -304,7 +304,13 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
             rowno.append(i)
             vals.append(x)
         raw = np.asarray(vals, dtype=float)
-        value = (raw * nums.get("scale", 1.0) + nums.get("offset", 0.0)) * factor + off
+        with np.errstate(over="ignore", invalid="ignore"):  # checked just below, in one sentence
+            value = (raw * nums.get("scale", 1.0) + nums.get("offset", 0.0)) * factor + off
+        blown = np.nonzero(~np.isfinite(value))[0]
+        if blown.size:
+            k = int(blown[0])
+            raise InputError(f"column '{name}', data row {rowno[k]}: value {raw[k]:g} is not finite after scale and "
+                             f"offset (set in {mwhere})", file=lwhere, key=name)
         return name, np.asarray(rowno), raw, value
 
     tname, trows, _, t_all = column("time_s")

@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .errors import InputError, path_error
+from .errors import InputError, exists, path_error, short
 from .units import from_si, parse_unit, parse_value, si_unit_label, to_si
 
 
@@ -433,8 +433,9 @@ def _walk(table: Mapping[str, Any], prefix: str, file: Path, out_p, out_f, out_c
             )
         elif "file" in item:
             f = (file.parent / str(item["file"])).resolve()
-            if not f.exists():
-                raise InputError(f"key '{path}': file '{item['file']}' does not exist", file=where, key=path)
+            if not exists(f):  # False too for a name the system refuses (too long)
+                raise InputError(f"key '{path}': file '{short(str(item['file']))}' does not exist", file=where,
+                                 key=path)
             out_f[path] = FileParam(path, f, str(item.get("source", "")))
         elif "choice" in item:
             options = tuple(str(o) for o in item.get("options", [item["choice"]]))

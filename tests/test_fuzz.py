@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 import random
 import shlex
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -185,7 +186,7 @@ def test_fuzz_parameter_files(tmp_path):
     outcomes: dict[str, int] = {}
     for k in range(60 * SCALE):
         case = tmp_path / f"p{k}"
-        (case / "data").mkdir(parents=True)
+        shutil.copytree(ROOT / "architectures" / "data", case / "data")  # the maps the files name
         which = rng.randrange(4)
         (case / "dc_pump.toml").write_bytes(_mutate_text(rng, base) if which == 0 else base.encode())
         if which != 1 or rng.random() < 0.7:  # else: a missing include
@@ -204,7 +205,7 @@ def test_fuzz_parameter_files(tmp_path):
             pytest.fail(f"case {k} (seed {SEED + 2}, kind {which}): {type(exc).__name__}: {exc}")
         outcomes[how] = outcomes.get(how, 0) + 1
     _report("parameter files", outcomes)
-    assert outcomes.get("input", 0) > 0
+    assert outcomes.get("input", 0) > 0 and outcomes.get("ok", 0) > 0
 
 
 def test_fuzz_overrides():
@@ -308,8 +309,6 @@ def test_fuzz_command_lines(tmp_path, monkeypatch, capsys):
         for extra in ("out", "p.toml", "results"):  # what a run may write: cleared for the next case
             p = tmp_path / extra
             if p.is_dir():
-                import shutil
-
                 shutil.rmtree(p)
             elif p.exists():
                 p.unlink()

@@ -90,7 +90,15 @@ def as_architecture(ref) -> tuple[Architecture, ParamSet]:
 
 def build(ps: ParamSet) -> Architecture:
     cls = architecture_class(ps.architecture)
-    return cls(ps)
+    try:
+        return cls(ps)
+    except KeyError as exc:  # a parameter, file or choice the architecture reads is not in the files
+        path = str(exc.args[0]) if exc.args else "?"
+        if path in ps.params or path in ps.files or path in ps.choices:
+            raise  # present: not a missing key, a fault of the code
+        files = ", ".join(str(f) for f in ps.sources) or "(no file)"
+        raise InputError(f"key '{path}' is missing; architecture '{ps.architecture}' needs it (read from {files})",
+                         file=str(ps.sources[0]) if ps.sources else None, key=path) from None
 
 
 def _register_builtins() -> None:

@@ -168,6 +168,8 @@ def load_loss_map(path: str | Path) -> LossMap:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise _fail(path, f"cannot read the loss map ({exc.strerror or exc}).") from None
+    except UnicodeDecodeError:
+        raise _fail(path, "is not a UTF-8 text (CSV) file.") from None
 
     header: dict[str, str] = {}
     columns: list[str] | None = None
