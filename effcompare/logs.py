@@ -381,7 +381,9 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
             f"({dt:g} s)",
             file=lwhere,
         )
-    check_cycle_size(hi - lo, int(min((hi - lo) / dt, 2.0**62)) + 1, lwhere, log=True)  # before the grid is built
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):  # a tiny interval: rows beyond any bound
+        rows_needed = np.float64(hi - lo) / np.float64(dt)
+    check_cycle_size(float(hi - lo), int(min(float(rows_needed), 2.0**62)) + 1, lwhere, log=True)  # before the grid
     n = int(math.floor((hi - lo) / dt + 1e-9)) + 1
     grid = lo + np.arange(n) * dt
 
