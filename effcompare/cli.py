@@ -11,7 +11,7 @@ import os
 import sys
 from pathlib import Path
 
-from .errors import InputError, RunError
+from .errors import InputError, RunError, short
 from .workers import enable_compilation_cache
 
 
@@ -262,8 +262,15 @@ def cmd_tune(args):
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a usage error as one line, as every other bad input (exit 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {short(message, 400)} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="effcompare", description="Energy-efficiency comparison of wheel-loader steering architectures."
     )
     sub = ap.add_subparsers(dest="command", required=True)
@@ -287,6 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="adaptive: relative (and scaled absolute) tolerance (default 1e-3)")
         p.add_argument("--dt", type=float, default=None,
                        help="fixed: the integrator step [s]; adaptive: the first step (default 5e-4)")
+        p.add_argument("--output-interval", type=float, default=None, metavar="SECONDS",
+                       help="time-series sample spacing [s] (default 0.01; a cycle longer than 262,144 samples is "
+                       "recorded at the coarser interval that fits, stated in the manifest)")
 
     p = sub.add_parser("simulate", help="one architecture on one cycle")
     p.add_argument("-a", "--architecture", required=True)
@@ -422,6 +432,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """The command line (``argv`` None: ``sys.argv``, and Ctrl-C/SIGTERM end the run within a
+    second with exit 130/143, its unfinished output removed: effcompare/interrupt.py)."""
+    if argv is None:
+        from .interrupt import install
+
+        install()
     ap = build_parser()
     args = ap.parse_args(argv)
     if args.command != "list":
@@ -429,7 +445,7 @@ def main(argv=None) -> int:
     try:
         return int(args.func(args) or 0)
     except InputError as exc:
-        print(f"effcompare: error: {exc}", file=sys.stderr)
+        print(f"effcompare: error: {short(str(exc), 2000)}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # the reader went away (`effcompare list | head`): stop quietly, as Unix tools do
         try:  # the interpreter flushes stdout at exit: into /dev/null, not the closed pipe (Python's signal docs)
@@ -438,11 +454,11 @@ def main(argv=None) -> int:
             pass
         return 0
     except RunError as exc:
-        print(f"effcompare: run failed: {exc}", file=sys.stderr)
+        print(f"effcompare: run failed: {short(str(exc), 2000)}", file=sys.stderr)
         return 1
     except OSError as exc:  # a fault of the file system: the path and what went wrong, no traceback
-        where = f"{exc.filename}: " if exc.filename else ""
-        print(f"effcompare: run failed: {where}{exc.strerror or exc}", file=sys.stderr)
+        where = f"{short(exc.filename)}: " if exc.filename else ""
+        print(f"effcompare: run failed: {where}{short(exc.strerror or str(exc))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("effcompare: interrupted", file=sys.stderr)

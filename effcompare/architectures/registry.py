@@ -12,7 +12,7 @@ import os
 from importlib import metadata
 from pathlib import Path
 
-from ..errors import InputError
+from ..errors import InputError, exists
 from ..params import ParamSet, load_param_file
 from ..paths import ARCHITECTURE_DIR
 from .base import Architecture
@@ -63,7 +63,7 @@ def resolve_architecture(name_or_path: str) -> tuple[Architecture, ParamSet]:
         path = _DEFAULT_FILES[name_or_path]
     else:
         path = Path(name_or_path)
-        if not path.exists() or path.suffix.lower() != ".toml":
+        if not exists(path) or path.suffix.lower() != ".toml":
             best = difflib.get_close_matches(name_or_path, list(_REGISTRY), n=3, cutoff=0.4)
             hint = f"; did you mean {', '.join(best)}?" if best else ""
             raise InputError(
@@ -90,7 +90,15 @@ def as_architecture(ref) -> tuple[Architecture, ParamSet]:
 
 def build(ps: ParamSet) -> Architecture:
     cls = architecture_class(ps.architecture)
-    return cls(ps)
+    try:
+        return cls(ps)
+    except KeyError as exc:  # a parameter, file or choice the architecture reads is not in the files
+        path = str(exc.args[0]) if exc.args else "?"
+        if path in ps.params or path in ps.files or path in ps.choices:
+            raise  # present: not a missing key, a fault of the code
+        files = ", ".join(str(f) for f in ps.sources) or "(no file)"
+        raise InputError(f"key '{path}' is missing; architecture '{ps.architecture}' needs it (read from {files})",
+                         file=str(ps.sources[0]) if ps.sources else None, key=path) from None
 
 
 def _register_builtins() -> None:
