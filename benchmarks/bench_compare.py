@@ -54,7 +54,7 @@ def _rows(path: str) -> int:
 def one_run(label: str, cache_dir: str | None, timeout: float) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in _CACHE_ENV}
     env.pop("XLA_FLAGS", None)
-    env["EFFCOMPARE_CACHE"] = "0"  # not the user's default cache (cli.enable_compilation_cache)
+    env["EFFCOMPARE_CACHE"] = "0"  # not the user's default cache (workers.enable_compilation_cache)
     if cache_dir is not None:
         env["JAX_COMPILATION_CACHE_DIR"] = cache_dir
         env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"

@@ -1,7 +1,7 @@
 """Simulation programs reused across processes: ``jax.export`` serialisations on disk.
 
 Tracing and lowering a simulation program takes 5-10 s on 2 cores, and JAX's persistent
-compilation cache (``cli.enable_compilation_cache``) saves only the XLA compile after it. So the
+compilation cache (``workers.enable_compilation_cache``) saves only the XLA compile after it. So the
 command line also keeps each program's StableHLO, serialised by ``jax.export``, in a store
 folder: a later process that needs the same program deserialises it and compiles that (the
 compilation cache then serves the compile too), without tracing the model again.
