@@ -523,7 +523,9 @@ def linearize(
         table = CycleArrays.from_cycle(cyc)
         base = inputs_at(table, jnp_scalar(t), p, mech)
         if t > 0.0:
-            x_at = _state_at(arch, mech, p, cyc, t, run, SolverOptions(record=False))
+            x_at, omega_at = _state_at(arch, mech, p, cyc, t, run, SolverOptions(record=False))
+            if omega_at is not None:  # the governed engine: the pumps turn at its actual speed there
+                base = base._replace(engine_speed=jnp_scalar(omega_at))
         else:
             x_at = np.concatenate([np.asarray(arch.initial_state(p, base, base.articulation_cmd)),
                                    np.asarray(mech.initial(p, base))])
@@ -585,8 +587,9 @@ def _version() -> str:
 
 
 def _state_at(arch, mech, p, cyc, t: float, run, options):
-    """The model state of the cycle's run at time ``t`` (0 < t <= duration): the run of the
-    cycle cut at ``t`` (its rows before ``t`` and one interpolated at ``t``), final state."""
+    """The model state of the cycle's run at time ``t`` (0 < t <= duration) and the governed
+    engine's speed there [rad/s] (None with a prescribed speed): the run of the cycle cut at ``t``
+    (its rows before ``t`` and one interpolated at ``t``), final state."""
     import numpy as np
 
     from .errors import RunError
@@ -602,7 +605,8 @@ def _state_at(arch, mech, p, cyc, t: float, run, options):
     x = np.asarray(out["final_state"], dtype=float)
     if not (bool(out["finite"]) and np.all(np.isfinite(x))):
         raise RunError(f"the run of '{cyc.name}' did not reach {t:g} s (solver stalled or non-finite state)")
-    return x
+    omega = out.get("engine_speed_end")
+    return x, (float(np.asarray(omega)) if omega is not None else None)
 
 
 def study(

@@ -253,10 +253,15 @@ def test_state_of_a_settled_run_is_the_held_equilibrium(travelling):
     frame = pd.DataFrame({"time_s": [0.0, 5.0], "articulation_cmd_deg": 0.0, "speed_kmh": 20.0,
                           "engine_speed_rpm": 1500.0})
     frame.attrs.update(name="hold_20kmh", source="test: a held command")
-    lin = ec.linearize("dc_pump", cycle=frame, at=5.0)
+    # the cycle's speed as given: a governed engine droops a little under the standby load, and the
+    # model at the run's state is then that of the drooped speed, not the held 1500 rpm
+    lin = ec.linearize("dc_pump", cycle=frame, at=5.0, overrides={"engine.governor": "prescribed"})
     assert lin.operating_point["mechanics"] == "three_dof"
     np.testing.assert_allclose(lin.u0, travelling.u0)
-    scale = np.array([1e7, 1e7, 1e6, 1.0, 500.0, 1.0, 1e-3, 1e-3, 0.1, 0.1, 0.1, 0.1])
+    from effcompare.architectures.registry import as_architecture
+    from effcompare.mechanics import MODELS
+
+    scale = np.array([*as_architecture("dc_pump")[0].state_scale, *MODELS["three_dof"].state_scale])
     print("state difference / scale:", np.abs(lin.x0 - travelling.x0) / scale, "residual", lin.residual)
     assert np.all(np.abs(lin.x0 - travelling.x0) / scale < 1e-5)  # measured below 2e-8
     np.testing.assert_allclose(np.sort_complex(lin.eigenvalues), np.sort_complex(travelling.eigenvalues), rtol=1e-4)
