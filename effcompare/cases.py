@@ -40,8 +40,10 @@ LIMITATIONS = [
     "reference study gives none; tire, friction and relief values set the absolute pressures and energies.",
     "Fuel comes from a synthetic BSFC map of a 55 kW diesel (architectures/data/engine_bsfc_map_55kw.csv, "
     "min 223 g/kWh, anchored to the Kubota V3307-DI-T figures; engine.model = willans is the alternative), "
-    "not a measured map; steering fuel is the marginal fuel at the cycle's engine speed and base torque, "
-    "and the cycles' base torques (traction, lifting) are assumptions stated in each cycle file.",
+    "not a measured map; with the governed engine (engine.governor) fuel is read at the actual speed and torque, "
+    "steering fuel being the machine's fuel less that of the same engine without the steering load, and the "
+    "cycles' base torques (traction, lifting) are assumptions stated in each cycle file.",
+    "The engine governor is a droop law limited by the full-load curve, without actuator lag.",
     "Mechanics: 1-DOF standstill (rear frame fixed) or 3-DOF travelling at a prescribed speed with linear "
     "tires bounded by friction; no roll, no load transfer, no tire relaxation length.",
     "Hydraulic temperature, bulk modulus and viscosity are constant over the cycle.",
