@@ -22,7 +22,9 @@ SHORT.attrs.update(name="short_ramp", source="tests/test_api.py")
 def _same_row(api: pd.Series, cli: pd.Series):
     for col, value in cli.items():
         if isinstance(value, str) or pd.isna(value):
-            assert (pd.isna(api[col]) and pd.isna(value)) or str(api[col]) == str(value), col
+            # an empty text field and a missing number are the same empty CSV cell
+            empty_api = pd.isna(api[col]) or api[col] == ""
+            assert (empty_api and pd.isna(value)) or str(api[col]) == str(value), col
         else:
             assert float(api[col]) == pytest.approx(float(value), rel=1e-9, abs=1e-12), col
 

@@ -306,28 +306,29 @@ def test_governed_run_closes_the_engine_energy_balance(dc_pump, native):
     assert out["final_state"].shape == (len(arch.state_names) + len(MODELS[native.mechanics].state_names),)
 
 
-def test_prescribed_speed_reproduces_the_model_without_an_engine_state(dc_pump, native):
+def test_prescribed_speed_reproduces_the_model_without_an_engine_state(native):
     """engine.governor = prescribed is the speed-given model: no engine state, the cycle's speed,
-    and the same numbers as that model gives on this cycle (computed by it, to the last digit)."""
+    and the same numbers as that model gives on this cycle (computed by it, to the last digit, with
+    the code before the engine state existed). electric: its controller is the one of that code
+    (dc_pump's default controller has changed since)."""
     from effcompare import cases as study
     from effcompare.solver import SolverOptions
 
-    case = study.resolve_case("dc_pump", native, {"engine.governor": "prescribed"})
+    case = study.resolve_case("electric", native, {"engine.governor": "prescribed"})
     row, _, out = study.simulate_case(case, SolverOptions(record=False))
     assert "engine_brake" not in out["integrals"] and "engine_speed_end" not in out
     assert math.isnan(row["engine_droop_max_pct"]) and row["engine_speed_min_rpm"] == pytest.approx(1500.0)
     reference = {
-        "shaft_energy_J": 2541.3728831959947,
-        "actuator_work_J": 3.7447678930150667,
-        "loss_pump_torque_J": 1013.5693696945513,
-        "fuel_g": 0.13142884262730625,
-        "machine_fuel_g": 2.993229419392562,
-        "tracking_max_deg": 0.4385724014576272,
-        "peak_pressure_bar": 38.35439724632622,
+        "shaft_energy_J": 796.5152966187748,
+        "actuator_work_J": 3.3673790115796187,
+        "loss_electric_J": 783.0700230921539,
+        "fuel_g": 0.0411607781008381,
+        "machine_fuel_g": 2.9029623919977614,
+        "tracking_max_deg": 0.06076319138075746,
     }
     for k, v in reference.items():
         assert row[k] == pytest.approx(v, rel=1e-12), k
-    assert row["solver_steps"] == 268
+    assert row["solver_steps"] == 519
 
 
 def test_savings_against_the_baseline():

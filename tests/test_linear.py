@@ -19,6 +19,12 @@ from effcompare.mechanics import Inputs, Travelling
 from effcompare.mechanics.base import axle_loads
 from effcompare.mechanics.travelling import _rolling
 
+# dc_pump's hand-set controller (control.schedule = "fixed"). The tuned default's feedforward takes
+# the area of the side whose pressure is higher (a smooth switch on the load pressure's sign), and
+# at a hold the load pressure is near zero: its linear model holds for far smaller steps than the
+# 0.02 deg below (at 0.02 deg its simulation peaks at 1.31 of the step against the linear model's 1.19)
+HAND_SET = {"control.schedule": "fixed"}
+
 
 def _inputs(speed: float, mu: float) -> Inputs:
     z = np.float64(0.0)
@@ -117,7 +123,9 @@ def test_hydraulic_mode_matches_hand_formula():
     so only the closed side's column is stiff: k_oil = K A_B^2 / V_B, 19.3 rad/s where both sides
     would give 29.0."""
     sets = {"tires.friction_standstill": "1e-9", "friction.coulomb": "0", "friction.static_extra": "0",
-            "friction.viscous": "0", "joint.damping": "0", "tires.lateral_damping": "0"}
+            "friction.viscous": "0", "joint.damping": "0", "tires.lateral_damping": "0", **HAND_SET}
+    # the hand-set controller: with every damper out, the tuned one's high-pass pressure feedback and
+    # load-pressure switch leave no equilibrium the Newton solve converges on at this hold
     lin = ec.linearize("dc_pump", overrides=sets)
     from effcompare.architectures.registry import as_architecture
 
@@ -156,7 +164,7 @@ def test_hydraulic_mode_matches_hand_formula():
 
 @pytest.fixture(scope="module")
 def travelling():
-    return ec.linearize("dc_pump", speed_kmh=20.0)
+    return ec.linearize("dc_pump", speed_kmh=20.0, overrides=HAND_SET)
 
 
 def test_step_response_matches_simulation(travelling):
@@ -188,7 +196,8 @@ def test_step_response_matches_simulation(travelling):
         return cycle_from_frame(frame, name=f"step_{a:g}", source="test: a held command, then a step"), t
 
     (hold, _), (step, t_rows) = cycle(0.0), cycle(amp)
-    case = cases.resolve_case("dc_pump", step)
+    # the engine at the cycle's speed, as the linear model holds it (engine speed is its input)
+    case = cases.resolve_case("dc_pump", step, {"engine.governor": "prescribed", **HAND_SET})
     p = case.paramset.tree()
     outs = solver.run_cycles(case.arch, case.mechanics, p, [hold, step], solver.SolverOptions(rtol=1e-5, atol=1e-5))
     ts = np.asarray(outs[1]["series"]["time_s"])
@@ -255,7 +264,7 @@ def test_state_of_a_settled_run_is_the_held_equilibrium(travelling):
     frame.attrs.update(name="hold_20kmh", source="test: a held command")
     # the cycle's speed as given: a governed engine droops a little under the standby load, and the
     # model at the run's state is then that of the drooped speed, not the held 1500 rpm
-    lin = ec.linearize("dc_pump", cycle=frame, at=5.0, overrides={"engine.governor": "prescribed"})
+    lin = ec.linearize("dc_pump", cycle=frame, at=5.0, overrides={"engine.governor": "prescribed", **HAND_SET})
     assert lin.operating_point["mechanics"] == "three_dof"
     np.testing.assert_allclose(lin.u0, travelling.u0)
     from effcompare.architectures.registry import as_architecture

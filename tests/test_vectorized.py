@@ -13,6 +13,15 @@ from effcompare.params import broadcast_batch
 from effcompare.solver import CycleArrays, SolverOptions, run, simulate
 
 
+def _scale(integrals, key):
+    """The magnitude an integral is compared at: its own, except the governed engine's stall term,
+    which is 0 above the stall speed (its value here is rounding, ~1e-15 J): at the brake work's,
+    the balance it enters."""
+    if key == "engine_stall" and "engine_brake" in integrals:
+        return float(np.max(np.abs(integrals["engine_brake"])))
+    return float(np.max(np.abs(integrals[key])))
+
+
 def _short_static(t_end=2.0):
     """First 2 s of static_loading (the ramp up), to keep CI fast."""
     c = resolve_cycle("static_loading")
@@ -56,7 +65,8 @@ def test_vmap_equals_loop(dc_pump):
     for k in ("steps", "rejected", "lu_rejections"):
         np.testing.assert_array_equal(out_r["solver"][k], out_b["solver"][k], err_msg=k)
     for k, v in out_r["integrals"].items():
-        np.testing.assert_allclose(out_b["integrals"][k], v, rtol=1e-12, atol=1e-12 * np.max(np.abs(v)), err_msg=k)
+        np.testing.assert_allclose(out_b["integrals"][k], v, rtol=1e-12, atol=1e-12 * _scale(out_r["integrals"], k),
+                                   err_msg=k)
 
     # a sweep's default: steps on the cycle rows only, at most max_step long: fewer steps, the same
     # energies within the error control (0.1 % of the shaft energy; fuel 0.2 %; the integral of the
@@ -156,7 +166,8 @@ def test_a_batch_split_over_devices_equals_the_batch_on_one(dc_pump):
     for k in ("steps", "rejected"):
         np.testing.assert_array_equal(split["solver"][k], one["solver"][k], err_msg=k)
     for k, v in one["integrals"].items():
-        np.testing.assert_allclose(split["integrals"][k], v, rtol=1e-9, atol=1e-9 * np.max(np.abs(v)), err_msg=k)
+        np.testing.assert_allclose(split["integrals"][k], v, rtol=1e-9, atol=1e-9 * _scale(one["integrals"], k),
+                                   err_msg=k)
     assert np.all(np.diff(split["integrals"]["shaft"]) != 0.0)  # five different variants, not one repeated
 
 
@@ -185,4 +196,5 @@ def test_a_large_batch_runs_in_equal_chunks_with_the_results_of_one_call(dc_pump
         np.testing.assert_array_equal(chunked["solver"][k], whole["solver"][k], err_msg=k)
     for k, v in whole["integrals"].items():
         assert chunked["integrals"][k].shape == (n,)
-        np.testing.assert_allclose(chunked["integrals"][k], v, rtol=1e-9, atol=1e-9 * np.max(np.abs(v)), err_msg=k)
+        np.testing.assert_allclose(chunked["integrals"][k], v, rtol=1e-9, atol=1e-9 * _scale(whole["integrals"], k),
+                                   err_msg=k)

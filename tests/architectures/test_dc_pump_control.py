@@ -82,6 +82,7 @@ def test_flow_gain_does_not_change_with_engine_speed(dc_pump):
 def _mode(arch, ps, cycle, t_end):
     """Oil-column mode (w_n, zeta) of the frozen-time linearisation at t_end of ``cycle``."""
     from effcompare import solver
+    from effcompare.architectures.registry import build
     from effcompare.mechanics import MODELS
 
     keep = cycle.time <= t_end + 1e-9
@@ -89,6 +90,9 @@ def _mode(arch, ps, cycle, t_end):
                                           if isinstance(getattr(cycle, f.name), np.ndarray)
                                           and getattr(cycle, f.name).shape == cycle.time.shape})
     mech = MODELS[cycle.mechanics]
+    # at the cycle's engine speed (the governed engine's speed state is not part of the circuit's mode)
+    ps = ps.with_overrides({"engine.governor": "prescribed"})
+    arch = build(ps)
     p = ps.tree()
     out = solver.run(arch, mech, p, short)
     y = jnp.asarray(out["final_state"])

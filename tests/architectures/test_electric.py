@@ -201,7 +201,9 @@ def zero_cycle(tmp_path_factory):
 def test_zero_demand_run_integrates_to_the_standby(run_case, zero_cycle):
     from effcompare.architectures.registry import resolve_architecture
 
-    row, ts, _ = run_case("electric", zero_cycle)
+    # at the cycle's engine speed: a governed engine droops a little under the standby torque, and
+    # the alternator's drag follows its speed (test_governed_standby_follows_the_drooped_speed)
+    row, ts, _ = run_case("electric", zero_cycle, engine__governor="prescribed")
     _, eps = resolve_architecture("electric")
     omega_e = 1500 * math.pi / 30
     standby_w = eps.value("alternator.no_load_torque") * eps.value("alternator.speed_ratio") * omega_e + eps.value(
@@ -212,6 +214,18 @@ def test_zero_demand_run_integrates_to_the_standby(run_case, zero_cycle):
     np.testing.assert_allclose(row["loss_electric_J"], standby_w * 2.0, rtol=1e-9)
     assert row["actuator_work_J"] == 0.0 and row["loss_mechanical_J"] == 0.0
     assert np.abs(ts.motor_current_A).max() == 0.0 and np.abs(ts.articulation_deg).max() == 0.0
+
+
+def test_governed_standby_follows_the_drooped_speed(run_case, zero_cycle):
+    """With the governed engine the standby torque droops the speed to its steady value, and the
+    standby draw is the alternator's at that speed: below the prescribed-speed run's, within the
+    droop (engine.governor_droop of the full-load torque at 1500 rpm)."""
+    governed, ts, _ = run_case("electric", zero_cycle)
+    prescribed, _, _ = run_case("electric", zero_cycle, engine__governor="prescribed")
+    assert governed["status"] == "ok", governed["reason"]
+    ratio = governed["shaft_energy_J"] / prescribed["shaft_energy_J"]
+    droop = governed["engine_droop_max_pct"] / 100.0
+    assert 0.0 < droop < 0.01 and 1.0 - 2.0 * droop < ratio < 1.0
 
 
 # ----------------------------------------------------------------- presets on the cycles

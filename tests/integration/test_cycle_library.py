@@ -96,8 +96,12 @@ def library_runs():
 # short_loading asks a few N m above the full-load curve for a moment at the lift phase: the
 # governed engine (the default) carries it on its inertia with a droop well inside
 # engine.droop_max, so it is ok (with the prescribed speed it is infeasible, tests/test_engine.py).
+# valve_hydrostatic on standstill_ramps_20dps: the sharp-cornered 20 deg/s ramps from a hold on
+# concrete drive its cylinder about 1.4 bar past the shock valves' 250 bar (the steering unit has no
+# pressure cut-off; dc_pump's tuned controller holds 252 bar against its 274 bar reliefs).
 KNOWN_PAIRS = {
     ("electric", "lock_to_lock_rated"): "limits.bus_power",
+    ("valve_hydrostatic", "standstill_ramps_20dps"): "relief.cracking",
     ("dc_pump", "lock_to_lock_rated"): KNOWN_INFEASIBLE["lock_to_lock_rated"],
 }
 
