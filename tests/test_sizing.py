@@ -116,12 +116,31 @@ def test_dask_cluster_equals_in_process(tmp_path, ramp_cycle, hand_sweep):
 
 
 def test_worker_processes_equal_in_process(tmp_path, ramp_cycle, hand_sweep):
-    """--workers 2 with one variant per chunk: two spawned processes, the same rows."""
+    """--workers 2 with one variant per chunk: two spawned processes, the rows of the same chunks
+    run in this process (--chunk 1) to rounding, and hand_sweep's at the error control's level.
+
+    Why not hand_sweep's rows to 1e-9: they come from another program. There the two variants are
+    one chunk (--chunk 4 is cut to the 2 variants) split over this process's devices (one per core,
+    solver.batch_devices: on 2 cores a shard_map over 2 devices, one variant each), while each
+    worker of --workers 2 gets cores / 2 devices (workers.spawn_pool) and runs its one-variant
+    chunk on one device, unsplit, as this process does with --chunk 1. Since the governed engine
+    (engine.governor) the two programs round differently, and on this cycle that flips one accept
+    decision of the adaptive step (SolverOptions.land_on_samples: a batch's variant against the
+    variant in another program). Measured on 2 cores, the larger pump: 130 accepted steps and
+    11731.61158 J of shaft energy split over 2 devices, 129 steps and 11731.58694 J on one (2e-6);
+    before the engine state the two were equal to the CSV's 10 digits, and with
+    engine.governor=prescribed they still differ (135 and 133 steps). The program store is not the
+    cause: off in tests (EFFCOMPARE_CACHE=0), and on (exported, then loaded) it gave the same
+    numbers both ways. The same chunks here and in the workers are the same program on one device
+    each: equal rows (measured to the CSV's 10 digits, store on or off)."""
     _, _, sweep, grid = hand_sweep
+    _, here = _size(tmp_path, "here", ramp_cycle, grid, extra=["--chunk", "1"])
     _, local = _size(tmp_path, "workers", ramp_cycle, grid, extra=["--chunk", "1", "--workers", "2"])
     for k in ("shaft_energy_J", "fuel_g", "tracking_max_deg"):
-        np.testing.assert_allclose(local[k], sweep[k], rtol=1e-9)
-    assert list(local.status) == list(sweep.status)
+        np.testing.assert_allclose(local[k], here[k], rtol=1e-9, err_msg=k)
+        # another program (above): within the error control, as test_sweep_row_reproduces_alone
+        np.testing.assert_allclose(local[k], sweep[k], rtol=1e-4, err_msg=k)
+    assert list(local.status) == list(here.status) == list(sweep.status)
 
 
 def test_bad_workers_exit_2(capsys, ramp_cycle):
