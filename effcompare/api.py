@@ -24,6 +24,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Union
 
+from .arguments import _grid_axes, _options, _ref_label, _weight_items
+
 if TYPE_CHECKING:
     import pandas as pd
 
@@ -148,44 +150,6 @@ def parameters(architecture: ArchitectureRef) -> pd.DataFrame:
 
 
 # ---------------------------------------------------------------------------- runs
-def _options(options: SolverOptions | Mapping[str, Any] | None, record: bool = True) -> SolverOptions:
-    """SolverOptions from None (the defaults), a SolverOptions, or a mapping of the command line's
-    ``solver``, ``rtol``, ``dt`` (checked as there) and any other SolverOptions field."""
-    from types import SimpleNamespace
-
-    from .errors import InputError
-    from .solver import SolverOptions, solver_options
-
-    if isinstance(options, SolverOptions):
-        return dataclasses.replace(options, record=record)
-    given = dict(options or {})
-    if "method" in given:
-        given.setdefault("solver", given.pop("method"))
-    cli = {k: given.pop(k) for k in ("solver", "rtol", "dt") if k in given}
-    if cli.get("solver") not in (None, "adaptive", "fixed"):
-        raise InputError(f"solver {cli['solver']!r} is not one of adaptive, fixed", key="solver")
-    fields = {f.name for f in dataclasses.fields(SolverOptions)} - {"record"}
-    unknown = [k for k in given if k not in fields]
-    if unknown:
-        raise InputError(f"option '{unknown[0]}' is not a solver option ({', '.join(sorted(fields | {'solver'}))})",
-                         key=unknown[0])
-    base = solver_options(SimpleNamespace(**cli), record=record)
-    return dataclasses.replace(base, **given)
-
-
-def _weight_items(weights: Mapping[str, float] | Iterable[str] | None) -> list[str] | None:
-    """{cycle: share} as the command line's ``CYCLE=SHARE`` items (the same checks and messages)."""
-    if weights is None:
-        return None
-    if isinstance(weights, Mapping):
-        return [f"{k}={float(v)!r}" if isinstance(v, (int, float)) else f"{k}={v}" for k, v in weights.items()]
-    return [str(w) for w in weights]
-
-
-def _ref_label(ref) -> str:
-    return os.fspath(ref) if isinstance(ref, (str, os.PathLike)) else f"<{type(ref).__name__}>"
-
-
 def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleRef], sets: Mapping[str, Any] | None,
                options: SolverOptions, weight_items: Iterable[str] | None = None, workers: int | str | None = 1,
                argv: Sequence[str] | None = None, baseline: str | None = None) -> Comparison:
@@ -356,60 +320,6 @@ def compare(
     argv = ["effcompare.compare", *map(_ref_label, archs), *map(_ref_label, cycle_refs)]
     return run_matrix(archs, cycle_refs, overrides, _options(options), _weight_items(weights), workers, argv,
                       baseline)
-
-
-def _grid_axes(grid: Mapping[str, Any], ps) -> dict:
-    """{PATH: values or (start, stop, num)} -> {PATH: internal SI values}, checked as ``--grid``.
-
-    A tuple whose third item is a whole number is (start, stop, num); any other sequence lists the
-    values. A value is a string with a unit (``"14 cm^3/rev"``) or a number in SI as sweep.csv
-    has it (displacements in m^3/rev)."""
-    import numpy as np
-
-    from .errors import InputError
-    from .params import _suggest
-    from .sizing import _is_per_rev
-    from .units import parse_value
-
-    axes = {}
-    for path, spec in grid.items():
-        if path not in ps.params:
-            raise InputError(
-                f"key '{path}': no such numeric parameter for architecture '{ps.architecture}'"
-                f"{_suggest(path, ps.params)}",
-                file="grid",
-                key=path,
-            )
-        p = ps.params[path]
-
-        def si(v, path=path, p=p):
-            if isinstance(v, str):
-                return parse_value(v, p.unit, where="grid", key=path)
-            x = float(v)
-            return x / (2 * math.pi) if _is_per_rev(p.unit) else x
-
-        if isinstance(spec, (str, bytes)) or not isinstance(spec, Iterable):
-            spec = [spec]
-        spec = list(spec) if not isinstance(spec, tuple) else spec
-        if (
-            isinstance(spec, tuple)
-            and len(spec) == 3
-            and isinstance(spec[2], (int, np.integer))
-            and not isinstance(spec[2], bool)
-        ):
-            if spec[2] < 1:
-                raise InputError(f"grid '{path}': num {spec[2]} must be a whole number >= 1", file="grid", key=path)
-            values = np.linspace(si(spec[0]), si(spec[1]), int(spec[2]))
-        else:
-            values = np.array([si(v) for v in spec], dtype=float)
-        if values.size == 0:
-            raise InputError(f"grid '{path}': no values", file="grid", key=path)
-        for v in values:
-            p.check(float(v), where="grid")
-        axes[path] = values
-    if not axes:
-        raise InputError("grid: no parameter to sweep", file="grid")
-    return axes
 
 
 def size(

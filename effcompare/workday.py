@@ -262,7 +262,7 @@ def _derivatives(a: _Arch, cycles, arrays, paths: list[str], weights, options) -
 # ---------------------------------------------------------------------------- sizing
 def _size(a: _Arch, cycles, arrays, weights, grid, options, batch: int, min_margin: float) -> None:
     """Sweep the architecture's sizing axes (or ``grid``) on the cycles and keep the sized design."""
-    from .api import _grid_axes
+    from .arguments import _grid_axes
     from .sizing import _combine, contract_si, default_grid, display, grid_points, margins, parse_grid
 
     ps = a.ps
@@ -412,8 +412,8 @@ def study(
     from scipy.stats import qmc
 
     from . import cases
-    from .api import _options, _ref_label, _weight_items
     from .architectures.registry import names
+    from .arguments import _options, _ref_label, _weight_items
     from .cases import LIMITATIONS
     from .cycles import as_cycle
 

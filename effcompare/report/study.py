@@ -20,12 +20,7 @@ import pandas as pd
 
 from ..energy import CATEGORIES
 from ..errors import InputError
-from .document import Doc, atomic_write_text, fmt, render_html, render_markdown
-
-REFERENCE_STUDY = ("Novel Energy-Saving Steer-by-Wire System for Articulated Steering Vehicles: A Compact Wheel "
-                   "Loader Case Study")
-REFERENCE_NOTE = (f'"The paper" in the parameter sources is the reference study, "{REFERENCE_STUDY}" (named by its '
-                  "title alone: the copy the project holds gives no authors or venue).")
+from .document import Doc, atomic_write_text, fmt, parameter_tables, render_html, render_markdown
 
 
 @dataclasses.dataclass
@@ -197,35 +192,6 @@ def compose_study(sd: StudyData, figures: list[tuple[Path, str]]) -> Doc:
     doc.h(2, "What the numbers do not cover")
     doc.ul([str(x) for x in sd.manifest.get("limitations", [])])
     return doc
-
-
-def parameter_tables(doc: Doc, manifest: dict) -> None:
-    """Every parameter of each architecture with its source, in the unit ``effcompare list``
-    shows where the manifest records it; an override marked, its default beside it."""
-    params = manifest.get("parameters_si") or {}
-    doc.h(2, "Parameters and their sources")
-    doc.p(REFERENCE_NOTE)
-    for arch, entries in params.items():
-        doc.h(3, arch)
-        sources = [str(e.get("source", "")).lower() for e in entries.values()]
-        paper = sum("paper" in x and "assumption" not in x for x in sources)
-        assumed = sum("assumption" in x for x in sources)
-        overridden = sum(bool(e.get("override")) for e in entries.values())
-        doc.p(f"{len(entries)} parameters in all: {paper} from the paper, {assumed} assumptions, "
-              f"{len(entries) - paper - assumed} from other named sources"
-              + (f"; {overridden} overridden for this run (marked, the default beside)." if overridden else "."))
-        rows = []
-        for name, e in entries.items():
-            shown = e.get("display") or {}
-            value = shown.get("value", e.get("value"))
-            unit = shown.get("unit", e.get("unit", ""))
-            cell = _g(value, 6) if isinstance(value, (int, float)) else str(value)
-            if e.get("override"):
-                d = e.get("default_display", {}).get("value")
-                how = "sized" if e["override"] == "si" else f"override ({e['override']})"
-                cell = f"{cell} ({how}; default {_g(d, 6) if isinstance(d, (int, float)) else d})"
-            rows.append([[("code", name)], cell, str(unit) or "–", str(e.get("source", ""))])
-        doc.table(["parameter", "value", "unit", "source"], rows)
 
 
 def build_study_report(run_dir) -> dict:
