@@ -310,13 +310,14 @@ def _size(a: _Arch, cycles, arrays, weights, grid, options, batch: int, min_marg
 # ---------------------------------------------------------------------------- standby
 def standby(a: _Arch, rpm: float = STANDBY_RPM) -> dict:
     """The draw of the sized design at standstill with no steering command: its steady standby
-    state (``Architecture.initial_state``) at ``rpm``, shaft power and each loss [W]."""
+    state (``Architecture.initial_state``) at ``rpm`` (a governed engine at its steady speed with
+    no base load, ``solver.model_initial_state``), shaft power and each loss [W]."""
     import jax.numpy as jnp
 
     from .cycles import as_cycle
     from .energy import CATEGORIES
     from .mechanics import MODELS
-    from .solver import CycleArrays, _system, inputs_at
+    from .solver import CycleArrays, _system, inputs_at, model_initial_state
 
     df = pd.DataFrame({"time_s": [0.0, 1.0], "articulation_cmd_deg": [0.0, 0.0], "speed_kmh": [0.0, 0.0],
                        "engine_speed_rpm": [rpm, rpm], "engine_base_torque_Nm": [0.0, 0.0]})
@@ -325,7 +326,7 @@ def standby(a: _Arch, rpm: float = STANDBY_RPM) -> dict:
     mech = MODELS["one_dof"]
     p = a.design_ps.tree()
     inp = inputs_at(cyc, jnp.asarray(0.0), p, mech)
-    y0 = jnp.concatenate([a.arch.initial_state(p, inp, inp.articulation_cmd), mech.initial(p, inp)])
+    y0 = model_initial_state(a.arch, mech, p, inp)  # with the governed engine's speed state, where it has one
     _, aux = _system(a.arch, mech, p, cyc)(y0, jnp.asarray(0.0))
     rates = aux["rates"]
     row = {"architecture": a.label, "engine_speed_rpm": rpm, "shaft_power_W": float(rates["shaft"])}

@@ -175,3 +175,19 @@ def test_parameter_file_range(tmp_path):
     ):
         with pytest.raises(InputError, match=words):
             load_param_file(write(bad))
+
+
+@pytest.mark.parametrize("name", ["dc_pump", "electric", "valve_hydrostatic"])
+def test_standby_draw_with_the_governed_engine(name):
+    """The standstill draw with no command: every architecture draws something (pumps, drag,
+    electronics), and the governed engine's model state (its speed last) gives the draw of the
+    prescribed speed (with no base load the engine starts at its set point)."""
+    from effcompare.architectures.registry import as_architecture, build
+    from effcompare.workday import _Arch, standby
+
+    arch, ps = as_architecture(name)
+    fixed = ps.with_overrides({"engine.governor": "prescribed"})
+    governed = standby(_Arch(name, arch, ps, design_ps=ps))
+    prescribed = standby(_Arch(name, build(fixed), fixed, design_ps=fixed))
+    assert governed["shaft_power_W"] > 10.0, governed
+    assert governed["shaft_power_W"] == pytest.approx(prescribed["shaft_power_W"], rel=1e-9)
