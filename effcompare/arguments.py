@@ -10,16 +10,42 @@ from collections.abc import Iterable, Mapping
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from .solver import SolverOptions
+    from .options import SolverOptions
+
+
+def solver_settings(solver: str | None = None, dt: float | None = None, rtol: float | None = None,
+                    output_interval: float | None = None, record: bool = True) -> SolverOptions:
+    """SolverOptions from the command line's ``--solver``, ``--dt``, ``--rtol`` (also the atol of
+    the scaled state) and ``--output-interval``, checked as there (the defaults where None)."""
+    from .errors import InputError
+    from .options import SolverOptions
+
+    d = SolverOptions()
+    method = solver or d.method
+    for key, v in (("--dt", dt), ("--rtol", rtol)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise InputError(f"{key} {v!r} is not allowed: it must be a positive number", key=key)
+    if rtol is not None and rtol >= 0.1:
+        raise InputError(f"--rtol {rtol!r} is not allowed: it must be below 0.1 (1e-3 is the default)", key="--rtol")
+    interval = output_interval
+    if interval is not None and not (math.isfinite(interval) and 1e-4 <= interval <= 60.0):
+        raise InputError(f"--output-interval {interval!r} is not allowed: it must be a time in seconds from 1e-4 to 60 "
+                         "(0.01 is the default)", key="--output-interval")
+    return SolverOptions(
+        dt=d.dt if dt is None else float(dt),
+        output_interval=d.output_interval if interval is None else float(interval),
+        record=record,
+        method=method,
+        rtol=d.rtol if rtol is None else float(rtol),
+        atol=d.atol if rtol is None else float(rtol),
+    )
 
 
 def _options(options: SolverOptions | Mapping[str, Any] | None, record: bool = True) -> SolverOptions:
     """SolverOptions from None (the defaults), a SolverOptions, or a mapping of the command line's
     ``solver``, ``rtol``, ``dt`` (checked as there) and any other SolverOptions field."""
-    from types import SimpleNamespace
-
     from .errors import InputError
-    from .solver import SolverOptions, solver_options
+    from .options import SolverOptions
 
     if isinstance(options, SolverOptions):
         return dataclasses.replace(options, record=record)
@@ -34,7 +60,7 @@ def _options(options: SolverOptions | Mapping[str, Any] | None, record: bool = T
     if unknown:
         raise InputError(f"option '{unknown[0]}' is not a solver option ({', '.join(sorted(fields | {'solver'}))})",
                          key=unknown[0])
-    base = solver_options(SimpleNamespace(**cli), record=record)
+    base = solver_settings(**cli, record=record)
     return dataclasses.replace(base, **given)
 
 

@@ -38,13 +38,19 @@ def _whole_number(text: str, key: str) -> int:
     return int(value)
 
 
+def _solver_settings(args, record: bool = True):
+    """The solver options of a command's --solver, --dt, --rtol, --output-interval."""
+    from .arguments import solver_settings
+
+    return solver_settings(getattr(args, "solver", None), getattr(args, "dt", None), getattr(args, "rtol", None),
+                           getattr(args, "output_interval", None), record=record)
+
+
 def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None, baseline=None):
     from . import cases as study
     from .api import run_matrix
     from .rundir import claimed
-    from .solver import solver_options
-
-    options = solver_options(args)
+    options = _solver_settings(args)
     n_workers = args.workers if hasattr(args, "workers") else 1
     out_dir = Path(args.output) if args.output else study.new_output_dir(command)
     with claimed(out_dir, overwrite=args.overwrite):  # checked and locked before the first simulation
@@ -165,15 +171,13 @@ def cmd_size(args):
     import dataclasses
 
     from .sizing import size
-    from .solver import solver_options
-
     sets = {}
     for item in args.set or []:
         if "=" not in item:
             raise InputError(f"--set '{item}' is not of the form PATH=VALUE", key="--set")
         k, v = item.split("=", 1)
         sets[k.strip()] = v.strip()
-    solver = {k: v for k, v in dataclasses.asdict(solver_options(args, record=False)).items() if k != "record"}
+    solver = {k: v for k, v in dataclasses.asdict(_solver_settings(args, record=False)).items() if k != "record"}
     out_dir = Path(args.output) if args.output else None
     result = size(args.architecture, list(args.cycle), list(args.grid or []), sets, list(args.weight or []), solver,
                   chunk=args.chunk, n_workers=args.workers, scheduler=args.scheduler, refine_best=args.refine,
