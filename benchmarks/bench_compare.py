@@ -4,12 +4,13 @@
 Runs ``python -m effcompare compare -o TMP`` (every registered architecture on the default
 cycles, time series recorded, figures and report built) in a fresh process:
 
-1. ``cold``: an empty persistent compilation cache (``JAX_COMPILATION_CACHE_DIR`` = a new
-   folder, ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0``): every case compiles, and the
-   compiled executables are written to the cache on the way (writing costs little);
-2. ``warm``: the same command again with that cache: the compiles become cache reads.
+1. ``cold``: an empty effcompare cache folder (``EFFCOMPARE_CACHE_DIR`` = a new folder,
+   ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0``): every case traces and compiles, and the
+   compiled executables and exported programs are written on the way (writing costs little);
+2. ``warm``: the same command again with that folder: compiles and traces become reads.
 
-``--plain-cold`` adds a run with no cache variables at all (the out-of-the-box first run).
+``--plain-cold`` adds a run in another new, empty folder with JAX's own cache thresholds (the
+out-of-the-box first run).
 Each line effcompare writes to stderr is time-stamped on arrival, so the JSON also has the
 time from start to each case's start. Target: cold < 60 s on 2 cores (measured, not asserted).
 
@@ -54,9 +55,12 @@ def _rows(path: str) -> int:
 def one_run(label: str, cache_dir: str | None, timeout: float) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in _CACHE_ENV}
     env.pop("XLA_FLAGS", None)
-    env["EFFCOMPARE_CACHE"] = "0"  # not the user's default cache (workers.enable_compilation_cache)
+    for k in ("EFFCOMPARE_CACHE", "EFFCOMPARE_PROGRAM_CACHE"):
+        env.pop(k, None)
+    # effcompare's own cache folder, never the user's: the compiled executables (jax/) and the
+    # exported programs (programs/) as a user's command keeps them (workers.enable_compilation_cache)
+    env["EFFCOMPARE_CACHE_DIR"] = cache_dir if cache_dir is not None else tempfile.mkdtemp(prefix="effcompare_plain_")
     if cache_dir is not None:
-        env["JAX_COMPILATION_CACHE_DIR"] = cache_dir
         env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
         env["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
     out = tempfile.mkdtemp(prefix=f"effcompare_bench_{label}_")
