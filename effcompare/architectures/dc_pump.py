@@ -49,7 +49,7 @@ import jax
 import jax.numpy as jnp
 
 from ..components.accumulator import accumulator_capacitance, accumulator_energy
-from ..components.friction import actuator_friction
+from ..components.cylinder import cylinder_areas, cylinder_force, cylinder_motion  # noqa: F401  (cylinder_areas: for plug-in authors)
 from ..components.hydraulics import (
     cavitation_flow,
     chamber_pressure_rate,
@@ -60,10 +60,10 @@ from ..components.hydraulics import (
     relief_flow,
     stored_energy,
 )
-from ..components.loss_map import eval_loss_polynomial, fit_loss_polynomial, load_loss_map
+from ..components.pump import LossMapPump
 from ..components.smooth import sabs, spos
 from ..limits import Limit, SizingAxis
-from ..mechanics import Inputs, actuator_kinematics
+from ..mechanics import Inputs
 from .base import Architecture, Evaluation, tracking_reasons, zero_losses  # noqa: F401  (tracking_reasons: for plug-in authors)
 
 BAR = 1e5
@@ -71,18 +71,6 @@ BAR = 1e5
 CUTOFF_ROUNDING = 0.02
 # pressure difference over which the tuned feedforward's metering side blends from B to A [Pa]
 METER_SIDE_ROUNDING = 3.0 * BAR
-
-
-def cylinder_areas(p, arrangement: str):
-    """Effective areas of node 1 (A) and node 2 (B) [m^2]."""
-    c = p.cylinder
-    a_piston = math.pi / 4 * c.bore**2
-    a_rod = a_piston - math.pi / 4 * c.rod**2
-    if arrangement == "single":
-        return a_piston, a_rod
-    # two cylinders cross-connected (one each side of the joint): each node joins the piston
-    # side of one and the rod side of the other
-    return a_piston + a_rod, a_rod + a_piston
 
 
 class DCPump(Architecture):
@@ -152,42 +140,18 @@ class DCPump(Architecture):
         self.geometry = paramset.choice("joint.geometry")
         self.arrangement = paramset.choice("cylinder.arrangement")
         self.schedule = paramset.choice("control.schedule")
-        loss_map = load_loss_map(paramset.files["pump.loss_map"].file)
-        self.loss_map = loss_map
-        self.loss_poly = fit_loss_polynomial(loss_map)
-        exps = self.loss_poly.exponents
-        keep = exps[:, 2] >= 1
-        # leakage conductance g = Q_s/dp: the flow-loss polynomial divided by dp_hat
-        self._g_exps = exps[keep] - [0, 0, 1]
-        self._g_coeffs = self.loss_poly.coeffs_flow[keep]
-        self._t_exps = exps
-        self._t_coeffs = self.loss_poly.coeffs_torque
+        self.pump_model = LossMapPump.from_file(paramset.files["pump.loss_map"].file)
+        self.loss_map = self.pump_model.loss_map
+        self.loss_poly = self.pump_model.poly
 
     # ------------------------------------------------------------------ pieces
     def pump(self, beta, omega, dp_ch, r_line, p):
-        """Main pump: flow into node 1, port pressure difference, torque and losses."""
-        lp = self.loss_poly
-        disp = p.pump.displacement
-        scale = disp / lp.displacement_ref_m3_rad  # losses scale with size (assumption)
-        if "pump.loss_scale" in p:  # the synthetic map's losses times a traced factor (its uncertainty)
-            scale = scale * p["pump.loss_scale"]
-        beta_abs = sabs(beta, 1e-3)
-        w_hat = omega / lp.speed_ref_rad_s
-        q_ideal = beta * disp * omega
-        dp_est = dp_ch + 2.0 * r_line * q_ideal
-        dp_hat = sabs(dp_est, 1e4) / lp.dp_ref_Pa
-        g_poly = eval_loss_polynomial(self._g_exps, self._g_coeffs, beta_abs, w_hat, dp_hat)
-        g = scale * spos(g_poly, 1e-9) / lp.dp_ref_Pa  # [m^3/(s Pa)] >= 0
-        # leakage Q_s = g*dp_port from the high to the low port; lines carry the rest:
-        # dp_port = dp_ch + 2 R_L Q, Q = q_ideal - g dp_port (solved exactly: no algebraic loop)
-        dp_port = (dp_ch + 2.0 * r_line * q_ideal) / (1.0 + 2.0 * r_line * g)
-        q = q_ideal - g * dp_port
-        t_poly = eval_loss_polynomial(
-            self._t_exps, self._t_coeffs, beta_abs, w_hat, sabs(dp_port, 1e4) / lp.dp_ref_Pa
-        )
-        t_loss = scale * spos(t_poly, 1e-3)  # opposes rotation in every quadrant
-        torque = beta * disp * dp_port + t_loss
-        return q, dp_port, torque, g * dp_port**2, t_loss * omega
+        """Main pump (components.pump) with a hose of resistance ``r_line`` on each port: flow into
+        node 1, port pressure difference, torque, volumetric and torque loss."""
+        scale = p["pump.loss_scale"] if "pump.loss_scale" in p else None  # the synthetic map's uncertainty
+        f = self.pump_model(beta, omega, dp_ch, displacement=p.pump.displacement, loss_scale=scale,
+                            line_resistance=r_line)
+        return f.flow, f.port_dp, f.torque, f.loss_volumetric, f.loss_torque
 
     def controller(self, phi, phi_dot, dsdphi, a1, a2, omega, p1, p2, dp1, dp2, dp_filt, inp: Inputs, p):
         """Swash-plate command, the rate of the load-pressure filter state and signals.
@@ -256,13 +220,8 @@ class DCPump(Architecture):
         p1, p2, plp, y, ydot, beta, lift1, lift2, dp_filt = (x[i] for i in range(9))
         fl, cyl = p.fluid, p.cylinder
         K, rho = fl.bulk_modulus, fl.density
-        a1, a2 = cylinder_areas(p, self.arrangement)
-        s, dsdphi = actuator_kinematics(phi, self.geometry, p)
-        sdot = dsdphi * phi_dot
-        line_volume = math.pi / 4 * p.lines.diameter**2 * p.lines.length
-        v1 = (0.5 * cyl.stroke + s) * a1 + cyl.dead_volume + line_volume
-        v2 = (0.5 * cyl.stroke - s) * a2 + cyl.dead_volume + line_volume
-        v1dot, v2dot = a1 * sdot, -a2 * sdot
+        m = cylinder_motion(phi, phi_dot, p, geometry=self.geometry, arrangement=self.arrangement)
+        a1, a2, s, dsdphi, sdot, v1, v2, v1dot, v2dot = m
         omega = p.pump.speed_ratio * inp.engine_speed
         num = p.numerics
 
@@ -335,10 +294,7 @@ class DCPump(Architecture):
         yddot = w_sv**2 * (u_sv - y) - 2.0 * sv.damping * w_sv * ydot
 
         # --- actuator force, friction (eq. 10), joint torque
-        f_hyd = p1 * a1 - p2 * a2
-        f_fric = actuator_friction(sdot, p)
-        f_net = f_hyd - f_fric
-        torque = f_net * dsdphi
+        force = cylinder_force(p1, p2, m, p)
 
         shaft = t_pump * omega + t_cp * omega
         losses = zero_losses(p1)
@@ -353,7 +309,7 @@ class DCPump(Architecture):
             - (q_v1 * p1 + q_v2 * p2 + q_vlp * plp),  # cavitation make-up, see cavitation_flow
             relief=q_r1 * (p1 - plp) + q_r2 * (p2 - plp),
             charge=t_cp * omega - q_cp * plp + q_lp_relief * plp,
-            friction=f_fric * sdot,
+            friction=force.friction * sdot,
         )
         stored = stored_energy(p1, v1, K) + stored_energy(p2, v2, K) + stored_energy(plp, lpr.volume, K)
         stored = stored + accumulator_energy(plp, **acc)
@@ -366,7 +322,7 @@ class DCPump(Architecture):
             "pump_flow_lpm": q_pump * 6e4,
             "actuator_position_m": s,
             "actuator_velocity_m_s": sdot,
-            "actuator_force_N": f_hyd,
+            "actuator_force_N": force.hydraulic,
             "peak_pressure_Pa": jnp.maximum(p1, p2),
             "low_pressure_Pa": jnp.minimum(jnp.minimum(p1, p2), plp),
             "check_valve_lift_A_mm": lift1 * 1e3,
@@ -375,4 +331,4 @@ class DCPump(Architecture):
         }
         signals.update(ctl_signals)
         dx = jnp.stack([dp1, dp2, dplp, ydot, yddot, beta_dot, dlift1, dlift2, dp_filt_dot])
-        return Evaluation(dx, torque, shaft, f_net * sdot, losses, stored, signals)
+        return Evaluation(dx, force.joint_torque, shaft, force.power, losses, stored, signals)

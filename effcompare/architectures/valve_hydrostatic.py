@@ -35,7 +35,7 @@ Circuit (domain notes, "Baseline: valve-controlled hydrostatic steering")::
   as dc_pump's controller does, moves short_loading's shaft energy by +7 % (throttling 42.1 ->
   45.9 kJ, actuator 1,741 -> 1,689 J): this operator model reacts strongly to the rate's shape
   (not investigated; its release of the wheel is a threshold on the rate).
-* Cylinder, friction, lines, mechanics: as dc_pump (same parameter paths).
+* Cylinder, friction, lines, mechanics: as dc_pump (same parameter paths; components.cylinder).
 
 Sign: theta > 0 (wheel to the left) feeds the rod side B: positive articulation (left).
 
@@ -63,7 +63,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from ..components.friction import actuator_friction
+from ..components.cylinder import cylinder_force, cylinder_motion
 from ..components.hydraulics import (
     cavitation_flow,
     chamber_pressure_rate,
@@ -72,8 +72,8 @@ from ..components.hydraulics import (
     relief_flow,
     stored_energy,
 )
-from ..components.loss_map import eval_loss_polynomial, fit_loss_polynomial, load_loss_map
-from ..components.smooth import sabs, sclip01, spos
+from ..components.pump import LossMapPump
+from ..components.smooth import sclip01, spos
 from ..components.valves import (
     gear_pump,
     opening,
@@ -83,9 +83,8 @@ from ..components.valves import (
     spool_area,
 )
 from ..limits import Limit, SizingAxis
-from ..mechanics import Inputs, actuator_kinematics
+from ..mechanics import Inputs
 from .base import Architecture, Evaluation, zero_losses
-from .dc_pump import cylinder_areas
 
 BAR = 1e5
 PUMP_TYPES = ("gear", "load_sensing")
@@ -169,33 +168,18 @@ class ValveHydrostatic(Architecture):
         if self.pump_type == "load_sensing":
             self.state_names = _STATES + ("swash",)
             self.state_scale = _SCALES + (1.0,)
-            self.loss_map = load_loss_map(paramset.files["ls_pump.loss_map"].file)
-            poly = fit_loss_polynomial(self.loss_map)
-            self.loss_poly = poly
-            keep = poly.exponents[:, 2] >= 1
-            # leakage conductance g = Q_s/dp: the flow-loss polynomial divided by dp_hat
-            self._g_exps = poly.exponents[keep] - [0, 0, 1]
-            self._g_coeffs = poly.coeffs_flow[keep]
+            self.pump_model = LossMapPump.from_file(paramset.files["ls_pump.loss_map"].file)
+            self.loss_map = self.pump_model.loss_map
+            self.loss_poly = self.pump_model.poly
         self.sizing_axes = (self._PUMP_AXES[self.pump_type],)
 
     # ------------------------------------------------------------------ pieces
     def _ls_pump(self, beta, omega, p_out, p):
-        """Variable pump on the loss map: delivered flow, torque, losses, leakage conductance."""
-        lp = self.loss_poly
-        disp = p.ls_pump.displacement
-        scale = disp / lp.displacement_ref_m3_rad  # losses scale with size (assumption, as dc_pump)
-        if "ls_pump.loss_scale" in p:  # the synthetic map's losses times a traced factor (its uncertainty)
-            scale = scale * p["ls_pump.loss_scale"]
-        b = sabs(beta, 1e-3)
-        w_hat = omega / lp.speed_ref_rad_s
-        dp_hat = sabs(p_out, 1e4) / lp.dp_ref_Pa
-        g_poly = eval_loss_polynomial(self._g_exps, self._g_coeffs, b, w_hat, dp_hat)
-        g = scale * spos(g_poly, 1e-9) / lp.dp_ref_Pa  # [m^3/(s Pa)] >= 0
-        t_poly = eval_loss_polynomial(lp.exponents, lp.coeffs_torque, b, w_hat, dp_hat)
-        t_loss = scale * spos(t_poly, 1e-3)
-        q = beta * disp * omega - g * p_out
-        torque = beta * disp * p_out + t_loss
-        return q, torque, g * p_out**2, t_loss * omega, g
+        """Variable pump on the loss map (components.pump, as dc_pump's, its outlet at the node):
+        delivered flow, torque, losses, leakage conductance."""
+        scale = p["ls_pump.loss_scale"] if "ls_pump.loss_scale" in p else None  # the synthetic map's uncertainty
+        f = self.pump_model(beta, omega, p_out, displacement=p.ls_pump.displacement, loss_scale=scale)
+        return f.flow, f.torque, f.loss_volumetric, f.loss_torque, f.conductance
 
     def _gear_pump(self, p_out, omega, p):
         gp = p.gear_pump
@@ -269,14 +253,9 @@ class ValveHydrostatic(Architecture):
         fl, cyl, su, pv, num = p.fluid, p.cylinder, p.steering_unit, p.priority_valve, p.numerics
         K, rho = fl.bulk_modulus, fl.density
         mu = fl.kinematic_viscosity * rho
-        a1, a2 = cylinder_areas(p, self.arrangement)
-        s, dsdphi = actuator_kinematics(phi, self.geometry, p)
-        sdot = dsdphi * phi_dot
+        m = cylinder_motion(phi, phi_dot, p, geometry=self.geometry, arrangement=self.arrangement)
+        a1, a2, s, dsdphi, sdot, v1, v2, v1dot, v2dot = m
         ln = p.lines
-        hose_volume = math.pi / 4 * ln.diameter**2 * ln.length
-        v1 = (0.5 * cyl.stroke + s) * a1 + cyl.dead_volume + hose_volume
-        v2 = (0.5 * cyl.stroke - s) * a2 + cyl.dead_volume + hose_volume
-        v1dot, v2dot = a1 * sdot, -a2 * sdot
         omega = p.pump.speed_ratio * inp.engine_speed
         d_meter = su.displacement
         orf = dict(cd=su.discharge_coefficient, density=rho, p_transition=num.p_transition)
@@ -399,10 +378,7 @@ class ValveHydrostatic(Architecture):
             dx.append(spos(rate, 1e-3) * room_up - spos(-rate, 1e-3) * room_down)
 
         # --- actuator force, friction (eq. 10), joint torque
-        f_hyd = p1 * a1 - p2 * a2
-        f_fric = actuator_friction(sdot, p)
-        f_net = f_hyd - f_fric
-        torque = f_net * dsdphi
+        force = cylinder_force(p1, p2, m, p)
 
         # --- power flows
         line_in = r_sup * q_in**2
@@ -429,7 +405,7 @@ class ValveHydrostatic(Architecture):
             throttling=sum(thr.values()),
             line=line_in + line_mb + line_ma + line_at + line_bt,
             relief=q_lsr * pLS + q_r1 * p1 + q_r2 * p2 + q_pr * pP,
-            friction=f_fric * sdot,
+            friction=force.friction * sdot,
         )
         stored = (
             stored_energy(pP, v_pump, K)
@@ -464,10 +440,10 @@ class ValveHydrostatic(Architecture):
             "bypass_loss_W": thr["bypass"],
             "actuator_position_m": s,
             "actuator_velocity_m_s": sdot,
-            "actuator_force_N": f_hyd,
+            "actuator_force_N": force.hydraulic,
             "peak_pressure_Pa": jnp.maximum(jnp.maximum(p1, p2), jnp.maximum(pP, pCF)),
             "low_pressure_Pa": jnp.minimum(p1, p2),
             **{f"q_{k}_m3_s": v for k, v in flows.items()},
             **{f"throttling_{k}_W": v for k, v in thr.items()},
         }
-        return Evaluation(jnp.stack(dx), torque, shaft, f_net * sdot, losses, stored, signals)
+        return Evaluation(jnp.stack(dx), force.joint_torque, shaft, force.power, losses, stored, signals)

@@ -19,7 +19,7 @@ def _inputs(cmd=0.0, rate=0.0, engine_rpm=1500.0):
 
 
 def _command(arch, p, inp, p1, p2, dp1=0.0, dp2=0.0, phi=0.0):
-    from effcompare.architectures.dc_pump import cylinder_areas
+    from effcompare.components.cylinder import cylinder_areas
     from effcompare.mechanics import actuator_kinematics
 
     a1, a2 = cylinder_areas(p, arch.arrangement)
