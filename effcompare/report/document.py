@@ -21,40 +21,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..columns import NUMERIC_COLUMNS, REQUIRED_COLUMNS, STATUSES, TEXT_COLUMNS
 from ..errors import InputError
 from .figures import CATEGORIES, CATEGORY_LABELS, draw_all
 
-STATUSES = ("ok", "infeasible", "failed")
-REQUIRED_COLUMNS = ("architecture", "cycle", "status")
-TEXT_COLUMNS = ("architecture", "cycle", "status", "reason", "saving_baseline")
-LOSS_COLUMNS = tuple(f"loss_{c}_J" for c in CATEGORIES)
-NUMERIC_COLUMNS = (
-    "duration_s",
-    "shaft_energy_J",
-    "actuator_work_J",
-    *LOSS_COLUMNS,
-    "stored_energy_change_J",
-    "balance_residual_J",
-    "fuel_g",
-    "fuel_L",
-    "machine_fuel_g",
-    "steering_efficiency",
-    "tracking_rms_deg",
-    "tracking_max_deg",
-    "peak_pressure_bar",
-    "min_low_pressure_bar",
-    "peak_shaft_power_W",
-    "balance_residual_rel",
-    "fuel_L_per_h",
-    "peak_motor_current_A",
-    "peak_bus_power_W",
-    "engine_speed_min_rpm",
-    "engine_droop_max_pct",
-    "engine_overload_Nm",
-    "shaft_energy_saving_pct",
-    "fuel_saving_pct",
-    "machine_fuel_saving_pct",
-)
 SAVING_COLUMNS = (
     ("shaft_energy_saving_pct", "shaft energy saving [%]"),
     ("fuel_saving_pct", "steering fuel saving [%]"),
