@@ -9,7 +9,6 @@ import dataclasses
 import datetime as _dt
 import json
 import math
-import os
 import platform
 import subprocess
 import sys
@@ -29,6 +28,7 @@ from .errors import InputError
 from .limits import check, extrema_metrics
 from .mechanics import MODELS
 from .params import ParamSet, sha256
+from .rundir import atomic_write_text
 from .solver import COMPILER_OPTIONS, SolverOptions, run
 
 DEFAULT_CYCLES = ("static_loading", "lane_change_20kmh", "short_loading")
@@ -654,13 +654,6 @@ def simulate_case(case: Case, options: SolverOptions = SolverOptions()):
 
 
 # ---------------------------------------------------------------------------- files
-def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def atomic_write_csv(path: Path, frame: pd.DataFrame) -> None:
     atomic_write_text(path, frame.to_csv(index=False, float_format="%.10g"))
 

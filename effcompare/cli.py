@@ -122,9 +122,8 @@ def cmd_params(args: argparse.Namespace) -> int:
     """A self-contained, editable parameter file of an architecture (includes merged, units and
     sources kept, data files by absolute path), with --set applied."""
     from .architectures.registry import as_architecture
-    from .cases import atomic_write_text
     from .params import param_file_text
-    from .rundir import _nearest_existing
+    from .rundir import _nearest_existing, atomic_write_text
 
     out = Path(args.output)
     if out.suffix.lower() != ".toml":
@@ -440,7 +439,7 @@ def main(argv=None) -> int:
         install()
     ap = build_parser()
     args = ap.parse_args(argv)
-    if args.command != "list":
+    if args.command not in ("list", "params", "report"):  # those compile nothing: no JAX import
         enable_compilation_cache()
     try:
         return int(args.func(args) or 0)

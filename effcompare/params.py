@@ -28,14 +28,26 @@ import os
 import tomllib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
+from .deferred import jnp
 from .errors import InputError, exists, path_error, short
 from .units import from_si, parse_unit, parse_value, si_unit_label, to_si
+
+if TYPE_CHECKING:
+    from .paramtree import ParamTree
+
+
+def __getattr__(name: str) -> Any:
+    """``ParamTree`` (effcompare/paramtree.py), imported when first named: registering it as a
+    pytree imports JAX, which reading and writing parameter files does not need."""
+    if name == "ParamTree":
+        from .paramtree import ParamTree
+
+        return ParamTree
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,6 +187,8 @@ class ParamSet:
 
     def tree(self) -> ParamTree:
         """The numeric parameters as a ParamTree of float64 scalars."""
+        from .paramtree import ParamTree
+
         return ParamTree({k: jnp.asarray(v.value_si, dtype=jnp.float64) for k, v in self.params.items()})
 
     def resolved_si(self) -> dict[str, dict[str, Any]]:
@@ -605,80 +619,13 @@ def param_file_text(ps: ParamSet) -> str:
     return "\n".join(lines) + "\n"
 
 
-@jax.tree_util.register_pytree_node_class
-class ParamTree:
-    """Frozen mapping of dotted parameter paths to arrays, read by attribute.
-
-    ``p.pump.displacement`` returns the leaf ``"pump.displacement"``. A missing parameter
-    raises AttributeError naming the full path at trace time, i.e. when an architecture is
-    validated, not in the middle of a run.
-    """
-
-    __slots__ = ("_flat", "_prefix")
-
-    def __init__(self, flat: Mapping[str, Any], prefix: str = ""):
-        object.__setattr__(self, "_flat", dict(flat))
-        object.__setattr__(self, "_prefix", prefix)
-
-    def __getattr__(self, name: str):
-        if name.startswith("__"):
-            raise AttributeError(name)
-        full = self._prefix + name
-        flat = self._flat
-        if full in flat:
-            return flat[full]
-        pre = full + "."
-        if any(k.startswith(pre) for k in flat):
-            return ParamTree(flat, pre)
-        raise AttributeError(f"parameter '{full}' is not defined")
-
-    def __setattr__(self, name, value):
-        raise AttributeError("ParamTree is frozen; use replace()")
-
-    def __getitem__(self, path: str):
-        return self._flat[self._prefix + path]
-
-    def __contains__(self, path: str) -> bool:
-        return (self._prefix + path) in self._flat
-
-    def keys(self):
-        return list(self._flat)
-
-    def flat(self) -> dict[str, Any]:
-        return dict(self._flat)
-
-    def replace(self, **updates) -> ParamTree:
-        flat = dict(self._flat)
-        for k, v in updates.items():
-            key = k.replace("__", ".")
-            if key not in flat:
-                raise KeyError(key)
-            flat[key] = v
-        return ParamTree(flat, self._prefix)
-
-    def replace_paths(self, updates: Mapping[str, Any]) -> ParamTree:
-        flat = dict(self._flat)
-        for k, v in updates.items():
-            if k not in flat:
-                raise KeyError(k)
-            flat[k] = v
-        return ParamTree(flat, self._prefix)
-
-    def tree_flatten(self):
-        keys = tuple(sorted(self._flat))
-        return tuple(self._flat[k] for k in keys), (keys, self._prefix)
-
-    @classmethod
-    def tree_unflatten(cls, aux, children):
-        keys, prefix = aux
-        return cls(dict(zip(keys, children, strict=True)), prefix)
-
-
 def broadcast_batch(tree: ParamTree, overrides: Mapping[str, np.ndarray]) -> tuple[ParamTree, int]:
     """A batched ParamTree: ``overrides`` (path -> (n,) SI arrays) over a single default tree.
 
     Every leaf gets the leading variant axis, so ``jax.vmap(..., in_axes=0)`` applies.
     """
+    from .paramtree import ParamTree
+
     sizes = {np.shape(v)[0] for v in overrides.values()}
     if len(sizes) > 1:
         raise ValueError(f"batched overrides have different lengths {sizes}")

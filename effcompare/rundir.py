@@ -221,3 +221,12 @@ def write_folder(dest: Path, write: Callable[[Path], object], *, overwrite: bool
     with claimed(dest, overwrite=overwrite), staged(dest) as stage:
         write(stage)
     return dest
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` whole or not at all: into a temporary file beside it, then
+    ``os.replace``d into place (its folder made if missing)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)

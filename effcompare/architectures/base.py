@@ -18,8 +18,7 @@ from __future__ import annotations
 import abc
 from typing import NamedTuple
 
-import jax.numpy as jnp
-
+from ..deferred import jnp
 from ..energy import CATEGORIES
 from ..limits import COMMON_LIMITS, TRACKING, Limit, SizingAxis, check
 from ..mechanics import Inputs

@@ -45,9 +45,6 @@ from __future__ import annotations
 
 import math
 
-import jax
-import jax.numpy as jnp
-
 from ..components.accumulator import accumulator_capacitance, accumulator_energy
 from ..components.cylinder import cylinder_areas, cylinder_force, cylinder_motion  # noqa: F401  (cylinder_areas: for plug-in authors)
 from ..components.hydraulics import (
@@ -62,6 +59,7 @@ from ..components.hydraulics import (
 )
 from ..components.pump import LossMapPump
 from ..components.smooth import sabs, spos
+from ..deferred import jax, jnp
 from ..limits import Limit, SizingAxis
 from ..mechanics import Inputs
 from .base import Architecture, Evaluation, tracking_reasons, zero_losses  # noqa: F401  (tracking_reasons: for plug-in authors)

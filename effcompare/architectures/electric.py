@@ -97,9 +97,8 @@ from __future__ import annotations
 
 import math
 
-import jax.numpy as jnp
-
 from ..components.smooth import sabs, spos
+from ..deferred import jnp
 from ..limits import Limit, SizingAxis
 from ..mechanics import Inputs, actuator_kinematics
 from .base import Architecture, Evaluation, zero_losses

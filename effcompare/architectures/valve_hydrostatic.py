@@ -60,9 +60,6 @@ from __future__ import annotations
 
 import math
 
-import jax
-import jax.numpy as jnp
-
 from ..components.cylinder import cylinder_force, cylinder_motion
 from ..components.hydraulics import (
     cavitation_flow,
@@ -82,6 +79,7 @@ from ..components.valves import (
     soft_limit,
     spool_area,
 )
+from ..deferred import jax, jnp
 from ..limits import Limit, SizingAxis
 from ..mechanics import Inputs
 from .base import Architecture, Evaluation, zero_losses

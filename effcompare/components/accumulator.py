@@ -12,9 +12,7 @@ dE/dt = p_gauge Q exactly: the energy balance stays exact with the accumulator i
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
-
+from ..deferred import jax, jnp
 from .smooth import spos
 
 P_ATM = 1.01325e5

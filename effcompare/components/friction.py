@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-
+from ..deferred import jnp
 from .smooth import sabs, ssign
 
 

@@ -29,10 +29,9 @@ from dataclasses import dataclass
 from itertools import product
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
+from ..deferred import jax, jnp
 from ..errors import InputError
 from ..units import parse_value, to_si
 

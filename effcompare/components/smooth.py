@@ -7,8 +7,7 @@ is finite, so each kink is rounded over a small, stated width ``eps`` (in the ar
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
+from ..deferred import jax, jnp
 
 
 def sabs(x, eps):

@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import math
 
-import jax.numpy as jnp
-
+from ..deferred import jnp
 from .smooth import sabs, sclip01
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import abc
 from typing import NamedTuple
 
-import jax.numpy as jnp
+from ..deferred import jnp
 
 
 class Inputs(NamedTuple):

@@ -8,8 +8,7 @@ x is -s), ``ds/dphi`` [m/rad] is negative, and the joint torque is ``F * ds/dphi
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
+from ..deferred import jax, jnp
 
 GEOMETRIES = ("constant_arm", "mounting_points")
 

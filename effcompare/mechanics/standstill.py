@@ -20,9 +20,8 @@ loading, where z saturates and the frame slides at T_max.
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-
 from ..components.smooth import sabs
+from ..deferred import jnp
 from .base import Inputs, Mechanics, axle_loads
 
 BREAKAWAY = 0.5  # share of the wind-up below which the tire patch is purely elastic

@@ -20,8 +20,7 @@ small.
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-
+from ..deferred import jnp
 from .base import Inputs, Mechanics
 from .standstill import Standstill
 from .travelling import Travelling

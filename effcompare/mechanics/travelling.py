@@ -35,9 +35,7 @@ M_z = -trail * F_y with trail = C_Malpha/C_alpha, i.e. eq. 38-39 in the linear r
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
-
+from ..deferred import jax, jnp
 from .base import Inputs, Mechanics, axle_loads
 
 

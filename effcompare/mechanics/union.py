@@ -20,8 +20,7 @@ each of the two laws once whatever the selection.
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-
+from ..deferred import jnp
 from .base import Inputs, Mechanics
 from .standstill import Standstill
 from .switching import Switching
