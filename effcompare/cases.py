@@ -141,7 +141,7 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
     duration = float(out["duration"])
     density = ps.value("engine.fuel_density")  # kg/m^3
     fuel_kg = float(integ["fuel_steering"])
-    hydraulic = bool(getattr(case.arch, "hydraulic", True))
+    hydraulic = bool(case.arch.hydraulic)
     metrics = {k: _finite(v) for k, v in extrema_metrics(ext, hydraulic=hydraulic).items()}
     metrics["tracking_rms_deg"] = math.degrees(math.sqrt(max(float(integ["tracking_sq"]), 0.0) / duration))
     _, margin, limit = check(case.arch.all_limits, metrics, ps)
@@ -328,7 +328,7 @@ def summarize_batch(case: Case, out: Mapping, overrides: Mapping[str, np.ndarray
     density = np.broadcast_to(np.asarray(swept.get("engine.fuel_density", ps.value("engine.fuel_density")),
                                          dtype=float), (n,))
     fuel_kg = integ["fuel_steering"]
-    hydraulic = bool(getattr(arch, "hydraulic", True))
+    hydraulic = bool(arch.hydraulic)
     metrics = {k: _finite_array(np.broadcast_to(v, (n,))) for k, v in extrema_metrics(ext, hydraulic=hydraulic).items()}
     metrics["tracking_rms_deg"] = np.sqrt(np.maximum(integ["tracking_sq"], 0.0) / duration) * (180.0 / math.pi)
     limits = arch.all_limits
@@ -559,9 +559,9 @@ def weighted_mix_rows(rows: Iterable[Mapping], weights: Mapping[str, float]) -> 
 def timeseries_frame(case: Case, out: Mapping) -> pd.DataFrame:
     s = out["series"]
     cols = list(TIMESERIES_COMMON)
-    if getattr(case.arch, "hydraulic", True):
+    if case.arch.hydraulic:
         cols += TIMESERIES_HYDRAULIC
-    cols += list(getattr(case.arch, "extra_columns", {}))
+    cols += list(case.arch.extra_columns)
     if case.cycle.mechanics in ("three_dof", "switching"):
         cols += TIMESERIES_TRAVEL
     extra = [
@@ -690,7 +690,7 @@ def controller_gains(arch, ps: ParamSet, paths=None) -> dict[str, dict[str, Any]
     run uses them: {path: {value (in the file's unit), unit, source, origin}}, origin "override"
     (``--set``), "tuned" (a parameter file written by ``effcompare tune``) or "file"."""
     out: dict[str, dict[str, Any]] = {}
-    for path in getattr(arch, "tunable", ()) if paths is None else paths:
+    for path in arch.tunable if paths is None else paths:
         p = ps.params.get(path)
         if p is None:
             continue
@@ -715,9 +715,9 @@ def tunable_paths(arch, ps: ParamSet) -> tuple[str, ...]:
     """The controller parameters that act in this parameter set: the architecture's ``tunable``
     ones, or with ``control.schedule = "fixed"`` those it declares ``hand_set_gains``."""
     schedule = ps.choices.get("control.schedule")
-    paths = tuple(getattr(arch, "tunable", ()) or ())
-    if schedule is not None and schedule.value == "fixed":
-        paths = tuple(getattr(arch, "hand_set_gains", paths))
+    paths = tuple(arch.tunable)
+    if schedule is not None and schedule.value == "fixed" and arch.hand_set_gains is not None:
+        paths = tuple(arch.hand_set_gains)
     return paths
 
 

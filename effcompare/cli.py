@@ -97,7 +97,7 @@ def cmd_list(args):
             print(f"\nSizing axes of {n} (size's default grid, times the value above):")
             for ax in arch.sizing_axes:
                 print(f"  {ax.path:40s} {ax.low:g}..{ax.high:g} x, {ax.num} points  {ax.note}")
-        if getattr(arch, "tunable", ()):
+        if arch.tunable:
             print(f"\nTunable controller parameters of {n} (effcompare tune --param): {', '.join(arch.tunable)}")
     return 0
 

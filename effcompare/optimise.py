@@ -61,7 +61,7 @@ def limit_penalty(limits: Sequence, out: Mapping, p, case):
 
     from .limits import extrema_metrics, violations
 
-    metrics = extrema_metrics(out["extrema"], hydraulic=bool(getattr(case.arch, "hydraulic", True)), xp=jnp)
+    metrics = extrema_metrics(out["extrema"], hydraulic=bool(case.arch.hydraulic), xp=jnp)
     total: Any = 0.0
     for g in violations(limits, metrics, p, case.paramset):
         total = total + jnp.maximum(g, 0.0) ** 2

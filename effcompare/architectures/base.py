@@ -100,6 +100,9 @@ class Architecture(abc.ABC, metaclass=_ArchitectureType):
     sizing_axes: tuple[SizingAxis, ...] = ()
     # controller parameters effcompare tune may adjust (paths in the parameter file)
     tunable: tuple[str, ...] = ()
+    # the gains of the hand-set controller that ``control.schedule = "fixed"`` selects, where the
+    # architecture has that choice (None: ``tunable`` act whatever the schedule; cases.tunable_paths)
+    hand_set_gains: tuple[str, ...] | None = None
 
     def __init__(self, paramset: ParamSet):
         self.paramset = paramset

@@ -129,5 +129,5 @@ def test_tunable_paths_are_numeric_parameters_of_the_file(name):
 
     arch, ps = resolve_architecture(name)
     assert arch.tunable, name
-    for path in (*arch.tunable, *getattr(arch, "hand_set_gains", ())):
+    for path in (*arch.tunable, *(arch.hand_set_gains or ())):
         assert path in ps.params, (name, path)
