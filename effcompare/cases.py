@@ -558,19 +558,15 @@ def weighted_mix_rows(rows: Iterable[Mapping], weights: Mapping[str, float]) -> 
 
 def timeseries_frame(case: Case, out: Mapping) -> pd.DataFrame:
     s = out["series"]
-    cols = list(TIMESERIES_COMMON)
+    cols = {c: c for c in TIMESERIES_COMMON}  # column -> signal
     if case.arch.hydraulic:
-        cols += TIMESERIES_HYDRAULIC
-    cols += list(case.arch.extra_columns)
+        cols.update((c, c) for c in TIMESERIES_HYDRAULIC)
+    cols.update(case.arch.extra_columns)
     if case.cycle.mechanics in ("three_dof", "switching"):
-        cols += TIMESERIES_TRAVEL
-    extra = [
-        k
-        for k in ("machine_fuel_rate_g_s", "engine_overload_Nm", "stored_energy_J", "tracking_error_deg",
-                  "engine_speed_set_rpm", "engine_torque_Nm", "engine_droop_pct")
-        if k in s
-    ]
-    return pd.DataFrame({c: np.asarray(s[c]) for c in cols + extra})
+        cols.update((c, c) for c in TIMESERIES_TRAVEL)
+    cols.update((k, k) for k in ("machine_fuel_rate_g_s", "engine_overload_Nm", "stored_energy_J", "tracking_error_deg",
+                                 "engine_speed_set_rpm", "engine_torque_Nm", "engine_droop_pct") if k in s)
+    return pd.DataFrame({c: np.asarray(s[key]) for c, key in cols.items()})
 
 
 def _run_group(cases: list[Case], options: SolverOptions):

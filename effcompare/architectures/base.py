@@ -46,6 +46,16 @@ class Evaluation(NamedTuple):
     signals: dict
 
 
+# Signals (``Evaluation.signals``) the core reads by name. Every architecture returns SIGNALS (the
+# time series' common columns, cases.TIMESERIES_COMMON); a hydraulic one also HYDRAULIC_SIGNALS
+# (cases.TIMESERIES_HYDRAULIC, and the pressures of the summary's peak_pressure_bar and
+# min_low_pressure_bar); OPTIONAL_SIGNALS are read where returned (peak_motor_current_A,
+# peak_bus_power_W, peak_motor_voltage_V; empty otherwise). ``Architecture.required_signals``.
+SIGNALS = ("actuator_position_m", "actuator_velocity_m_s", "actuator_force_N")
+HYDRAULIC_SIGNALS = ("p_A_bar", "p_B_bar", "pump_flow_lpm", "peak_pressure_Pa", "low_pressure_Pa")
+OPTIONAL_SIGNALS = ("motor_current_A", "bus_power_W", "motor_voltage_V")
+
+
 def tracking_reasons(metrics: dict, ps) -> list[str]:
     """The articulation requirement every architecture is sized to (``requirement.tracking_max``,
     the shared limit ``limits.TRACKING``)."""
@@ -114,6 +124,11 @@ class Architecture(abc.ABC, metaclass=_ArchitectureType):
     @abc.abstractmethod
     def evaluate(self, x, phi, phi_dot, inp: Inputs, p) -> Evaluation:
         """Derivatives and power flows at one instant."""
+
+    def required_signals(self) -> tuple[str, ...]:
+        """The signal keys ``evaluate`` must return: SIGNALS, HYDRAULIC_SIGNALS where ``hydraulic``,
+        and the signal of every ``extra_columns`` entry."""
+        return (*SIGNALS, *(HYDRAULIC_SIGNALS if self.hydraulic else ()), *self.extra_columns.values())
 
     @property
     def all_limits(self) -> tuple[Limit, ...]:

@@ -57,3 +57,24 @@ def test_unknown_architecture_message():
 
     with pytest.raises(InputError, match="dc_pump"):
         registry.resolve_architecture("dc_pum")
+
+
+@pytest.mark.parametrize("ref", ["dc_pump", "electric", "valve_hydrostatic", "valve_hydrostatic_ls.toml"])
+def test_evaluate_returns_what_the_core_reads(ref):
+    """The contract of base.Architecture, evaluated once (not compiled) at the standby state: one
+    derivative per declared state, every loss category, the signals the core reads by name."""
+    import jax.numpy as jnp
+
+    from effcompare.energy import CATEGORIES
+    from effcompare.mechanics import Inputs
+
+    arch, ps = registry.resolve_architecture(ref if ref in registry.names() else str(ARCHITECTURE_DIR / ref))
+    p = ps.tree()
+    z = jnp.asarray(0.0)
+    inp = Inputs(z, z, z, z, z, jnp.asarray(157.0), z, jnp.asarray(0.6))
+    x = arch.initial_state(p, inp, z)
+    ev = arch.evaluate(x, z, z, inp, p)
+    assert x.shape == ev.dx.shape == (len(arch.state_names),) and len(arch.state_scale) == len(arch.state_names)
+    assert set(ev.losses) == set(CATEGORIES)
+    missing = set(arch.required_signals()) - set(ev.signals)
+    assert not missing, f"{ref} does not return the signals {sorted(missing)}"
