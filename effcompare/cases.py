@@ -9,7 +9,6 @@ import dataclasses
 import datetime as _dt
 import json
 import math
-import os
 import platform
 import subprocess
 import sys
@@ -22,12 +21,14 @@ import pandas as pd
 
 from . import __version__
 from .architectures.registry import as_architecture, build, resolve_architecture  # noqa: F401
+from .columns import EXTRA_COLUMNS, MIX_COLUMNS, SUMMARY_COLUMNS
 from .cycles import Cycle, as_cycle, resolve_cycle  # noqa: F401
-from .energy import BALANCE_TOLERANCE, CATEGORIES, LOSS_COLUMNS, balance_ok
+from .energy import BALANCE_TOLERANCE, CATEGORIES, balance_ok
 from .errors import InputError
 from .limits import check, extrema_metrics
 from .mechanics import MODELS
 from .params import ParamSet, sha256
+from .rundir import atomic_write_text
 from .solver import COMPILER_OPTIONS, SolverOptions, run
 
 DEFAULT_CYCLES = ("static_loading", "lane_change_20kmh", "short_loading")
@@ -58,55 +59,6 @@ def default_cycles() -> list[str]:
     return [c for c in DEFAULT_CYCLES if c in have]
 
 
-SUMMARY_COLUMNS = (
-    "architecture",
-    "cycle",
-    "variant",
-    "status",
-    "reason",
-    "duration_s",
-    "shaft_energy_J",
-    "actuator_work_J",
-    *LOSS_COLUMNS,
-    "stored_energy_change_J",
-    "balance_residual_J",
-    "fuel_g",
-    "fuel_L",
-    "machine_fuel_g",
-    "steering_efficiency",
-    "tracking_rms_deg",
-    "tracking_max_deg",
-    "peak_pressure_bar",
-    "min_low_pressure_bar",
-    "peak_shaft_power_W",
-)
-# extensions (the contract allows more columns)
-EXTRA_COLUMNS = (
-    "balance_residual_rel",
-    "fuel_L_per_h",
-    "peak_motor_current_A",
-    "peak_bus_power_W",
-    "machine_fuel_L_per_h",  # the whole machine (base load + steering), litres per hour of the cycle
-    "engine_overload_Nm",  # largest base + steering torque above the engine's full-load torque; 0 if never
-    "engine_torque_margin_Nm",  # smallest full-load torque minus base + steering torque (< 0: overloaded)
-    "solver_steps",  # accepted integrator steps over the cycle
-    "solver_rejected_steps",  # adaptive: steps rejected by the error control (0 at a fixed step)
-    "solver_min_step_s",  # smallest accepted step
-    "solver_lu_rejections",  # adaptive, batch-vectorised solve: steps retried because a solve failed its residual check
-    "peak_motor_voltage_V",  # electric: largest motor terminal voltage (back-EMF + resistive drop)
-    "margin",  # smallest normalised slack over the architecture's limits (> 0 feasible; limits.py)
-    "limit",  # the limit that margin is measured against
-    "engine_speed_min_rpm",  # lowest engine speed over the cycle (prescribed: the cycle's lowest)
-    "engine_droop_max_pct",  # governed engine: largest speed droop below the governor's set point [%]; else empty
-    "engine_brake_energy_J",  # governed engine: its brake work (base load + steering + kinetic energy change)
-    "engine_base_work_J",  # governed engine: the base load's work at the actual speed
-    "engine_kinetic_energy_change_J",  # governed engine: J (omega_end^2 - omega_start^2) / 2
-    "engine_balance_residual_J",  # governed engine: brake - base work - shaft energy - kinetic energy change
-    "shaft_energy_saving_pct",  # compare: shaft energy saved against the baseline architecture on this cycle [%]
-    "fuel_saving_pct",  # compare: steering fuel (fuel_g) saved against the baseline [%]
-    "machine_fuel_saving_pct",  # compare: whole-machine fuel (machine_fuel_g) saved against the baseline [%]
-    "saving_baseline",  # compare: the architecture the savings are measured against (empty: none)
-)
 # the savings against a baseline: (column, the row's quantity it compares)
 SAVINGS = (
     ("shaft_energy_saving_pct", "shaft_energy_J"),
@@ -189,7 +141,7 @@ def summarize(case: Case, out: Mapping, variant: int = 0) -> dict:
     duration = float(out["duration"])
     density = ps.value("engine.fuel_density")  # kg/m^3
     fuel_kg = float(integ["fuel_steering"])
-    hydraulic = bool(getattr(case.arch, "hydraulic", True))
+    hydraulic = bool(case.arch.hydraulic)
     metrics = {k: _finite(v) for k, v in extrema_metrics(ext, hydraulic=hydraulic).items()}
     metrics["tracking_rms_deg"] = math.degrees(math.sqrt(max(float(integ["tracking_sq"]), 0.0) / duration))
     _, margin, limit = check(case.arch.all_limits, metrics, ps)
@@ -376,7 +328,7 @@ def summarize_batch(case: Case, out: Mapping, overrides: Mapping[str, np.ndarray
     density = np.broadcast_to(np.asarray(swept.get("engine.fuel_density", ps.value("engine.fuel_density")),
                                          dtype=float), (n,))
     fuel_kg = integ["fuel_steering"]
-    hydraulic = bool(getattr(arch, "hydraulic", True))
+    hydraulic = bool(arch.hydraulic)
     metrics = {k: _finite_array(np.broadcast_to(v, (n,))) for k, v in extrema_metrics(ext, hydraulic=hydraulic).items()}
     metrics["tracking_rms_deg"] = np.sqrt(np.maximum(integ["tracking_sq"], 0.0) / duration) * (180.0 / math.pi)
     limits = arch.all_limits
@@ -588,8 +540,6 @@ def weighted_mix_row(rows: Mapping[str, Mapping], weights: Mapping[str, float]) 
     return row
 
 
-MIX_COLUMNS = (*SUMMARY_COLUMNS, *EXTRA_COLUMNS, "weights")
-
 
 def weighted_mix_rows(rows: Iterable[Mapping], weights: Mapping[str, float]) -> list[dict]:
     """A ``weighted_mix`` row per architecture (variant 0 of each cycle) for ``mix.csv``."""
@@ -608,19 +558,15 @@ def weighted_mix_rows(rows: Iterable[Mapping], weights: Mapping[str, float]) -> 
 
 def timeseries_frame(case: Case, out: Mapping) -> pd.DataFrame:
     s = out["series"]
-    cols = list(TIMESERIES_COMMON)
-    if getattr(case.arch, "hydraulic", True):
-        cols += TIMESERIES_HYDRAULIC
-    cols += list(getattr(case.arch, "extra_columns", {}))
+    cols = {c: c for c in TIMESERIES_COMMON}  # column -> signal
+    if case.arch.hydraulic:
+        cols.update((c, c) for c in TIMESERIES_HYDRAULIC)
+    cols.update(case.arch.extra_columns)
     if case.cycle.mechanics in ("three_dof", "switching"):
-        cols += TIMESERIES_TRAVEL
-    extra = [
-        k
-        for k in ("machine_fuel_rate_g_s", "engine_overload_Nm", "stored_energy_J", "tracking_error_deg",
-                  "engine_speed_set_rpm", "engine_torque_Nm", "engine_droop_pct")
-        if k in s
-    ]
-    return pd.DataFrame({c: np.asarray(s[c]) for c in cols + extra})
+        cols.update((c, c) for c in TIMESERIES_TRAVEL)
+    cols.update((k, k) for k in ("machine_fuel_rate_g_s", "engine_overload_Nm", "stored_energy_J", "tracking_error_deg",
+                                 "engine_speed_set_rpm", "engine_torque_Nm", "engine_droop_pct") if k in s)
+    return pd.DataFrame({c: np.asarray(s[key]) for c, key in cols.items()})
 
 
 def _run_group(cases: list[Case], options: SolverOptions):
@@ -704,13 +650,6 @@ def simulate_case(case: Case, options: SolverOptions = SolverOptions()):
 
 
 # ---------------------------------------------------------------------------- files
-def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def atomic_write_csv(path: Path, frame: pd.DataFrame) -> None:
     atomic_write_text(path, frame.to_csv(index=False, float_format="%.10g"))
 
@@ -747,7 +686,7 @@ def controller_gains(arch, ps: ParamSet, paths=None) -> dict[str, dict[str, Any]
     run uses them: {path: {value (in the file's unit), unit, source, origin}}, origin "override"
     (``--set``), "tuned" (a parameter file written by ``effcompare tune``) or "file"."""
     out: dict[str, dict[str, Any]] = {}
-    for path in getattr(arch, "tunable", ()) if paths is None else paths:
+    for path in arch.tunable if paths is None else paths:
         p = ps.params.get(path)
         if p is None:
             continue
@@ -772,9 +711,9 @@ def tunable_paths(arch, ps: ParamSet) -> tuple[str, ...]:
     """The controller parameters that act in this parameter set: the architecture's ``tunable``
     ones, or with ``control.schedule = "fixed"`` those it declares ``hand_set_gains``."""
     schedule = ps.choices.get("control.schedule")
-    paths = tuple(getattr(arch, "tunable", ()) or ())
-    if schedule is not None and schedule.value == "fixed":
-        paths = tuple(getattr(arch, "hand_set_gains", paths))
+    paths = tuple(arch.tunable)
+    if schedule is not None and schedule.value == "fixed" and arch.hand_set_gains is not None:
+        paths = tuple(arch.hand_set_gains)
     return paths
 
 
