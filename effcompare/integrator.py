@@ -369,8 +369,8 @@ def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int
         }
         alive = jnp.asarray(True)
     else:
-        factor = float(getattr(arch, "tolerance_factor", 1.0))
-        rtol, atol = options.rtol * factor * float(getattr(arch, "rtol_factor", 1.0)), options.atol * factor
+        factor = float(arch.tolerance_factor)  # declared by the contract (architectures/base.py)
+        rtol, atol = options.rtol * factor * float(arch.rtol_factor), options.atol * factor
         # this cycle's own samples (a batch of cycles shares the longest one's count n_out; a
         # shorter cycle keeps its own output_interval and holds its end state for the rest)
         n_own = jnp.maximum(1, jnp.ceil(duration / options.output_interval - 1e-9)).astype(jnp.int32)
