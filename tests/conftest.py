@@ -68,3 +68,38 @@ def run_case():
         return cache[key]
 
     return _run
+
+
+@pytest.fixture(scope="session")
+def profile_cycle(tmp_path_factory):
+    """profile_cycle(name, source, segments, rate, accel) -> path of a standstill cycle CSV whose
+    command follows ``segments`` ((angle deg, hold s), ...) at ``rate`` deg/s with corners rounded
+    at ``accel`` deg/s^2 (scripts/make_paper_cycles.py's profile), 1500 rpm, no base torque."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "make_paper_cycles", Path(__file__).resolve().parent.parent / "scripts" / "make_paper_cycles.py"
+    )
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    folder = tmp_path_factory.mktemp("profiles")
+
+    def _write(name, source, segments, rate, accel):
+        t, a = gen.profile(segments, rate=rate, accel=accel)
+        f = folder / f"{name}.csv"
+        rows = "\n".join(f"{ti:.6f},{ai:.6f},0,1500,0" for ti, ai in zip(t, a, strict=True))
+        f.write_text(
+            f"# name: {name}\n# source: {source}\n# mechanics: one_dof\n"
+            "time_s,articulation_cmd_deg,speed_kmh,engine_speed_rpm,engine_base_torque_Nm\n" + rows + "\n"
+        )
+        return f
+
+    return _write
+
+
+@pytest.fixture(scope="session")
+def ramp_slow(profile_cycle):
+    """One ramp of the command to -25 deg at 12 deg/s and a hold (3 s at standstill): the short
+    cycle that the study and sizing tests size on."""
+    return profile_cycle("ramp_slow", "test: one ramp to the right at 12 deg/s", [(0, 0.3), (-25, 0.5)], 12.0, 40.0)

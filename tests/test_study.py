@@ -26,23 +26,8 @@ KW = {"samples": 4, "batch": 8}
 
 
 @pytest.fixture(scope="module")
-def ramp(tmp_path_factory):
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location(
-        "make_paper_cycles", Path(__file__).resolve().parent.parent / "scripts" / "make_paper_cycles.py"
-    )
-    gen = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(gen)
-    t, a = gen.profile([(0, 0.3), (-25, 0.5)], rate=12.0, accel=40.0)
-    f = tmp_path_factory.mktemp("cyc") / "ramp_slow.csv"
-    rows = "\n".join(f"{ti:.6f},{ai:.6f},0,1500,0" for ti, ai in zip(t, a, strict=True))
-    f.write_text(
-        "# name: ramp_slow\n# source: test: one ramp to the right at 12 deg/s\n# mechanics: one_dof\n"
-        "time_s,articulation_cmd_deg,speed_kmh,engine_speed_rpm,engine_base_torque_Nm\n" + rows + "\n"
-    )
-    return f
+def ramp(ramp_slow):
+    return ramp_slow
 
 
 @pytest.fixture(scope="module")

@@ -6,9 +6,7 @@ tuning is shared by the tests (a module fixture)."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -18,22 +16,10 @@ from effcompare.cli import main
 
 
 @pytest.fixture(scope="module")
-def step_cycle(tmp_path_factory):
-    spec = importlib.util.spec_from_file_location(
-        "make_paper_cycles", Path(__file__).resolve().parent.parent / "scripts" / "make_paper_cycles.py"
-    )
-    gen = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(gen)
+def step_cycle(profile_cycle):
     # a step of the command to -10 deg at 15 deg/s (corners rounded at 40 deg/s^2) and a hold
-    t, a = gen.profile([(0, 0.1), (-10, 0.5)], rate=15.0, accel=40.0)
-    f = tmp_path_factory.mktemp("cyc") / "step_right.csv"
-    rows = "\n".join(f"{ti:.6f},{ai:.6f},0,1500,0" for ti, ai in zip(t, a, strict=True))
-    f.write_text(
-        "# name: step_right\n# source: test: a step of the articulation command to the right and a hold\n"
-        "# mechanics: one_dof\n"
-        "time_s,articulation_cmd_deg,speed_kmh,engine_speed_rpm,engine_base_torque_Nm\n" + rows + "\n"
-    )
-    return f
+    return profile_cycle("step_right", "test: a step of the articulation command to the right and a hold",
+                         [(0, 0.1), (-10, 0.5)], 15.0, 40.0)
 
 
 @pytest.fixture(scope="module")
