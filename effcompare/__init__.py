@@ -52,6 +52,7 @@ __version__ = "0.1.0"
 
 _API = ("simulate", "compare", "size", "list_architectures", "list_cycles", "parameters", "Run", "Comparison", "Sweep",
         "linearize", "Linearization", "study", "Study", "tune", "Tuning")
+__all__ = ["__version__", *_API]  # the public names; each is imported from effcompare/api.py on first use
 
 
 def __getattr__(name: str):

@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from .linear import Linearization
     from .solver import SolverOptions
     from .tuning import Tuning
+    from .workday import Study
 
 __all__ = ["Run", "Comparison", "Sweep", "simulate", "compare", "size", "list_architectures", "list_cycles",
            "parameters", "linearize", "Linearization", "study", "tune", "Tuning"]  # noqa: F822  (module __getattr__)
@@ -527,7 +528,7 @@ def study(
     overrides: Mapping[str, Any] | None = None,
     samples: int | None = None,
     **kw: Any,
-):
+) -> Study:
     """The working-day study (``effcompare study``, effcompare/workday.py): each architecture
     sized on the cycles (default: the working cycles short_loading and load_and_carry), its
     saving of the machine's fuel against ``baseline`` per working hour, the 5-95 % band over

@@ -103,3 +103,52 @@ def test_api_names_survive_the_submodules_being_imported():
             importlib.import_module(m.name)
     for name in ("simulate", "compare", "size", "list_architectures", "list_cycles", "parameters", "tune", "Tuning"):
         assert callable(getattr(ec, name)) and not isinstance(getattr(ec, name), type(ec)), name
+
+
+def _readme_example() -> str:
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
+    start = text.index("```python\n") + len("```python\n")
+    return text[start:text.index("```", start)]
+
+
+def test_readme_example_names_the_api_as_it_is():
+    """README's Python example, read without running it (its study and tuning take minutes; the
+    tests above run each call): every ``ec.NAME(...)`` is a public API function whose signature
+    takes those arguments, and every attribute read from its result exists on the class the
+    function is annotated to return."""
+    import ast
+    import inspect
+
+    from effcompare import api
+
+    tree = ast.parse(_readme_example())
+    made = {}  # variable -> the class the API call that assigned it returns
+    calls = 0
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and \
+                isinstance(node.func.value, ast.Name) and node.func.value.id == "ec":
+            name = node.func.attr
+            assert name in ec.__all__, name
+            fn = getattr(ec, name)
+            args = [ast.literal_eval(a) for a in node.args]
+            kwargs = {k.arg: ast.literal_eval(k.value) for k in node.keywords}
+            inspect.signature(fn).bind(*args, **kwargs)  # TypeError if the README's call does not fit
+            calls += 1
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Assign) and isinstance(node.value, ast.Call) and \
+                isinstance(node.value.func, ast.Attribute) and getattr(node.value.func.value, "id", "") == "ec":
+            returns = inspect.signature(getattr(ec, node.value.func.attr)).return_annotation
+            assert returns is not inspect.Signature.empty, f"ec.{node.value.func.attr} has no return annotation"
+            cls = getattr(api, returns) if isinstance(returns, str) else returns
+            for target in node.targets:
+                made[target.id] = cls
+    read = 0
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in made:
+            cls = made[node.value.id]
+            assert hasattr(cls, node.attr) or node.attr in getattr(cls, "__dataclass_fields__", {}) or \
+                node.attr in getattr(cls, "__annotations__", {}), f"{cls.__name__}.{node.attr}"
+            read += 1
+    assert calls >= 8 and read >= 10  # the example is still the whole tour
