@@ -669,10 +669,14 @@ def git_commit() -> str | None:
 
 
 def new_output_dir(command: str, base: Path = Path("results")) -> Path:
+    """``results/COMMAND-YYYYmmdd-HHMMSS`` (``-1``, ``-2``, ... after it where that name is taken:
+    written, or claimed by a run of the same second that is still going)."""
+    from .rundir import lock_path
+
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     d = base / f"{command}-{stamp}"
     k = 1
-    while d.exists():
+    while d.exists() or lock_path(d).exists():
         d = base / f"{command}-{stamp}-{k}"
         k += 1
     return d
