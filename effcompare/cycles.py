@@ -14,74 +14,20 @@ Values are linearly interpolated between rows.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
-import math
 import os
-from collections.abc import Mapping
 from pathlib import Path
 
-import numpy as np
-
 from .bounds import MAX_ROWS, check_cycle_size, check_file_import
-from .errors import InputError, csv_rows, exists, path_error, require_columns
+from .cycle_data import BOUNDS, MECHANICS, OPTIONAL, REQUIRED, Cycle, build_cycle
+from .errors import InputError, exists, path_error, require_columns
 from .paths import CYCLE_DIR
+from .tables import parse_table
 
-REQUIRED = ("time_s", "articulation_cmd_deg", "speed_kmh", "engine_speed_rpm")
-OPTIONAL = ("engine_base_torque_Nm", "tire_friction")
-MECHANICS = ("one_dof", "three_dof", "switching")
-
-# Plausibility bounds: what a frame-steered loader can do. Outside them the file is wrong.
-BOUNDS = {
-    "articulation_cmd_deg": (-50.0, 50.0),
-    "speed_kmh": (-45.0, 60.0),
-    "engine_speed_rpm": (300.0, 4000.0),
-    "engine_base_torque_Nm": (-200.0, 3000.0),
-    "tire_friction": (0.05, 1.5),
-}
+__all__ = ["BOUNDS", "MECHANICS", "OPTIONAL", "REQUIRED", "Cycle", "as_cycle", "builtin_cycles", "cycle_from_bytes",
+           "cycle_from_frame", "load_cycle", "resolve_cycle"]
 
 BUILTIN_DIR = CYCLE_DIR
-
-
-@dataclasses.dataclass(frozen=True)
-class Cycle:
-    """A duty cycle in SI: time [s], articulation command [rad], speed [m/s], engine speed
-    [rad/s], base engine torque [N m], tire-ground friction [-] (NaN: the vehicle's default)."""
-
-    name: str
-    source: str
-    mechanics: str
-    time: np.ndarray
-    articulation_cmd: np.ndarray
-    speed: np.ndarray
-    engine_speed: np.ndarray
-    base_torque: np.ndarray
-    tire_friction: np.ndarray
-    path: Path | None
-    header: Mapping[str, str]
-    sha256: str = ""
-
-    @property
-    def duration(self) -> float:
-        return float(self.time[-1] - self.time[0])
-
-    def describe(self) -> dict:
-        return {
-            "name": self.name,
-            "duration_s": self.duration,
-            "mechanics": self.mechanics,
-            "speed_kmh": (float(self.speed.min() * 3.6), float(self.speed.max() * 3.6)),
-            "articulation_deg": (
-                float(np.degrees(self.articulation_cmd.min())),
-                float(np.degrees(self.articulation_cmd.max())),
-            ),
-            "engine_rpm": (
-                float(self.engine_speed.min() * 30 / math.pi),
-                float(self.engine_speed.max() * 30 / math.pi),
-            ),
-            "source": self.source,
-            **({"imported_from": self.header["imported_from"]} if "imported_from" in self.header else {}),
-        }
 
 
 def builtin_cycles() -> dict[str, Path]:
@@ -167,106 +113,16 @@ def load_cycle(path: str | Path) -> Cycle:
 def cycle_from_bytes(raw: bytes, *, where: str, path: Path | None = None) -> Cycle:
     """A cycle from the bytes of a cycle file (``where`` names it in messages)."""
     try:
-        text = raw.decode("utf-8")
+        text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:
         raise InputError("is not a UTF-8 text (CSV) file", file=where) from None
-    header: dict[str, str] = {}
-    body: list[str] = []
-    for line in text.splitlines():
-        s = line.strip()
-        if not s:
-            continue
-        if s.startswith("#"):
-            kv = s[1:].split(":", 1)
-            if len(kv) == 2:
-                header[kv[0].strip()] = kv[1].strip()
-            continue
-        body.append(line)
-    if not body:
-        raise InputError("has no CSV rows (expected a header row with time_s, articulation_cmd_deg, ...)", file=where)
-    if len(body) - 1 > MAX_ROWS:  # before parsing them
-        check_cycle_size(0.0, len(body) - 1, where)
-    rows = csv_rows(body, where)
-    columns = [c.strip() for c in rows[0]]
-    require_columns(columns, REQUIRED, where)
-    data: dict[str, list[float]] = {c: [] for c in columns}
-    for i, row in enumerate(rows[1:], start=2):
-        if len(row) != len(columns):
-            raise InputError(
-                f"data row {i - 1} has {len(row)} fields, the header has {len(columns)}", file=where, key=f"row {i - 1}"
-            )
-        for c, v in zip(columns, row, strict=True):
-            try:
-                x = float(v)
-            except ValueError:
-                raise InputError(
-                    f"column '{c}', data row {i - 1}: value '{v.strip()}' is not a number", file=where, key=c
-                ) from None
-            if not math.isfinite(x):
-                raise InputError(
-                    f"column '{c}', data row {i - 1}: value '{v.strip()}' is not finite", file=where, key=c
-                )
-            data[c].append(x)
-    n = len(data["time_s"])
-    if n < 2:
-        raise InputError("needs at least two data rows", file=where)
-    t = np.asarray(data["time_s"])
-    bad = np.nonzero(np.diff(t) <= 0)[0]
-    if bad.size:
-        k = int(bad[0])
-        raise InputError(
-            f"column 'time_s': value {t[k + 1]:g} at data row {k + 2} does not increase after {t[k]:g} (time must be "
-            "strictly increasing)",
-            file=where,
-            key="time_s",
-        )
-    check_cycle_size(float(t[-1] - t[0]), n, where)
-    for c, (lo, hi) in BOUNDS.items():
-        if c not in data:
-            continue
-        arr = np.asarray(data[c])
-        out = np.nonzero((arr < lo) | (arr > hi))[0]
-        if out.size:
-            k = int(out[0])
-            raise InputError(
-                f"column '{c}': value {arr[k]:g} at data row {k + 1} is outside the allowed range {lo:g} to {hi:g}",
-                file=where,
-                key=c,
-            )
-    speed = np.asarray(data["speed_kmh"]) / 3.6
-    moving = np.abs(speed) >= 0.5
-    default = "one_dof" if not moving.any() else ("three_dof" if moving.all() else "switching")
-    mech = header.get("mechanics", default)
-    if mech not in MECHANICS:
-        raise InputError(
-            f"header key 'mechanics': value '{mech}' is not one of {', '.join(MECHANICS)}", file=where, key="mechanics"
-        )
-    if mech == "three_dof" and np.any(np.abs(speed) < 0.5):
-        raise InputError(
-            "header key 'mechanics': 'three_dof' needs a travel speed of at least 1.8 km/h at every row "
-            "(the linear tire model divides by speed); use 'switching' for cycles that stop and start",
-            file=where,
-            key="mechanics",
-        )
-    if "name" not in header:
-        raise InputError("header key 'name' is missing (a line '# name: ...')", file=where, key="name")
-    if "source" not in header:
-        raise InputError(
-            "header key 'source' is missing (a line '# source: ...' saying where the profile comes from)",
-            file=where,
-            key="source",
-        )
-    return Cycle(
-        name=header["name"],
-        source=header["source"],
-        mechanics=mech,
-        time=t,
-        articulation_cmd=np.radians(np.asarray(data["articulation_cmd_deg"])),
-        speed=speed,
-        engine_speed=np.asarray(data["engine_speed_rpm"]) * math.pi / 30.0,
-        base_torque=np.asarray(data.get("engine_base_torque_Nm", [0.0] * n)),
-        tire_friction=np.asarray(data.get("tire_friction", [math.nan] * n)),
-        path=path.resolve() if path is not None else None,
-        header=header,
-        sha256=hashlib.sha256(raw).hexdigest(),
-    )
+    if text.count("\n") > MAX_ROWS:  # count the data rows before parsing them
+        rows = sum(1 for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")) - 1
+        if rows > MAX_ROWS:
+            check_cycle_size(0.0, rows, where)
+    table = parse_table(text, where,
+                        no_rows="has no CSV rows (expected a header row with time_s, articulation_cmd_deg, ...)")
+    require_columns(table.names, REQUIRED, where)
+    table.check_fields()
+    data = {c: table.numbers(c) for c in table.names}
+    return build_cycle(table.header, data, where=where, path=path, sha256=hashlib.sha256(raw).hexdigest())

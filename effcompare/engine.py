@@ -91,8 +91,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .components.smooth import spos
-from .errors import InputError, csv_rows, require_columns
+from .errors import InputError, require_columns
 from .params import file_digest
+from .tables import parse_table
 
 MODELS = ("bsfc_map", "willans")
 GOVERNORS = ("governed", "prescribed")
@@ -139,43 +140,11 @@ def _read_table(path: Path, required: tuple[str, ...], what: str) -> tuple[dict[
         raise InputError(f"{what} file does not exist", file=where) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"cannot read the {what} file ({exc})", file=where) from None
-    header: dict[str, str] = {}
-    body: list[str] = []
-    for line in text.splitlines():
-        s = line.strip()
-        if not s:
-            continue
-        if s.startswith("#"):
-            kv = s[1:].split(":", 1)
-            if len(kv) == 2 and not body:
-                header[kv[0].strip()] = kv[1].strip()
-            continue
-        body.append(s)
-    if not body:
-        raise InputError(f"has no rows (expected a header row with {', '.join(required)})", file=where)
-    rows = csv_rows(body, where)
-    columns = [c.strip() for c in rows[0]]
-    require_columns(columns, required, where)
-    data: dict[str, list[float]] = {c: [] for c in required}
-    idx = [columns.index(c) for c in required]
-    for i, row in enumerate(rows[1:], start=1):
-        if len(row) != len(columns):
-            raise InputError(
-                f"data row {i} has {len(row)} fields, the header has {len(columns)}", file=where, key=f"row {i}"
-            )
-        for c, k in zip(required, idx, strict=False):
-            try:
-                x = float(row[k])
-            except ValueError:
-                raise InputError(
-                    f"column '{c}', data row {i}: value '{row[k].strip()}' is not a number", file=where, key=c
-                ) from None
-            if not math.isfinite(x):
-                raise InputError(
-                    f"column '{c}', data row {i}: value '{row[k].strip()}' is not finite", file=where, key=c
-                )
-            data[c].append(x)
-    return header, {c: np.asarray(v, dtype=float) for c, v in data.items()}
+    table = parse_table(text, where, columns=required,
+                        no_rows=f"has no rows (expected a header row with {', '.join(required)})")
+    require_columns(table.names, required, where)
+    table.check_fields()
+    return table.header, {c: table.numbers(c) for c in required}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

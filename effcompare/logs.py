@@ -2,7 +2,7 @@
 
 A recorded log is read through a small mapping file (TOML) that says which of its columns is
 what, in which unit, and how raw sensor counts scale; it is resampled onto a regular grid and
-becomes a :class:`~effcompare.cycles.Cycle`, validated exactly as a native cycle file is (the
+becomes a :class:`~effcompare.cycle_data.Cycle`, validated exactly as a native cycle file is (the
 same bounds, mechanics choice and header rules), so ``-c`` takes it wherever a cycle goes:
 
     effcompare simulate -a dc_pump -c site_a.toml               # the mapping's `log` key names the log
@@ -54,7 +54,6 @@ time that does not increase, a gap longer than ``max_gap``, a value outside the 
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import math
 import tomllib
@@ -63,8 +62,9 @@ from pathlib import Path
 import numpy as np
 
 from .bounds import check_cycle_size, check_file_import
-from .cycles import BOUNDS, MECHANICS, OPTIONAL, REQUIRED, Cycle, cycle_from_bytes
-from .errors import InputError, csv_rows, path_error
+from .cycle_data import BOUNDS, MECHANICS, OPTIONAL, REQUIRED, Cycle, build_cycle
+from .errors import InputError, path_error
+from .tables import Table, parse_table
 from .units import parse_unit, parse_value, registry
 
 TARGET_UNITS = {
@@ -151,7 +151,8 @@ def _linear_unit(unit: str, target: str, where: str, key: str) -> tuple[float, f
     return float(one - zero), float(zero)
 
 
-def _read_log(path: Path, delimiter: str) -> tuple[list[str], list[list[str]], bytes]:
+def _read_log(path: Path, delimiter: str, columns: list[str]) -> tuple[Table, bytes]:
+    """The log's table (the values of ``columns``, the log's names of the mapped columns) and its bytes."""
     where = str(path)
     try:
         if path.is_file():
@@ -168,12 +169,9 @@ def _read_log(path: Path, delimiter: str) -> tuple[list[str], list[list[str]], b
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:
         raise InputError("is not a UTF-8 text (CSV) file", file=where) from None
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
-        raise InputError("has no rows (expected a header row naming the logged signals)", file=where)
-    rows = csv_rows(lines, where, delimiter)
-    header = [c.strip() for c in rows[0]]
-    return header, rows[1:], raw
+    table = parse_table(text, where, columns=columns, delimiter=delimiter,
+                        no_rows="has no rows (expected a header row naming the logged signals)")
+    return table, raw
 
 
 def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
@@ -245,7 +243,9 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
             "key 'columns.time_s.constant': time must come from a log column", file=mwhere, key="columns.time_s"
         )
 
-    header, rows, raw_log = _read_log(lpath, delimiter)
+    logged = [str(c["column"]) for c in cols.values() if isinstance(c, dict) and "column" in c]
+    table, raw_log = _read_log(lpath, delimiter, logged)
+    header = table.names
 
     # ---- each mapped column: (times, values in the cycle column's unit), its log name
     def spec(target):
@@ -287,23 +287,10 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
                 file=lwhere,
                 key=name,
             )
-        j = header.index(name)
-        rowno, vals = [], []
-        for i, row in enumerate(rows, start=1):
-            cell = row[j].strip() if j < len(row) else ""
-            if cell == "":
-                continue
-            try:
-                x = float(cell)
-            except ValueError:
-                raise InputError(
-                    f"column '{name}', data row {i}: value '{cell}' is not a number", file=lwhere, key=name
-                ) from None
-            if not math.isfinite(x):
-                raise InputError(f"column '{name}', data row {i}: value '{cell}' is not finite", file=lwhere, key=name)
-            rowno.append(i)
-            vals.append(x)
-        raw = np.asarray(vals, dtype=float)
+        table.numbers(name, empty_ok=True)  # every cell a finite number or empty (a missing sample)
+        present = ~table.empty[name]
+        rowno = np.nonzero(present)[0] + 1  # data rows, counted from 1
+        raw = table.values[name][present]
         with np.errstate(over="ignore", invalid="ignore"):  # checked just below, in one sentence
             value = (raw * nums.get("scale", 1.0) + nums.get("offset", 0.0)) * factor + off
         blown = np.nonzero(~np.isfinite(value))[0]
@@ -311,23 +298,22 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
             k = int(blown[0])
             raise InputError(f"column '{name}', data row {rowno[k]}: value {raw[k]:g} is not finite after scale and "
                              f"offset (set in {mwhere})", file=lwhere, key=name)
-        return name, np.asarray(rowno), raw, value
+        return name, rowno, raw, value
 
-    tname, trows, _, t_all = column("time_s")
+    tname, trows, t_raw, t_all = column("time_s")
     if t_all.size < 2:
         raise InputError(f"column '{tname}' has fewer than two time values", file=lwhere, key=tname)
     back = np.nonzero(np.diff(t_all) <= 0)[0]
     if back.size:
         k = int(back[0])
         raise InputError(
-            f"column '{tname}' (time): value {_raw_time(rows, header, tname, trows[k + 1])} at data row {trows[k + 1]} "
-            "does not "
-            f"increase after {_raw_time(rows, header, tname, trows[k])} at data row {trows[k]} (time must be strictly "
-            "increasing)",
+            f"column '{tname}' (time): value {t_raw[k + 1]:.15g} at data row {trows[k + 1]} does not increase after "
+            f"{t_raw[k]:.15g} at data row {trows[k]} (time must be strictly increasing)",
             file=lwhere,
             key=tname,
         )
-    time_of_row = dict(zip(trows.tolist(), t_all.tolist(), strict=True))
+    time_of_row = np.full(table.rows + 1, np.nan)  # by data row (from 1); NaN where the time is empty
+    time_of_row[trows] = t_all
 
     series: dict[str, tuple[np.ndarray, np.ndarray] | float] = {}
     for target in [*REQUIRED[1:], *OPTIONAL]:
@@ -339,7 +325,8 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
             _check_bounds(target, np.asarray([series[target]]), None, f"columns.{target}.constant", mwhere, None)
             continue
         name, rno, raw, value = column(target)
-        keep = np.asarray([r in time_of_row for r in rno.tolist()], dtype=bool)
+        tt = time_of_row[rno]
+        keep = ~np.isnan(tt)
         if not keep.all():
             r = int(rno[~keep][0])
             raise InputError(
@@ -349,7 +336,6 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
             )
         if value.size < 2:
             raise InputError(f"column '{name}' (mapped to {target}) has fewer than two values", file=lwhere, key=name)
-        tt = np.asarray([time_of_row[r] for r in rno.tolist()])
         _check_bounds(target, value, raw, name, lwhere, rno)
         series[target] = (tt, value)
 
@@ -406,19 +392,8 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
             f"resampled every {dt * 1e3:g} ms from t = {lo:.6g} s to {grid[-1]:.6g} s of the log"
         ),
     }
-    lines = [f"# {k}: {' '.join(str(v).splitlines())}" for k, v in head.items()]
-    columns = list(out)
-    lines.append(",".join(columns))
-    for i in range(n):
-        lines.append(",".join(f"{out[c][i]:.12g}" for c in columns))
-    text = "\n".join(lines) + "\n"
-    cyc = cycle_from_bytes(text.encode("utf-8"), where=f"{lwhere} (imported through {mwhere})", path=lpath)
-    return dataclasses.replace(cyc, sha256=lsha)
-
-
-def _raw_time(rows, header, tname, rowno) -> str:
-    j = header.index(tname)
-    return rows[rowno - 1][j].strip()
+    head = {k: " ".join(str(v).splitlines()).strip() for k, v in head.items()}
+    return build_cycle(head, out, where=f"{lwhere} (imported through {mwhere})", path=lpath, sha256=lsha)
 
 
 def _check_bounds(target, value, raw, name, where, rows):

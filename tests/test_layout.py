@@ -9,11 +9,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parents[1] / "effcompare"
 
 # circles not yet taken apart, each with its reason (a new one fails the test)
-KNOWN = {
-    # logs.py builds Cycles with cycles.py's checks; cycles.resolve_cycle reads a reference to a log
-    # through logs.load_log. To go when one reader serves every header-CSV kind.
-    frozenset({"effcompare.cycles", "effcompare.logs"}),
-}
+KNOWN: set[frozenset[str]] = set()
 
 
 def _graph() -> dict[str, set[str]]:

@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError
+from ..tables import parse_table
 from ..units import parse_value, to_si
 
 __all__ = [
@@ -171,73 +172,50 @@ def load_loss_map(path: str | Path) -> LossMap:
     except UnicodeDecodeError:
         raise _fail(path, "is not a UTF-8 text (CSV) file.") from None
 
-    header: dict[str, str] = {}
-    columns: list[str] | None = None
-    col_line = 0
-    values: list[list[float]] = []
-    lines_no: list[int] = []
-    for lineno, raw in enumerate(text.splitlines(), start=1):
-        line = raw.strip()
-        if not line:
-            continue
-        if line.startswith("#"):
-            body = line[1:].strip()
-            if ":" in body and columns is None:
-                key, _, value = body.partition(":")
-                header[key.strip()] = value.strip()
-            continue
-        fields = [f.strip() for f in line.split(",")]
-        if columns is None:
-            columns, col_line = fields, lineno
-            missing = [c for c in COLUMNS if c not in columns]
-            if missing:
-                raise _fail(
-                    path,
-                    f"line {lineno}: missing column '{missing[0]}' in the header row "
-                    f"(received columns {', '.join(repr(c) for c in columns)}; required are "
-                    f"{', '.join(COLUMNS)}).",
-                    key=missing[0],
-                )
-            index = [columns.index(c) for c in COLUMNS]
-            continue
-        if len(fields) != len(columns):
-            raise _fail(
-                path,
-                f"line {lineno}: received {len(fields)} fields, but the header row on line "
-                f"{col_line} names {len(columns)} columns; every row must have one value per "
-                "column.",
-            )
-        row = []
-        for name, i in zip(COLUMNS, index, strict=True):
-            try:
-                v = float(fields[i])
-            except ValueError:
-                raise _fail(
-                    path,
-                    f"column '{name}', line {lineno}: received '{fields[i]}', which is not a "
-                    f"number; every value must be a finite decimal number.",
-                    key=name,
-                ) from None
-            if not math.isfinite(v):
-                raise _fail(
-                    path,
-                    f"column '{name}', line {lineno}: received '{fields[i]}'; every value must be "
-                    f"a finite number.",
-                    key=name,
-                )
-            row.append(v)
-        values.append(row)
-        lines_no.append(lineno)
-
-    if columns is None or not values:
+    no_rows = ("no data rows found; a loss map needs a header row naming "
+               f"{', '.join(COLUMNS)} followed by one row per measured point.")
+    table = parse_table(text, path, columns=COLUMNS, no_rows=no_rows)
+    header, columns, col_line = table.header, table.names, table.header_line
+    missing = [c for c in COLUMNS if c not in columns]
+    if missing:
         raise _fail(
             path,
-            "no data rows found; a loss map needs a header row naming "
-            f"{', '.join(COLUMNS)} followed by one row per measured point.",
+            f"line {col_line}: missing column '{missing[0]}' in the header row "
+            f"(received columns {', '.join(repr(c) for c in columns)}; required are "
+            f"{', '.join(COLUMNS)}).",
+            key=missing[0],
         )
+    lines_no = table.lines
+    wrong = np.nonzero(table.fields != len(columns))[0]
+    if wrong.size:
+        k = int(wrong[0])
+        raise _fail(
+            path,
+            f"line {lines_no[k]}: received {int(table.fields[k])} fields, but the header row on line "
+            f"{col_line} names {len(columns)} columns; every row must have one value per "
+            "column.",
+        )
+    for name in COLUMNS:
+        bad = table.first_bad(name)
+        if bad is None:
+            continue
+        if bad.kind == "number":
+            raise _fail(
+                path,
+                f"column '{name}', line {lines_no[bad.row]}: received '{bad.text}', which is not a "
+                f"number; every value must be a finite decimal number.",
+                key=name,
+            )
+        raise _fail(
+            path,
+            f"column '{name}', line {lines_no[bad.row]}: received '{bad.text}'; every value must be "
+            f"a finite number.",
+            key=name,
+        )
+    if not table.rows:
+        raise _fail(path, no_rows)
 
-    data = np.asarray(values, dtype=float)
-    speed_rpm, p_bar, frac, flow_lpm, torque = data.T
+    speed_rpm, p_bar, frac, flow_lpm, torque = (table.values[c] for c in COLUMNS)
     _check_rows(path, "speed_rpm", speed_rpm, lines_no, speed_rpm <= 0.0, "speeds must be > 0 rpm")
     _check_rows(path, "pressure_bar", p_bar, lines_no, p_bar < 0.0, "pressures must be >= 0 bar")
     _check_rows(
