@@ -25,7 +25,8 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
-from collections.abc import Iterable
+import re
+from collections.abc import Callable, Iterable
 
 import numpy as np
 
@@ -95,12 +96,38 @@ class Table:
         return bad
 
 
+# what keeps a text off the plain path: a line break other than \n, a NUL, other control characters
+_ODD = "\r\x00\x0b\x0c\x1c\x1d\x1e\x1f"
+# a blank or '#' line among the data rows
+_GAP = re.compile(r"(?:^|\n)[ \t]*(?:#|\n|$)")
+
+
+def _gap(rest: str) -> bool:
+    """Whether the data rows ``rest`` hold a blank or '#' line (substring scans first: a regular
+    expression over a whole-shift log takes seconds)."""
+    if not rest or rest[0] in "#\n" or "\n\n" in rest or "\n#" in rest:
+        return True
+    if rest[0] in " \t" or "\n " in rest or "\n\t" in rest:
+        return _GAP.search(rest) is not None
+    return False
+
+
 def parse_table(text: str, where: str, *, columns: Iterable[str] | None = None, delimiter: str = ",",
                 no_rows: str = "has no rows") -> Table:
     """The table in ``text`` (``where`` names the file in messages): the header keys, the
     column row, and the values of ``columns`` (default: every column; a name the column row
     lacks is left out, for the caller to report). ``no_rows``: the message when the text has no
-    column row."""
+    column row.
+
+    Lines are what ``str.splitlines`` makes of the text. An ASCII text whose data rows are one
+    block (no blank or ``#`` line among them, no quotes) goes to pandas in one piece, its
+    fields counted with numpy: no Python object per row."""
+    if "\r" in text:
+        text = text.replace("\r\n", "\n")
+    if delimiter in FAST_DELIMITERS and text.isascii() and not any(c in text for c in _ODD):
+        table = _plain(text, where, columns, delimiter, no_rows)
+        if table is not None:
+            return table
     header: dict[str, str] = {}
     names: list[str] | None = None
     header_line = 0
@@ -112,9 +139,7 @@ def parse_table(text: str, where: str, *, columns: Iterable[str] | None = None, 
             continue
         if s[0] == "#":
             if names is None:
-                key, sep, value = s[1:].partition(":")
-                if sep:
-                    header[key.strip()] = value.strip()
+                _header_line(s, header)
             continue
         if names is None:
             names = [c.strip() for c in csv_rows([line], where, delimiter)[0]]
@@ -124,53 +149,114 @@ def parse_table(text: str, where: str, *, columns: Iterable[str] | None = None, 
         lineno.append(i)
     if names is None:
         raise InputError(no_rows, file=where)
-    wanted = [c for c in (names if columns is None else columns) if c in names]
-    index = {c: names.index(c) for c in wanted}
-    fast = delimiter in FAST_DELIMITERS and '"' not in text and "\x00" not in text
+    index = _index(names, columns)
+    fast = delimiter in FAST_DELIMITERS and not any('"' in ln or "\x00" in ln for ln in body)
     cells: dict[str, np.ndarray] | None = None
+    fields = np.zeros(0, dtype=np.int64)
+    line_of = None
     if fast:
         fields = np.fromiter((ln.count(delimiter) + 1 for ln in body), dtype=np.int64, count=len(body))
-        cells = _pandas_cells(body, delimiter, int(fields.max()) if fields.size else 1, index)
+        width = int(fields.max()) if fields.size else 1
+        cells = _pandas_cells("\n".join(body).encode("utf-8"), len(body), delimiter, width, index)
+        line_of = body.__getitem__ if cells is not None else None
     if cells is None:
         rows = csv_rows(body, where, delimiter)
         fields = np.asarray([len(r) for r in rows], dtype=np.int64)
         cells = {c: np.asarray([r[j] if j < len(r) else "" for r in rows], dtype=object) for c, j in index.items()}
+    return _finish(where, header, names, header_line, np.asarray(lineno, dtype=np.int64), fields, cells, index,
+                   delimiter, line_of)
+
+
+def _header_line(s: str, header: dict[str, str]) -> None:
+    key, sep, value = s[1:].partition(":")
+    if sep:
+        header[key.strip()] = value.strip()
+
+
+def _index(names: list[str], columns: Iterable[str] | None) -> dict[str, int]:
+    return {c: names.index(c) for c in (names if columns is None else columns) if c in names}
+
+
+def _plain(text: str, where: str, columns: Iterable[str] | None, delimiter: str, no_rows: str) -> Table | None:
+    """The table of an ASCII text with \\n line breaks only, when its data rows are one block
+    after the column row (else None: :func:`parse_table` goes line by line)."""
+    header: dict[str, str] = {}
+    names: list[str] | None = None
+    pos, i, n = 0, 0, len(text)
+    while pos < n:
+        end = text.find("\n", pos)
+        end = n if end < 0 else end
+        line = text[pos:end]
+        i += 1
+        pos = end + 1
+        s = line.strip()
+        if not s:
+            continue
+        if s[0] == "#":
+            _header_line(s, header)
+            continue
+        names = [c.strip() for c in csv_rows([line], where, delimiter)[0]]
+        break
+    if names is None:
+        raise InputError(no_rows, file=where)
+    rest = text[pos:].rstrip()
+    if '"' in rest or _gap(rest):  # quoted cells: the csv module
+        return None
+    index = _index(names, columns)
+    data = rest.encode("ascii")
+    raw = np.frombuffer(data, dtype=np.uint8)
+    breaks = np.flatnonzero(raw == 10)
+    ends = np.append(breaks, raw.size)
+    fields = np.diff(np.searchsorted(np.flatnonzero(raw == ord(delimiter)), ends), prepend=0) + 1
+    del raw
+    cells = _pandas_cells(data, ends.size, delimiter, int(fields.max()), index)
+    del data
+    if cells is None:
+        return None
+    starts = np.concatenate([[0], breaks + 1])
+    return _finish(where, header, names, i, i + 1 + np.arange(ends.size, dtype=np.int64), fields, cells, index,
+                   delimiter, lambda k: rest[int(starts[k]):int(ends[k])])
+
+
+def _finish(where: str, header: dict[str, str], names: list[str], header_line: int, lines: np.ndarray,
+            fields: np.ndarray, cells: dict[str, np.ndarray], index: dict[str, int], delimiter: str,
+            line_of: Callable[[int], str] | None) -> Table:
+    """The Table of ``cells``; ``line_of`` (data row -> its line) where pandas read the cells:
+    a bad cell's text is taken from the line as the file has it (pandas shows 'true' as True)."""
     values, bad, empty = {}, {}, {}
     for c, col in cells.items():
         values[c], empty[c], bad[c] = _floats(col)
         b = bad[c]
-        if b is not None and b.text is None:  # a float column: the cell as the file has it
-            row = body[b.row].split(delimiter)
+        if b is not None and line_of is not None:
+            row = line_of(b.row).split(delimiter)
             bad[c] = dataclasses.replace(b, text=row[index[c]].strip())
-    return Table(where=where, header=header, names=names, header_line=header_line,
-                 lines=np.asarray(lineno, dtype=np.int64), fields=fields, values=values, bad=bad, empty=empty)
+    return Table(where=where, header=header, names=names, header_line=header_line, lines=lines, fields=fields,
+                 values=values, bad=bad, empty=empty)
 
 
-def _pandas_cells(body: list[str], delimiter: str, width: int, index: dict[str, int]) -> dict[str, np.ndarray] | None:
-    """The columns ``index`` of the data lines through pandas' C parser: float64 columns, or
-    object columns (strings) where a cell is not a number to that parser; None where it
-    refuses the text (the csv module reads it instead)."""
+def _pandas_cells(body: bytes, rows: int, delimiter: str, width: int,
+                  index: dict[str, int]) -> dict[str, np.ndarray] | None:
+    """The columns ``index`` of the ``rows`` data lines ``body`` (UTF-8) through pandas' C parser:
+    float64 columns, or object columns (strings) where a cell is not a number to that parser;
+    None where it refuses the text (the csv module reads it instead)."""
     import pandas as pd
 
     if not index:
         return {}
-    if not body:
+    if not rows:
         return {c: np.zeros(0, dtype=object) for c in index}
     try:
-        frame = pd.read_csv(io.StringIO("\n".join(body)), sep=delimiter, header=None, names=list(range(width)),
+        frame = pd.read_csv(io.BytesIO(body), sep=delimiter, header=None, names=list(range(width)),
                             usecols=sorted(set(index.values())), keep_default_na=False, na_values=[""],
                             skip_blank_lines=False, quoting=csv.QUOTE_NONE, engine="c")
     except (ValueError, pd.errors.ParserError, OverflowError, MemoryError):
         return None
-    if len(frame) != len(body):
+    if len(frame) != rows:
         return None
     out = {}
     for c, j in index.items():
         s = frame[j]
-        if s.dtype.kind in "fiu":
-            out[c] = s.to_numpy(dtype=np.float64)
-        else:
-            out[c] = s.to_numpy(dtype=object)
+        out[c] = s.to_numpy(dtype=np.float64) if s.dtype.kind in "fiu" else s.to_numpy(dtype=object)
     return out
 
 
@@ -185,14 +271,17 @@ def _floats(col: np.ndarray) -> tuple[np.ndarray, np.ndarray, BadCell | None]:
         text = pd.Series(col, dtype=object).fillna("").astype(str)
         stripped = text.str.strip()
         empty = (stripped == "").to_numpy()
-        values = pd.to_numeric(stripped.where(~empty, "nan"), errors="coerce").to_numpy(dtype=np.float64)
+        values = pd.to_numeric(stripped.where(~empty, "nan"), errors="coerce").to_numpy(dtype=np.float64, copy=True)
         # what the vectorised conversion did not take: Python's float decides (nan, 1_0, ...)
+        not_number = None
         for k in np.nonzero(np.isnan(values) & ~empty)[0]:
             try:
-                values[k] = float(stripped.iat[int(k)])
+                x = float(stripped.iat[int(k)])
             except (ValueError, OverflowError):
-                return _first(values, empty, int(k), stripped)
-        return _first(values, empty, None, stripped)
+                not_number = int(k) if not_number is None else not_number
+                continue
+            values[k] = x
+        return _first(values, empty, not_number, stripped)
     return _first(values, empty, None, None)
 
 
