@@ -17,7 +17,9 @@
   ``BYTES_PER_SERIES_VALUE``, ``BYTES_PER_CYCLE_ROW``). ``check_memory`` refuses a run whose
   estimate exceeds the memory available (``available_bytes``: /proc/meminfo's MemAvailable,
   or what a cgroup limit leaves, whichever is less) with one sentence giving both and how to
-  shorten the run.
+  shorten the run. ``estimate_sweep_bytes`` is the same for a sweep (``size``): a base and a
+  batch of ``--chunk`` variants per process that runs chunks, plus the result rows of every
+  variant on every cycle, which the sweep holds until it writes them.
 """
 
 from __future__ import annotations
@@ -43,9 +45,16 @@ STEPS_PER_SECOND = 400_000  # adaptive: attempts per simulated second before a r
 BASE_BYTES = 900 * 2**20
 BYTES_PER_SERIES_VALUE = 60  # a recorded sample of one signal: XLA's buffer, the host copies, the frame, the CSV text
 BYTES_PER_CYCLE_ROW = 6 * 8 * 12  # six columns of float64: the file's values, the padded program arrays, copies
-# reading a cycle file or log is Python-level parsing: peak memory ~60x the file's size (an 8-hour
-# 100 Hz log of 88.5 MB: 5.2 GB peak and 344 s in load_log, measured with /usr/bin/time -v)
-IMPORT_BYTES_PER_FILE_BYTE = 64
+# reading a cycle file or log (effcompare/tables.py), peak RSS over the file's size, measured with
+# /usr/bin/time -v on the 8-hour 100 Hz shift log of 88.5 MB (scripts/make_shift_log.py): 0.94 GB
+# (11x) on pandas' path, 2.4 GB (27x) when its data rows hold quotes (the csv module's path)
+IMPORT_BYTES_PER_FILE_BYTE = 32
+# a sweep (size), measured with /usr/bin/time -v: dc_pump on static_loading, 512 variants, one
+# process: 487 MB peak RSS at --chunk 64, 528 MB at --chunk 512 (~92 kB per variant of a batch);
+# a result row of one variant on one cycle: ~2.8 kB as a dict, ~0.8 kB in the frame, ~0.5 kB of
+# CSV text (tracemalloc). The coefficients are about twice that.
+BYTES_PER_BATCH_VARIANT = 192 * 1024
+BYTES_PER_SWEEP_ROW = 8 * 1024
 SERIES_SIGNALS = 60  # an upper bound on the signals one case records (the widest architecture on 3-DOF)
 
 
@@ -105,6 +114,21 @@ def estimate_bytes(cases: Iterable[tuple[float, int]], options) -> int:
             n_p = max(2048, 1 << (n - 1).bit_length())
             total += BYTES_PER_SERIES_VALUE * SERIES_SIGNALS * n_p
     return int(total)
+
+
+def estimate_sweep_bytes(variants: int, cycles: Iterable[tuple[float, int]], chunk: int, processes: int,
+                         *, remote: bool = False) -> int:
+    """The peak memory of a sweep of ``variants`` variants on ``cycles`` ((duration, rows) each) in
+    chunks of ``chunk``: ``processes`` local processes run the chunks (1: this one; more: this
+    one waits while that many workers run them), or a Dask cluster does (``remote``: only the
+    rows come here)."""
+    cycles = list(cycles)
+    longest = max((int(r) for _, r in cycles), default=1)
+    rows_p = max(512, 1 << (max(longest, 1) - 1).bit_length())
+    per_process = BASE_BYTES + BYTES_PER_CYCLE_ROW * rows_p + BYTES_PER_BATCH_VARIANT * int(chunk)
+    runners = 0 if remote else max(1, int(processes))
+    here = BASE_BYTES if remote or runners > 1 else 0  # this process, when it does not run chunks itself
+    return int(here + runners * per_process + BYTES_PER_SWEEP_ROW * int(variants) * max(1, len(cycles)))
 
 
 def check_file_import(size: int, where: str, *, log: bool = False) -> None:

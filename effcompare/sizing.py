@@ -551,6 +551,12 @@ def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None,
     weights_ = {k: v / total for k, v in weights_.items()}
     chunk = min(int(chunk), n)
     workers(n_workers, 1)  # a bad --workers stops here, before anything runs
+    from .bounds import check_memory, estimate_sweep_bytes
+
+    chunks = -(-n // chunk) * len(cycles)
+    check_memory(estimate_sweep_bytes(n, [(c.duration, c.time.size) for c in cycles], chunk,
+                                      workers(n_workers, chunks, True), remote=bool(scheduler)),
+                 "give fewer grid points, a smaller --chunk or fewer --workers, or shorter cycles")
     if scheduler:
         check_scheduler(scheduler)
     if default_note:

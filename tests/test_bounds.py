@@ -91,3 +91,23 @@ def test_a_grid_over_the_bound_gives_its_size_and_time(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "2,000,000 variants" in err and "more than the bound of 1,000,000" in err
     assert "(about 1.33 h at the measured 0.21 ms per variant and simulated second" in err, err
+
+
+def test_a_sweep_that_does_not_fit_the_memory_is_refused_before_it_runs(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("EFFCOMPARE_MEMORY_AVAILABLE", str(4 * 2**30))
+    grid = ["--grid", "pump.displacement=10:30:1000", "--grid", "relief.cracking=200:280:500"]  # 500,000 variants
+    before = _tree(tmp_path)
+    assert main(["size", "-a", "dc_pump", "-c", "static_loading", *grid, "-o", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "the run would need about" in err and "4.0 GiB is available" in err and "--chunk" in err, err
+    assert _tree(tmp_path) == before
+
+
+def test_the_sweep_estimate_grows_with_the_batch_the_processes_and_the_rows():
+    from effcompare.bounds import estimate_sweep_bytes
+
+    one = estimate_sweep_bytes(512, [(11.2, 1121)], 64, 1)
+    assert estimate_sweep_bytes(512, [(11.2, 1121)], 512, 1) > one  # a larger batch per call
+    assert estimate_sweep_bytes(512, [(11.2, 1121)], 64, 2) > 2 * one - 2**20  # a base and a batch per worker
+    assert estimate_sweep_bytes(512, [(11.2, 1121)] * 2, 64, 1) > one  # a row per variant and cycle
+    assert estimate_sweep_bytes(512, [(11.2, 1121)], 64, 4, remote=True) < one + 2**20  # the cluster's, not here
