@@ -8,7 +8,10 @@ then measures, each in its own process under ``/usr/bin/time -v``:
 - ``import``: ``load_log`` of the whole log (wall, CPU, peak RSS, rows);
 - ``simulate``: ``effcompare simulate -a dc_pump`` on the log's first ``--simulate-s`` seconds
   (``end`` in a copy of the mapping; 0: no simulation, ``all``: the whole log), with its CPU
-  seconds per simulated second, peak RSS, and the summary's status and balance residual.
+  seconds per simulated second, peak RSS, and the summary's status and balance residual. The part
+  is recorded at the interval the whole log gets (effcompare/bounds.py: ``recording_options``;
+  0.2 s for 8 hours): recorded steps land on every sample, so the interval sets the step count
+  as much as the cycle does, and the part's rate is the whole run's.
 
 Prints one JSON object. It asserts nothing: the figures depend on the machine and its load (on a
 shared machine the CPU seconds are the steadier figure).
@@ -74,8 +77,13 @@ def main() -> None:
             text = mapping.read_text(encoding="utf-8").replace("\n[columns.time_s]", f'\nend = "{a.simulate_s} s"\n'
                                                                "[columns.time_s]", 1)
             part.write_text(text, encoding="utf-8")
+        from effcompare.bounds import recording_options
+        from effcompare.solver import SolverOptions
+
+        interval = recording_options(SolverOptions(), a.hours * 3600.0).output_interval
         run_dir = out / "run"
-        sim = timed([py, "-m", "effcompare", "simulate", "-a", "dc_pump", "-c", str(part), "-o", str(run_dir)], ROOT)
+        sim = timed([py, "-m", "effcompare", "simulate", "-a", "dc_pump", "-c", str(part), "--output-interval",
+                     f"{interval:g}", "-o", str(run_dir)], ROOT)
         rec = {k: sim[k] for k in ("rc", "wall_s", "cpu_s", "peak_rss_MB")}
         summary = run_dir / "summary.csv"
         if summary.exists():
