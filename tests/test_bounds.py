@@ -72,7 +72,8 @@ def test_a_run_that_does_not_fit_the_memory_is_refused_with_both_numbers(tmp_pat
 
 
 def test_a_file_too_large_to_read_is_refused_before_reading_it(tmp_path, capsys, monkeypatch):
-    monkeypatch.setenv("EFFCOMPARE_MEMORY_AVAILABLE", str(2**20))
+    # a 27 kB file takes about 32 x 27 kB = 0.86 MB to read (IMPORT_BYTES_PER_FILE_BYTE): 0.5 MiB is too little
+    monkeypatch.setenv("EFFCOMPARE_MEMORY_AVAILABLE", str(2**19))
     cyc = _cycle(tmp_path / "c.csv", "".join(f"{k},0,0,1500\n" for k in range(2000)))
     assert main(["simulate", "-a", "dc_pump", "-c", str(cyc), "-o", str(tmp_path / "out")]) == 2
     assert "reading it takes about" in capsys.readouterr().err
