@@ -11,8 +11,10 @@ share one layout::
 :func:`parse_table` splits the text into lines once and converts the columns asked for with
 pandas' C parser (a whole-shift log of 2.9 million rows in seconds); a cell that parser does
 not take as a number is looked at again with Python's ``float`` (so ``nan``, ``1_0`` and spaces
-read as they always did), and only those cells. A file with quotes, a NUL byte or a delimiter
-outside ``, ; TAB |`` is split by the csv module instead (the same rows, slower).
+read as they always did), and only those cells. Data rows with quotes or a NUL byte, or a
+delimiter outside ``, ; TAB |``, are split by the csv module instead (the same rows, slower).
+Measured on the 8-hour 100 Hz shift log (88.5 MB, 2.88 million rows; effcompare/bounds.py):
+about 9 s and 0.94 GB peak for ``load_log``; 37 s and 2.4 GB when its data rows hold quotes.
 
 Values are float64 with NaN for an empty cell or a row too short to have one; each kind's reader
 decides whether an empty cell is a missing sample (a log) or an error (a cycle file). Every
