@@ -23,6 +23,20 @@ from effcompare.cycles import builtin_cycles, load_cycle
 
 PATTERN = ("short_loading", "load_and_carry", "static_loading")
 IDLE_S = 20.0
+# [rpm/s] the engine speed's largest rate in the log: a logged speed is the engine's own, which
+# follows its governor through its inertia (an unloaded diesel of this class runs up from low idle
+# to rated in about a second), never a step from one sample to the next
+RPM_RATE = 1500.0
+
+
+def rate_limited(x: np.ndarray, rate: float, dt: float) -> np.ndarray:
+    """``x`` followed at most ``rate`` per second (samples ``dt`` apart)."""
+    out = np.empty_like(x)
+    step, y = rate * dt, float(x[0])
+    for i, v in enumerate(x.tolist()):
+        y += min(max(v - y, -step), step)
+        out[i] = y
+    return out
 
 
 def shift(hours: float, rate: float, seed: int = 0):
@@ -48,6 +62,7 @@ def shift(hours: float, rate: float, seed: int = 0):
     t, art, speed, rpm, torque = (np.concatenate(x) for x in zip(*parts, strict=True))
     keep = t <= total
     t, art, speed, rpm, torque = t[keep], art[keep], speed[keep], rpm[keep], torque[keep]
+    rpm = rate_limited(rpm, RPM_RATE, dt)  # the cycles' idle <-> working speed changes, as an engine makes them
     art = art + rng.normal(0.0, 0.02, t.size)  # sensor noise
     rpm = rpm + rng.normal(0.0, 2.0, t.size)
     return t, art, speed, rpm, torque
