@@ -444,4 +444,4 @@ class ValveHydrostatic(Architecture):
             **{f"q_{k}_m3_s": v for k, v in flows.items()},
             **{f"throttling_{k}_W": v for k, v in thr.items()},
         }
-        return Evaluation(jnp.stack(dx), force.joint_torque, shaft, force.power, losses, stored, signals)
+        return Evaluation(jnp.stack(dx), force.joint_torque, shaft, force.power, losses, jnp.asarray(stored), signals)

@@ -12,19 +12,28 @@ dE/dt = p_gauge Q exactly: the energy balance stays exact with the accumulator i
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from ..deferred import jax, jnp
 from .smooth import spos
+
+if TYPE_CHECKING:
+    from ..arrays import Real
 
 P_ATM = 1.01325e5
 
 
-def accumulator_energy(p_gauge, *, volume, precharge_gauge, eps=2e4):
+def accumulator_energy(
+    p_gauge: Real, *, volume: Real, precharge_gauge: Real, eps: float = 2e4
+) -> jax.Array:
     p0 = precharge_gauge + P_ATM
     q = p0 + spos(p_gauge + P_ATM - p0, eps)
     return volume * p0 * (jnp.log(q / p0) + P_ATM / q - P_ATM / p0)
 
 
-def accumulator_capacitance(p_gauge, *, volume, precharge_gauge, eps=2e4):
+def accumulator_capacitance(
+    p_gauge: Real, *, volume: Real, precharge_gauge: Real, eps: float = 2e4
+) -> jax.Array:
     """dV_oil/dp [m^3/Pa], consistent with :func:`accumulator_energy`."""
     de = jax.grad(lambda x: accumulator_energy(x, volume=volume, precharge_gauge=precharge_gauge, eps=eps))
     dedp = jnp.vectorize(de)(p_gauge)

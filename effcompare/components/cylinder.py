@@ -10,10 +10,14 @@ valve or pump. Sign: a positive extension ``s`` grows chamber A; ``ds/dphi`` < 0
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from ..mechanics import actuator_kinematics
 from .friction import actuator_friction
+
+if TYPE_CHECKING:
+    from ..arrays import Real
+    from ..paramtree import ParamTree
 
 
 class CylinderMotion(NamedTuple):
@@ -48,7 +52,7 @@ class CylinderForce(NamedTuple):
     power: Any
 
 
-def cylinder_areas(p, arrangement: str) -> tuple[Any, Any]:
+def cylinder_areas(p: ParamTree, arrangement: str) -> tuple[Any, Any]:
     """Effective areas of node 1 (A) and node 2 (B) [m^2] (``cylinder.arrangement``: ``single``
     or a cross-connected pair)."""
     c = p.cylinder
@@ -61,7 +65,9 @@ def cylinder_areas(p, arrangement: str) -> tuple[Any, Any]:
     return a_piston + a_rod, a_rod + a_piston
 
 
-def cylinder_motion(phi, phi_dot, p, *, geometry: str, arrangement: str) -> CylinderMotion:
+def cylinder_motion(
+    phi: Real, phi_dot: Real, p: ParamTree, *, geometry: str, arrangement: str
+) -> CylinderMotion:
     """Areas, extension and node volumes at articulation ``phi`` [rad] turning at ``phi_dot``
     [rad/s]; each node holds half the stroke at mid-stroke plus ``cylinder.dead_volume`` and the
     hose ``lines.diameter`` x ``lines.length``."""
@@ -75,7 +81,7 @@ def cylinder_motion(phi, phi_dot, p, *, geometry: str, arrangement: str) -> Cyli
     return CylinderMotion(a1, a2, s, dsdphi, sdot, v1, v2, a1 * sdot, -a2 * sdot)
 
 
-def cylinder_force(p1, p2, motion: CylinderMotion, p) -> CylinderForce:
+def cylinder_force(p1: Real, p2: Real, motion: CylinderMotion, p: ParamTree) -> CylinderForce:
     """Force of the node pressures ``p1``, ``p2`` [Pa] less the seal friction, and the torque
     and power it delivers to the joint. The friction loss is ``friction * sdot`` (>= 0)."""
     f_hyd = p1 * motion.a1 - p2 * motion.a2

@@ -2,11 +2,27 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from ..deferred import jnp
 from .smooth import sabs, ssign
 
+if TYPE_CHECKING:
+    import jax
 
-def stribeck_force(velocity, *, viscous, coulomb, static_extra, stribeck_velocity, eps_velocity):
+    from ..arrays import Real
+    from ..paramtree import ParamTree
+
+
+def stribeck_force(
+    velocity: Real,
+    *,
+    viscous: Real,
+    coulomb: Real,
+    static_extra: Real,
+    stribeck_velocity: Real,
+    eps_velocity: Real,
+) -> jax.Array:
     """Friction force opposing the rod velocity [N] (positive with positive velocity).
 
     F = d_v*v + sign(v)*(F_C + F_H*exp(-|v|/v_s)). The printed eq. 10 garbles the dots; the
@@ -19,7 +35,7 @@ def stribeck_force(velocity, *, viscous, coulomb, static_extra, stribeck_velocit
     )
 
 
-def actuator_friction(velocity, p):
+def actuator_friction(velocity: Real, p: ParamTree) -> jax.Array:
     """Stribeck friction of the steering cylinder from the ``friction`` and ``numerics`` groups [N]."""
     fr = p.friction
     return stribeck_force(

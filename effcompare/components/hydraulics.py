@@ -7,17 +7,28 @@ Each returns flows with a stated positive direction; the caller books the loss
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 from ..deferred import jnp
 from .smooth import sclip01, spos, turbulent_root
 
+if TYPE_CHECKING:
+    import jax
 
-def orifice_flow(area, dp, *, cd, density, p_transition):
+    from ..arrays import Real
+
+
+
+def orifice_flow(
+    area: Real, dp: Real, *, cd: Real, density: Real, p_transition: Real
+) -> jax.Array:
     """Sharp-edged orifice Q = cd*A*sqrt(2|dp|/rho)*sign(dp) [m^3/s], laminar near dp = 0."""
     return cd * area * math.sqrt(2.0) / jnp.sqrt(density) * turbulent_root(dp, p_transition)
 
 
-def relief_flow(p_in, p_out, *, cracking, gain, eps):
+def relief_flow(
+    p_in: Real, p_out: Real, *, cracking: Real, gain: Real, eps: Real
+) -> jax.Array:
     """Direct-acting relief valve: Q = gain * max(p_in - p_out - cracking, 0) [m^3/s].
 
     ``gain`` [m^3/(s Pa)] is the pressure-override slope (rated flow / override); the corner
@@ -26,7 +37,7 @@ def relief_flow(p_in, p_out, *, cracking, gain, eps):
     return gain * spos(p_in - p_out - cracking, eps)
 
 
-def line_resistance(length, diameter, dynamic_viscosity):
+def line_resistance(length: Real, diameter: Real, dynamic_viscosity: Real) -> Real:
     """Laminar (Hagen-Poiseuille) resistance of a hose, paper eq. 11 [Pa s/m^3].
 
     dp = 8*mu*l*v/R^2 with v the mean velocity (the paper prints the kinematic-viscosity symbol
@@ -36,7 +47,18 @@ def line_resistance(length, diameter, dynamic_viscosity):
     return 8.0 * dynamic_viscosity * length / (math.pi * r**4)
 
 
-def pocv_lift(p_lp, p_cyl, p_pilot, *, cone_area, spool_area, preload, spring_rate, max_lift, eps_lift):
+def pocv_lift(
+    p_lp: Real,
+    p_cyl: Real,
+    p_pilot: Real,
+    *,
+    cone_area: Real,
+    spool_area: Real,
+    preload: Real,
+    spring_rate: Real,
+    max_lift: Real,
+    eps_lift: Real,
+) -> jax.Array:
     """Pilot-operated check valve cone lift y_c [m] from the force balance (paper eq. 12-13).
 
     The check opens towards the cylinder when ``A_c (p_LP - p_cyl)`` beats the spring
@@ -49,7 +71,16 @@ def pocv_lift(p_lp, p_cyl, p_pilot, *, cone_area, spool_area, preload, spring_ra
     return max_lift * sclip01(force / (spring_rate * max_lift), eps_lift)
 
 
-def pocv_flow(lift, p_lp, p_cyl, *, cone_area, cd, density, p_transition):
+def pocv_flow(
+    lift: Real,
+    p_lp: Real,
+    p_cyl: Real,
+    *,
+    cone_area: Real,
+    cd: Real,
+    density: Real,
+    p_transition: Real,
+) -> jax.Array:
     """POCV flow from the low-pressure node into the cylinder side [m^3/s] (paper eq. 14-15).
 
     Seat flow area = circumference * lift = pi*d_c*y_c; with A_c = pi*d_c^2/4 this is
@@ -59,7 +90,9 @@ def pocv_flow(lift, p_lp, p_cyl, *, cone_area, cd, density, p_transition):
     return orifice_flow(seat_area, p_lp - p_cyl, cd=cd, density=density, p_transition=p_transition)
 
 
-def chamber_pressure_rate(p, volume, volume_rate, q_in, bulk_modulus):
+def chamber_pressure_rate(
+    p: Real, volume: Real, volume_rate: Real, q_in: Real, bulk_modulus: Real
+) -> Real:
     """dp/dt of a pressure node (paper eq. 6-9), in the energy-consistent form.
 
     dp/dt = K/V * (Q_in - (1 + p/(2K)) * dV/dt).
@@ -74,12 +107,12 @@ def chamber_pressure_rate(p, volume, volume_rate, q_in, bulk_modulus):
     return bulk_modulus / volume * (q_in - (1.0 + p / (2.0 * bulk_modulus)) * volume_rate)
 
 
-def stored_energy(p, volume, bulk_modulus):
+def stored_energy(p: Real, volume: Real, bulk_modulus: Real) -> Real:
     """Compression energy of a node, V p^2 / (2K) [J]."""
     return volume * p * p / (2.0 * bulk_modulus)
 
 
-def cavitation_flow(p, *, vapour_pressure, gain, eps):
+def cavitation_flow(p: Real, *, vapour_pressure: Real, gain: Real, eps: Real) -> jax.Array:
     """Make-up flow [m^3/s] that keeps a node from falling below vapour pressure.
 
     A chamber pulled below its vapour pressure fills with vapour and released air; the model

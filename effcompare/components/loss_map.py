@@ -28,12 +28,17 @@ import math
 from dataclasses import dataclass
 from itertools import product
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from ..deferred import jax, jnp
 from ..errors import InputError
 from ..units import parse_value, to_si
+
+if TYPE_CHECKING:
+    from ..arrays import Real
 
 __all__ = [
     "LossMap",
@@ -308,7 +313,9 @@ def _line_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     return float(ym - b * xm), float(b)
 
 
-def toet_displacement(speed_rad_s, dp_Pa, flow_m3_s, *, file: str | None = None) -> float:
+def toet_displacement(
+    speed_rad_s: npt.ArrayLike, dp_Pa: npt.ArrayLike, flow_m3_s: npt.ArrayLike, *, file: str | None = None
+) -> float:
     """Derived displacement by the Toet method (paper eq. 5).
 
     At each distinct speed the effective flow is regressed linearly on the pressure difference;
@@ -470,7 +477,9 @@ def fit_loss_polynomial(
     )
 
 
-def eval_loss_polynomial(exponents, coeffs, beta_abs, speed_hat, dp_hat) -> jax.Array:
+def eval_loss_polynomial(
+    exponents: np.ndarray, coeffs: jax.Array | np.ndarray, beta_abs: Real, speed_hat: Real, dp_hat: Real
+) -> jax.Array:
     """Evaluate ``sum_k coeffs[k] * beta_abs^i_k * speed_hat^j_k * dp_hat^l_k``.
 
     Integer powers by ``lax.integer_pow`` (a power of 0 is a constant 1), so the value and its
@@ -505,7 +514,9 @@ def eval_loss_polynomial(exponents, coeffs, beta_abs, speed_hat, dp_hat) -> jax.
     return out
 
 
-def eval_losses(poly: LossPolynomial, beta, speed_rad_s, dp_Pa) -> tuple[jax.Array, jax.Array]:
+def eval_losses(
+    poly: LossPolynomial, beta: Real, speed_rad_s: Real, dp_Pa: Real
+) -> tuple[jax.Array, jax.Array]:
     """Flow loss and torque loss magnitudes of a fitted model, in SI.
 
     Parameters

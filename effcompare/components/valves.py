@@ -7,12 +7,27 @@ passive element, since the flow follows the pressure drop), as in :mod:`.hydraul
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 from ..deferred import jnp
 from .smooth import sabs, sclip01
 
+if TYPE_CHECKING:
+    import jax
 
-def orifice_line_flow(area, dp, *, resistance, cd, density, p_transition):
+    from ..arrays import Real
+
+
+
+def orifice_line_flow(
+    area: Real,
+    dp: Real,
+    *,
+    resistance: Real,
+    cd: Real,
+    density: Real,
+    p_transition: Real,
+) -> jax.Array:
     """Flow [m^3/s] through a sharp-edged orifice in series with a laminar hose.
 
     The pressure difference ``dp`` [Pa] splits into the orifice's ``Q|Q|/k^2`` (k = cd A
@@ -33,7 +48,7 @@ def orifice_line_flow(area, dp, *, resistance, cd, density, p_transition):
     return 2.0 * k * dp / (rk + jnp.sqrt(rk * rk + 4.0 * s))
 
 
-def opening(deflection, *, open_at, full_at, eps=0.02):
+def opening(deflection: Real, *, open_at: Real, full_at: Real, eps: float = 0.02) -> jax.Array:
     """Share of a metering edge's area open at ``deflection`` [rad], in (0, 1).
 
     Closed (overlap) up to ``open_at``, linear to fully open at ``full_at``, rounded at both
@@ -43,12 +58,16 @@ def opening(deflection, *, open_at, full_at, eps=0.02):
     return sclip01((deflection - open_at) / (full_at - open_at), eps)
 
 
-def spool_area(area_max, deflection, *, open_at, full_at, eps=0.02):
+def spool_area(
+    area_max: Real, deflection: Real, *, open_at: Real, full_at: Real, eps: float = 0.02
+) -> jax.Array:
     """Metering area [m^2] of an edge that opens with ``deflection`` [rad]."""
     return area_max * opening(deflection, open_at=open_at, full_at=full_at, eps=eps)
 
 
-def priority_spool_target(p_cf, p_ls, *, spring_pressure, stroke_pressure, eps=0.02):
+def priority_spool_target(
+    p_cf: Real, p_ls: Real, *, spring_pressure: Real, stroke_pressure: Real, eps: float = 0.02
+) -> jax.Array:
     """Force-balance position of a priority valve spool, 0 (CF open, EF shut) to 1 (EF open).
 
     The control-flow pressure ``p_cf`` [Pa] pushes the spool against the spring and the
@@ -59,7 +78,18 @@ def priority_spool_target(p_cf, p_ls, *, spring_pressure, stroke_pressure, eps=0
     return sclip01((p_cf - p_ls - spring_pressure) / stroke_pressure, eps)
 
 
-def gear_pump(p_out, p_in, omega, *, displacement, slip, coulomb, viscous, drag_torque, dynamic_viscosity):
+def gear_pump(
+    p_out: Real,
+    p_in: Real,
+    omega: Real,
+    *,
+    displacement: Real,
+    slip: Real,
+    coulomb: Real,
+    viscous: Real,
+    drag_torque: Real,
+    dynamic_viscosity: Real,
+) -> tuple[Real, Real, Real, Real]:
     """Fixed-displacement gear pump, Wilson-type losses (McCandlish-Dorey form).
 
     Parameters
@@ -95,7 +125,7 @@ def gear_pump(p_out, p_in, omega, *, displacement, slip, coulomb, viscous, drag_
     return q, torque, q_leak * dp, t_loss * omega
 
 
-def soft_limit(u, limit):
+def soft_limit(u: Real, limit: Real) -> jax.Array:
     """``u`` limited to ``|u| <= limit`` smoothly: u / (1 + (u/limit)^4)^(1/4).
 
     Within 3 % of ``u`` up to half the limit (unlike tanh, which is 8 % low there), so a
