@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import abc
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
-from ..deferred import jnp
+from ..deferred import jax, jnp
+
+if TYPE_CHECKING:
+    from ..arrays import Real
+    from ..paramtree import ParamTree
 
 
 class Inputs(NamedTuple):
@@ -30,26 +34,28 @@ class Mechanics(abc.ABC):
     state_scale: tuple[float, ...]
 
     @abc.abstractmethod
-    def initial_state(self, p, phi0) -> jnp.ndarray: ...
+    def initial_state(self, p: ParamTree, phi0: Real) -> jax.Array: ...
 
     @abc.abstractmethod
-    def derivatives(self, x, joint_torque, inp: Inputs, p) -> tuple[jnp.ndarray, dict]:
+    def derivatives(
+        self, x: jax.Array, joint_torque: Real, inp: Inputs, p: ParamTree
+    ) -> tuple[jax.Array, dict[str, jax.Array]]:
         """State derivative and signals (dict of named scalars) for a joint torque [N m]."""
 
     @abc.abstractmethod
-    def default_friction(self, p, speed, selector) -> jnp.ndarray:
+    def default_friction(self, p: ParamTree, speed: Real, selector: Real) -> jax.Array:
         """Tire friction coefficient where the cycle gives none, at this travel speed [m/s]."""
 
-    def initial(self, p, inp: Inputs) -> jnp.ndarray:
+    def initial(self, p: ParamTree, inp: Inputs) -> jax.Array:
         """Initial state for the cycle's first inputs."""
         return self.initial_state(p, inp.articulation_cmd)
 
-    def error_weights(self, inp: Inputs):
+    def error_weights(self, inp: Inputs) -> jax.Array | None:
         """Which states the adaptive step's error norm counts (None: all of them)."""
         return None
 
     @staticmethod
-    def articulation(x):
+    def articulation(x: jax.Array) -> tuple[jax.Array, jax.Array]:
         return x[0], x[1]
 
     # A static argument of the compiled simulation: equal models (same class, same attributes; the
@@ -63,7 +69,7 @@ class Mechanics(abc.ABC):
         return hash(type(self))
 
 
-def axle_loads(p):
+def axle_loads(p: ParamTree) -> tuple[jax.Array, jax.Array]:
     """Static axle normal loads [N] (paper eq. 40-41)."""
     v = p.vehicle
     g = v.gravity

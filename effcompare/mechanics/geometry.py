@@ -8,12 +8,18 @@ x is -s), ``ds/dphi`` [m/rad] is negative, and the joint torque is ``F * ds/dphi
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from ..deferred import jax, jnp
+
+if TYPE_CHECKING:
+    from ..arrays import Real
+    from ..paramtree import ParamTree
 
 GEOMETRIES = ("constant_arm", "mounting_points")
 
 
-def actuator_kinematics(phi, geometry: str, p):
+def actuator_kinematics(phi: Real, geometry: str, p: ParamTree) -> tuple[jax.Array, jax.Array]:
     """Return (s, ds/dphi) for the articulation angle ``phi`` [rad]."""
     if geometry == "constant_arm":
         arm = p.joint.arm

@@ -20,9 +20,15 @@ loading, where z saturates and the frame slides at T_max.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from ..components.smooth import sabs
-from ..deferred import jnp
+from ..deferred import jax, jnp
 from .base import Inputs, Mechanics, axle_loads
+
+if TYPE_CHECKING:
+    from ..arrays import Real
+    from ..paramtree import ParamTree
 
 BREAKAWAY = 0.5  # share of the wind-up below which the tire patch is purely elastic
 
@@ -32,13 +38,15 @@ class Standstill(Mechanics):
     state_names = ("phi", "phi_dot", "tire_windup")
     state_scale = (0.1, 0.1, 0.01)
 
-    def initial_state(self, p, phi0):
+    def initial_state(self, p: ParamTree, phi0: Real) -> jax.Array:
         return jnp.stack([phi0, jnp.zeros_like(phi0), jnp.zeros_like(phi0)])
 
-    def default_friction(self, p, speed, selector):
+    def default_friction(self, p: ParamTree, speed: Real, selector: Real) -> jax.Array:
         return p.tires.friction_standstill
 
-    def derivatives(self, x, joint_torque, inp: Inputs, p):
+    def derivatives(
+        self, x: jax.Array, joint_torque: Real, inp: Inputs, p: ParamTree
+    ) -> tuple[jax.Array, dict[str, jax.Array]]:
         phi, phid, z = x[0], x[1], x[2]
         v = p.vehicle
         n_front, _ = axle_loads(p)

@@ -20,17 +20,23 @@ small.
 
 from __future__ import annotations
 
-from ..deferred import jnp
+from typing import TYPE_CHECKING
+
+from ..deferred import jax, jnp
 from .base import Inputs, Mechanics
 from .standstill import Standstill
 from .travelling import Travelling
+
+if TYPE_CHECKING:
+    from ..arrays import Real
+    from ..paramtree import ParamTree
 
 U_LOW, U_HIGH = 0.3, 0.8  # [m/s] blend band
 RELAX_LENGTH = 0.5  # [m] tire wind-up relaxation length while rolling
 KIN_TIME = 0.1  # [s] v, r follow the standstill kinematics
 
 
-def travel_weight(speed):
+def travel_weight(speed: Real) -> jax.Array:
     x = jnp.clip((jnp.abs(speed) - U_LOW) / (U_HIGH - U_LOW), 0.0, 1.0)
     return x * x * (3.0 - 2.0 * x)
 
@@ -44,23 +50,33 @@ class Switching(Mechanics):
         self.one = Standstill()
         self.three = Travelling()
 
-    def initial_state(self, p, phi0):
+    def initial_state(self, p: ParamTree, phi0: Real) -> jax.Array:
         z = jnp.zeros_like(phi0)
         return jnp.stack([phi0, z, z, z, z])
 
-    def default_friction(self, p, speed, selector):
+    def default_friction(self, p: ParamTree, speed: Real, selector: Real) -> jax.Array:
         """Standstill friction blending to rolling friction with speed (the same weight)."""
         w = travel_weight(speed)
         return (1.0 - w) * p.tires.friction_standstill + w * p.tires.friction_travel
 
-    def derivatives(self, x, joint_torque, inp: Inputs, p):
+    def derivatives(
+        self, x: jax.Array, joint_torque: Real, inp: Inputs, p: ParamTree
+    ) -> tuple[jax.Array, dict[str, jax.Array]]:
         phi, phid, z, v, r = (x[i] for i in range(5))
         d1, s1 = self.one.derivatives(jnp.stack([phi, phid, z]), joint_torque, inp, p)
         d3, s3 = self.three.derivatives(jnp.stack([phi, phid, v, r]), joint_torque, inp, p)
         return self.blend(x, d1, s1, d3, s3, inp, p)
 
     @staticmethod
-    def blend(x, d1, s1, d3, s3, inp: Inputs, p):
+    def blend(
+        x: jax.Array,
+        d1: jax.Array,
+        s1: dict[str, jax.Array],
+        d3: jax.Array,
+        s3: dict[str, jax.Array],
+        inp: Inputs,
+        p: ParamTree,
+    ) -> tuple[jax.Array, dict[str, jax.Array]]:
         """The blended derivatives and signals from the 1-DOF (d1, s1) and 3-DOF (d3, s3) ones."""
         phi, phid, z, v, r = (x[i] for i in range(5))
         w = travel_weight(inp.speed)

@@ -35,8 +35,14 @@ M_z = -trail * F_y with trail = C_Malpha/C_alpha, i.e. eq. 38-39 in the linear r
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from ..deferred import jax, jnp
 from .base import Inputs, Mechanics, axle_loads
+
+if TYPE_CHECKING:
+    from ..arrays import Real
+    from ..paramtree import ParamTree
 
 
 def _dot(a, b):
@@ -47,7 +53,7 @@ def _rolling(speed):
     return jnp.sqrt(speed * speed + 0.05**2)
 
 
-def slip_angles(x, u, p):
+def slip_angles(x: jax.Array, u: Real, p: ParamTree) -> tuple[jax.Array, jax.Array]:
     """Front and rear slip angles [rad] (exact; eq. 34-35 are the small-angle forms)."""
     phi, phid, v, r = x[0], x[1], x[2], x[3]
     veh = p.vehicle
@@ -64,7 +70,9 @@ def slip_angles(x, u, p):
     return alpha_f, alpha_r
 
 
-def tire_forces(alpha_f, alpha_r, mu, p):
+def tire_forces(
+    alpha_f: jax.Array, alpha_r: jax.Array, mu: Real, p: ParamTree
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Lateral forces [N] and aligning moments [N m] of the front and rear axles."""
     n_front, n_rear = axle_loads(p)
     t = p.tires
@@ -80,11 +88,11 @@ class Travelling(Mechanics):
     state_names = ("phi", "phi_dot", "lateral_velocity", "yaw_rate")
     state_scale = (0.1, 0.1, 0.1, 0.1)
 
-    def initial_state(self, p, phi0):
+    def initial_state(self, p: ParamTree, phi0: Real) -> jax.Array:
         z = jnp.zeros_like(phi0)
         return jnp.stack([phi0, z, z, z])
 
-    def default_friction(self, p, speed, selector):
+    def default_friction(self, p: ParamTree, speed: Real, selector: Real) -> jax.Array:
         return p.tires.friction_travel
 
     def _inertia(self, acc, x, u, udot, p):
@@ -111,7 +119,9 @@ class Travelling(Mechanics):
         f_p = mr * _dot(ar, vr_p) - i_r * theta_dd
         return jnp.stack([f_v, f_r, f_p])
 
-    def derivatives(self, x, joint_torque, inp: Inputs, p):
+    def derivatives(
+        self, x: jax.Array, joint_torque: Real, inp: Inputs, p: ParamTree
+    ) -> tuple[jax.Array, dict[str, jax.Array]]:
         phi, phid, v, r = x[0], x[1], x[2], x[3]
         u, udot, mu = inp.speed, inp.acceleration, inp.tire_friction
         veh = p.vehicle

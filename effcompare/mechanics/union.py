@@ -20,11 +20,17 @@ each of the two laws once whatever the selection.
 
 from __future__ import annotations
 
-from ..deferred import jnp
+from typing import TYPE_CHECKING
+
+from ..deferred import jax, jnp
 from .base import Inputs, Mechanics
 from .standstill import Standstill
 from .switching import Switching
 from .travelling import Travelling
+
+if TYPE_CHECKING:
+    from ..arrays import Real
+    from ..paramtree import ParamTree
 
 UNION_STATES = ("phi", "phi_dot", "tire_windup", "lateral_velocity", "yaw_rate")
 
@@ -64,21 +70,23 @@ class Union(Mechanics):
             out = jnp.where(sel == k, options[k], out)
         return out
 
-    def initial_state(self, p, phi0):
+    def initial_state(self, p: ParamTree, phi0: Real) -> jax.Array:
         raise TypeError("Union needs the selector: use initial(p, inp)")
 
-    def initial(self, p, inp: Inputs):
+    def initial(self, p: ParamTree, inp: Inputs) -> jax.Array:
         states = [self._scatter(k, m.initial_state(p, inp.articulation_cmd)) for k, m in enumerate(self.models)]
         return self._pick(inp.mechanics, states)
 
-    def default_friction(self, p, speed, selector):
+    def default_friction(self, p: ParamTree, speed: Real, selector: Real) -> jax.Array:
         return self._pick(selector, [m.default_friction(p, speed, selector) for m in self.models])
 
-    def error_weights(self, inp: Inputs):
+    def error_weights(self, inp: Inputs) -> jax.Array:
         masks = [jnp.asarray([1.0 if i in pl else 0.0 for i in range(len(UNION_STATES))]) for pl in self.places]
         return self._pick(inp.mechanics, masks)
 
-    def derivatives(self, x, joint_torque, inp: Inputs, p):
+    def derivatives(
+        self, x: jax.Array, joint_torque: Real, inp: Inputs, p: ParamTree
+    ) -> tuple[jax.Array, dict[str, jax.Array]]:
         phi, phid, z, v, r = (x[i] for i in range(5))
         d1, s1 = self.one.derivatives(jnp.stack([phi, phid, z]), joint_torque, inp, p)
         d3, s3 = self.three.derivatives(jnp.stack([phi, phid, v, r]), joint_torque, inp, p)
