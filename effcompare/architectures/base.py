@@ -16,13 +16,17 @@ chunk, another case of a comparison) are equal and share one compiled program.
 from __future__ import annotations
 
 import abc
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
-from ..deferred import jnp
+from ..deferred import jax, jnp
 from ..energy import CATEGORIES
 from ..limits import COMMON_LIMITS, TRACKING, Limit, SizingAxis, check
 from ..mechanics import Inputs
 from ..params import BuildView, ParamSet
+
+if TYPE_CHECKING:
+    from ..arrays import Real
+    from ..paramtree import ParamTree
 
 
 class Evaluation(NamedTuple):
@@ -56,13 +60,13 @@ HYDRAULIC_SIGNALS = ("p_A_bar", "p_B_bar", "pump_flow_lpm", "peak_pressure_Pa", 
 OPTIONAL_SIGNALS = ("motor_current_A", "bus_power_W", "motor_voltage_V")
 
 
-def tracking_reasons(metrics: dict, ps) -> list[str]:
+def tracking_reasons(metrics: dict, ps: ParamSet) -> list[str]:
     """The articulation requirement every architecture is sized to (``requirement.tracking_max``,
     the shared limit ``limits.TRACKING``)."""
     return check((TRACKING,), metrics, ps)[0]
 
 
-def zero_losses(like) -> dict:
+def zero_losses(like: Real) -> dict[str, jax.Array]:
     z = jnp.zeros_like(like)
     return {c: z for c in CATEGORIES}
 
@@ -118,11 +122,11 @@ class Architecture(abc.ABC, metaclass=_ArchitectureType):
         self.paramset = paramset
 
     @abc.abstractmethod
-    def initial_state(self, p, inp: Inputs, phi0) -> jnp.ndarray:
+    def initial_state(self, p: ParamTree, inp: Inputs, phi0: Real) -> jax.Array:
         """State at the start of a cycle (steady standby)."""
 
     @abc.abstractmethod
-    def evaluate(self, x, phi, phi_dot, inp: Inputs, p) -> Evaluation:
+    def evaluate(self, x: jax.Array, phi: jax.Array, phi_dot: jax.Array, inp: Inputs, p: ParamTree) -> Evaluation:
         """Derivatives and power flows at one instant."""
 
     def required_signals(self) -> tuple[str, ...]:
@@ -135,7 +139,7 @@ class Architecture(abc.ABC, metaclass=_ArchitectureType):
         """Every limit a run of this architecture is held to: its own, then the shared ones."""
         return (*self.limits, *COMMON_LIMITS)
 
-    def feasibility(self, metrics: dict, ps) -> list[str]:
+    def feasibility(self, metrics: dict, ps: ParamSet) -> list[str]:
         """Reasons this run breaks a limit (empty list if none), from ``all_limits``; a limit
         whose metric ``metrics`` lacks is left out."""
         return check(self.all_limits, metrics, ps)[0]

@@ -44,6 +44,7 @@ Power flows, each >= 0, close exactly at every instant (tests/architectures):
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 from ..components.accumulator import accumulator_capacitance, accumulator_energy
 from ..components.cylinder import cylinder_areas, cylinder_force, cylinder_motion  # noqa: F401  (cylinder_areas: for plug-in authors)
@@ -63,6 +64,10 @@ from ..deferred import jax, jnp
 from ..limits import Limit, SizingAxis
 from ..mechanics import Inputs
 from .base import Architecture, Evaluation, tracking_reasons, zero_losses  # noqa: F401  (tracking_reasons: for plug-in authors)
+
+if TYPE_CHECKING:
+    from ..arrays import Real
+    from ..paramtree import ParamTree
 
 BAR = 1e5
 # rounding of the pressure cut-off's min (in swash fraction)
@@ -143,7 +148,9 @@ class DCPump(Architecture):
         self.loss_poly = self.pump_model.poly
 
     # ------------------------------------------------------------------ pieces
-    def pump(self, beta, omega, dp_ch, r_line, p):
+    def pump(
+        self, beta: Real, omega: Real, dp_ch: Real, r_line: Real, p: ParamTree
+    ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
         """Main pump (components.pump) with a hose of resistance ``r_line`` on each port: flow into
         node 1, port pressure difference, torque, volumetric and torque loss."""
         scale = p["pump.loss_scale"] if "pump.loss_scale" in p else None  # the synthetic map's uncertainty
@@ -151,7 +158,22 @@ class DCPump(Architecture):
                             line_resistance=r_line)
         return f.flow, f.port_dp, f.torque, f.loss_volumetric, f.loss_torque
 
-    def controller(self, phi, phi_dot, dsdphi, a1, a2, omega, p1, p2, dp1, dp2, dp_filt, inp: Inputs, p):
+    def controller(
+        self,
+        phi: jax.Array,
+        phi_dot: jax.Array,
+        dsdphi: jax.Array,
+        a1: jax.Array,
+        a2: jax.Array,
+        omega: jax.Array,
+        p1: jax.Array,
+        p2: jax.Array,
+        dp1: Real,
+        dp2: Real,
+        dp_filt: jax.Array,
+        inp: Inputs,
+        p: ParamTree,
+    ) -> tuple[jax.Array, jax.Array, dict[str, jax.Array]]:
         """Swash-plate command, the rate of the load-pressure filter state and signals.
 
         ``control.schedule = "fixed"``: the hand-set proportional controller of section 5 (gain
@@ -206,7 +228,7 @@ class DCPump(Architecture):
         return beta_cmd, (dp_load - dp_filt) / ctl.pressure_feedback_time, signals
 
     # ------------------------------------------------------------------ interface
-    def initial_state(self, p, inp: Inputs, phi0):
+    def initial_state(self, p: ParamTree, inp: Inputs, phi0: Real) -> jax.Array:
         lp_ = p.low_pressure
         omega = p.pump.speed_ratio * inp.engine_speed
         q_charge = p.charge_pump.displacement * omega
@@ -214,7 +236,7 @@ class DCPump(Architecture):
         z = jnp.zeros_like(phi0)
         return jnp.stack([p0 + z, p0 + z, p0 + z, z, z, z, z, z, z])
 
-    def evaluate(self, x, phi, phi_dot, inp: Inputs, p) -> Evaluation:
+    def evaluate(self, x: jax.Array, phi: jax.Array, phi_dot: jax.Array, inp: Inputs, p: ParamTree) -> Evaluation:
         p1, p2, plp, y, ydot, beta, lift1, lift2, dp_filt = (x[i] for i in range(9))
         fl, cyl = p.fluid, p.cylinder
         K, rho = fl.bulk_modulus, fl.density

@@ -96,12 +96,17 @@ motor fast, a long one needs more torque).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 from ..components.smooth import sabs, spos
-from ..deferred import jnp
+from ..deferred import jax, jnp
 from ..limits import Limit, SizingAxis
 from ..mechanics import Inputs, actuator_kinematics
 from .base import Architecture, Evaluation, zero_losses
+
+if TYPE_CHECKING:
+    from ..arrays import Real
+    from ..paramtree import ParamTree
 
 # share of limits.motor_current at which the drive counts as current-limited: with the clip's
 # sharpness n = 16 the current reaches it when the demand is 6 % above the limit
@@ -111,7 +116,9 @@ CURRENT_SATURATED = 0.98
 VOLTAGE_HEADROOM = 0.95
 
 
-def stage(effort_out, ratio, power_out, eta_forward, eta_back, eps):
+def stage(
+    effort_out: Real, ratio: Real, power_out: Real, eta_forward: Real, eta_back: Real, eps: Real
+) -> tuple[jax.Array, jax.Array]:
     """A gear or screw stage: input effort [N m] and its loss [W] (>= 0 in every quadrant).
 
     effort_out : force or torque at the stage output [N or N m]
@@ -125,7 +132,7 @@ def stage(effort_out, ratio, power_out, eta_forward, eta_back, eps):
     return effort_out * ratio * (1.0 + c), power_out * c
 
 
-def smooth_clip(y, sharpness):
+def smooth_clip(y: Real, sharpness: float) -> jax.Array:
     """y / (1 + |y|^n)^(1/n): linear for |y| << 1, saturating at +-1."""
     return y / (1.0 + jnp.abs(y) ** sharpness) ** (1.0 / sharpness)
 
@@ -208,11 +215,13 @@ class Electric(Architecture):
 
     # ------------------------------------------------------------------ pieces
     @staticmethod
-    def lead_per_motor_rad(p):
+    def lead_per_motor_rad(p: ParamTree) -> jax.Array:
         """Nut travel per motor radian L [m/rad]."""
         return p.screw.lead / p.gear.ratio
 
-    def current_command(self, phi, dsdphi, omega_m, inp: Inputs, p):
+    def current_command(
+        self, phi: jax.Array, dsdphi: jax.Array, omega_m: jax.Array, inp: Inputs, p: ParamTree
+    ) -> tuple[jax.Array, jax.Array]:
         """Unclipped current command [A] and the clipped current [A]."""
         ctl = p.control
         lm = self.lead_per_motor_rad(p)
@@ -225,7 +234,9 @@ class Electric(Architecture):
         return i_cmd, i_max * smooth_clip(i_cmd / i_max, self.sharpness)
 
     @staticmethod
-    def motor(i, omega, p):
+    def motor(
+        i: jax.Array, omega: jax.Array, p: ParamTree
+    ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
         """Electromagnetic torque, drag torques and electric/mechanical losses of the motor."""
         m, num = p.motor, p.numerics
         t_em = m.torque_constant * i
@@ -236,14 +247,14 @@ class Electric(Architecture):
         return t_em, t_fe, t_fr, p_copper, t_fe * omega, t_fr * omega
 
     @staticmethod
-    def inverter_loss(i, p):
+    def inverter_loss(i: jax.Array, p: ParamTree) -> jax.Array:
         inv = p.inverter
         return inv.standby_power + sabs(i, p.numerics.current_rounding) * (
             inv.conduction_drop + inv.switching_factor * p.bus.voltage
         )
 
     @staticmethod
-    def alternator(p_bus, engine_speed, p):
+    def alternator(p_bus: jax.Array, engine_speed: Real, p: ParamTree) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Alternator electric output, brake-resistor power and mechanical input [W]."""
         alt = p.alternator
         p_alt = spos(p_bus, p.numerics.bus_power_rounding)
@@ -252,11 +263,11 @@ class Electric(Architecture):
         return p_alt, p_brake, shaft
 
     # ------------------------------------------------------------------ interface
-    def initial_state(self, p, inp: Inputs, phi0):
+    def initial_state(self, p: ParamTree, inp: Inputs, phi0: Real) -> jax.Array:
         z = jnp.zeros_like(phi0)
         return jnp.stack([z, z])
 
-    def evaluate(self, x, phi, phi_dot, inp: Inputs, p) -> Evaluation:
+    def evaluate(self, x: jax.Array, phi: jax.Array, phi_dot: jax.Array, inp: Inputs, p: ParamTree) -> Evaluation:
         omega, delta = x[0], x[1]
         num = p.numerics
         s, dsdphi = actuator_kinematics(phi, self.geometry, p)

@@ -75,7 +75,7 @@ def resolve_architecture(name_or_path: str) -> tuple[Architecture, ParamSet]:
     return build(ps), ps
 
 
-def as_architecture(ref) -> tuple[Architecture, ParamSet]:
+def as_architecture(ref: str | os.PathLike[str] | ParamSet | Architecture) -> tuple[Architecture, ParamSet]:
     """``resolve_architecture`` for a name or path; a ParamSet is built, an architecture object
     is taken as it is (with its parameters)."""
     if isinstance(ref, Architecture):

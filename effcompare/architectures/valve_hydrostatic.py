@@ -59,6 +59,7 @@ valve's open centre and neutral check to tank), Q_EF p_bypass. Both parts are al
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 from ..components.cylinder import cylinder_force, cylinder_motion
 from ..components.hydraulics import (
@@ -83,6 +84,10 @@ from ..deferred import jax, jnp
 from ..limits import Limit, SizingAxis
 from ..mechanics import Inputs
 from .base import Architecture, Evaluation, zero_losses
+
+if TYPE_CHECKING:
+    from ..arrays import Real
+    from ..paramtree import ParamTree
 
 BAR = 1e5
 PUMP_TYPES = ("gear", "load_sensing")
@@ -203,7 +208,7 @@ class ValveHydrostatic(Architecture):
         return su.ls_drain_area * (1.0 - opening(theta_abs, open_at=0.0, full_at=su.ls_drain_closed))
 
     # ------------------------------------------------------------------ interface
-    def initial_state(self, p, inp: Inputs, phi0):
+    def initial_state(self, p: ParamTree, inp: Inputs, phi0: Real) -> jax.Array:
         """Standby at zero deflection: the hand calculation of the standby point.
 
         LS line: the pilot flow from CF drains through the neutral LS drain, so
@@ -246,7 +251,7 @@ class ValveHydrostatic(Architecture):
             state.append(beta)
         return jnp.stack(state)
 
-    def evaluate(self, x, phi, phi_dot, inp: Inputs, p) -> Evaluation:
+    def evaluate(self, x: jax.Array, phi: jax.Array, phi_dot: jax.Array, inp: Inputs, p: ParamTree) -> Evaluation:
         pP, pCF, pM, pLS, p1, p2, theta, xpv = (x[i] for i in range(8))
         fl, cyl, su, pv, num = p.fluid, p.cylinder, p.steering_unit, p.priority_valve, p.numerics
         K, rho = fl.bulk_modulus, fl.density
