@@ -63,6 +63,7 @@ a batch's memory grows with the variant count, not variants x steps.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -76,13 +77,17 @@ from .mechanics import Inputs, Mechanics
 from .options import SolverOptions
 from .rosenbrock import GAMMA, rodas3_step, rodas4_step
 
+if TYPE_CHECKING:
+    from .architectures import Architecture
+    from .paramtree import ParamTree
+
 _T_EPS = 1e-9  # [s] adaptive: a cycle row or sample this close ahead counts as reached
 
 
 ENGINE_STATE_SCALE = 100.0  # [rad/s] scale of the governed engine's speed state (~1000 rpm)
 
 
-def model_initial_state(arch, mech: Mechanics, p, inp0: Inputs):
+def model_initial_state(arch: Architecture, mech: Mechanics, p: ParamTree, inp0: Inputs) -> jax.Array:
     """The model state at the cycle's start, ``[architecture, mechanics, (engine speed)]`` (SI).
 
     With the governed engine (``engine.governor``, effcompare/engine.py) its speed is the last
@@ -98,7 +103,7 @@ def model_initial_state(arch, mech: Mechanics, p, inp0: Inputs):
     return jnp.concatenate(parts)
 
 
-def model_state_scale(arch, mech: Mechanics) -> tuple[float, ...]:
+def model_state_scale(arch: Architecture, mech: Mechanics) -> tuple[float, ...]:
     """The scale of each model state (``model_initial_state``'s layout)."""
     extra = (ENGINE_STATE_SCALE,) if engine_model(arch.paramset).governed else ()
     return tuple(arch.state_scale) + tuple(mech.state_scale) + extra
@@ -225,7 +230,9 @@ FUEL_RATE_SCALE = 1e3 * 0.25 / 3.6e6
 _UNCONTROLLED = ("tracking_sq",)
 
 
-def simulate(arch, mech: Mechanics, options: SolverOptions, n_out: int, per: int, p, cyc: CycleArrays):
+def simulate(
+    arch: Architecture, mech: Mechanics, options: SolverOptions, n_out: int, per: int, p: ParamTree, cyc: CycleArrays
+) -> dict[str, Any]:
     """Simulate one variant (pure; jit with arch, mech, options, n_out, per static).
 
     The integrator's state is ``z = [x / scale, t, Q]``: the scaled model state (architecture,

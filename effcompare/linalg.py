@@ -37,10 +37,14 @@ Not differentiable in reverse mode (``custom_vmap``); the fixed-step method, whi
 from __future__ import annotations
 
 import functools
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 from jax.custom_batching import custom_vmap
+
+# the LU's entries (one array over the lanes each, row by row) and the backward-error check
+Factors = tuple[list[list[Any]], Any]
 
 BACKWARD_ERROR_TOL = 1e-10  # the relative (normwise) backward error accepted from the elimination
 
@@ -132,7 +136,7 @@ def _solve_entries(factors, b):
 
 
 @custom_vmap
-def factor(w):
+def factor(w: jax.Array) -> Factors:
     """Factors of the n x n matrix ``w`` for ``solve`` (a pytree: the LU's entries, one array each,
     and the factorisation's backward-error check)."""
     return _factors(w)
@@ -153,7 +157,7 @@ def _factor_vmap(axis_size, in_batched, w):
 
 
 @custom_vmap
-def solve(factors, b):
+def solve(factors: Factors, b: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(x, ok): x solves W x = b; ok is false where the factorisation failed its backward-error
     check (or W is not finite)."""
     x, ok = _solve_entries(factors, [b[i] for i in range(b.shape[0])])

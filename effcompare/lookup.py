@@ -11,13 +11,20 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .mechanics import Inputs, Mechanics
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from .arrays import Real
+    from .cycles import Cycle
+    from .paramtree import ParamTree
 
 PROGRAM_ROWS_MIN = 512
 
@@ -55,7 +62,9 @@ class CycleArrays:
     bin_rate: Any = None
 
     @classmethod
-    def from_cycle(cls, cycle, rows: int | None = None, mechanics: int = 0, bins: int | None = 0) -> CycleArrays:
+    def from_cycle(
+        cls, cycle: Cycle, rows: int | None = None, mechanics: int = 0, bins: int | None = 0
+    ) -> CycleArrays:
         """``rows``: pad to that many rows; ``bins``: the row lookup's bins, at least that many
         (cycles run by one compiled program share its shape: ``stack``); None: no row lookup
         (the binary search)."""
@@ -81,7 +90,7 @@ class CycleArrays:
         )
 
     @classmethod
-    def for_program(cls, cycle, mechanics: int = 0) -> CycleArrays:
+    def for_program(cls, cycle: Cycle, mechanics: int = 0) -> CycleArrays:
         """The cycle as ``run`` passes it to a compiled program: padded to ``program_rows`` rows and
         at least as many row-lookup bins, so that cycles of one mechanics model and size class
         share one program (the padded rows lie after the cycle's end and are never reached; the
@@ -90,7 +99,9 @@ class CycleArrays:
         return cls.from_cycle(cycle, rows, mechanics, bins=rows)
 
     @classmethod
-    def stack(cls, cycles, mechanics=None, rows: int | None = None) -> CycleArrays:
+    def stack(
+        cls, cycles: Sequence[Cycle], mechanics: Sequence[int] | None = None, rows: int | None = None
+    ) -> CycleArrays:
         """Several cycles as one CycleArrays with a leading cycle axis (padded to the most rows, or
         ``rows`` and at least as many row-lookup bins, the row lookups to the largest shapes), for
         a call vmapped over cycles."""
@@ -103,7 +114,7 @@ class CycleArrays:
         arrays = [cls.from_cycle(c, rows, k, bins) for c, k in zip(cycles, mechanics, strict=False)]
         return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *arrays)
 
-    def tree_flatten(self):
+    def tree_flatten(self) -> tuple[tuple[Any, ...], None]:
         return (
             self.time,
             self.cmd,
@@ -118,7 +129,7 @@ class CycleArrays:
         ), None
 
     @classmethod
-    def tree_unflatten(cls, aux, children):
+    def tree_unflatten(cls, aux: None, children: Sequence[Any]) -> CycleArrays:
         return cls(*children)
 
 
@@ -126,7 +137,7 @@ ROW_LOOKUP_CORRECTIONS = 3  # rows a bin of the row lookup holds at most (row_in
 ROW_LOOKUP_MAX_BINS = 1 << 16  # 256 kB of int32; a table that needs more falls back to the binary search
 
 
-def row_lookup(t, min_bins: int = 0):
+def row_lookup(t: np.ndarray, min_bins: int = 0) -> tuple[np.ndarray, float] | tuple[None, None]:
     """The row lookup of the sorted row times ``t`` (from 0): (bins, bins per second), or
     (None, None) for the binary search.
 
@@ -165,7 +176,7 @@ def row_lookup(t, min_bins: int = 0):
     return starts.astype(np.int32), m / span
 
 
-def row_index(cyc: CycleArrays, x):
+def row_index(cyc: CycleArrays, x: jax.Array) -> jax.Array:
     """``searchsorted(cyc.time, x, side="right")`` (0 .. rows): the count of rows at or before x.
 
     Through the row lookup (``row_lookup``): a bin index, one gather and
@@ -207,7 +218,7 @@ def _slope_at(i, tgrid, values):
     return (values[i] - values[i - 1]) / (tgrid[i] - tgrid[i - 1])
 
 
-def command_rate(cyc: CycleArrays, t, window, i=None):
+def command_rate(cyc: CycleArrays, t: jax.Array, window: Real | None, i: jax.Array | None = None) -> jax.Array:
     """The articulation command's rate as the controller sees it [rad/s].
 
     ``window`` [s] (the architecture's ``control.rate_window``): the command's change over the
@@ -232,7 +243,7 @@ def command_rate(cyc: CycleArrays, t, window, i=None):
     return jnp.where(window > 0.0, windowed, slope)  # 0: the table's slope
 
 
-def inputs_at(cyc: CycleArrays, t, p, mechanics: Mechanics) -> Inputs:
+def inputs_at(cyc: CycleArrays, t: jax.Array, p: ParamTree, mechanics: Mechanics) -> Inputs:
     tg = cyc.time
     i = _interp_index(cyc, t)  # one row lookup for every column (jnp.interp searched per column)
     interp = functools.partial(_interp_at, i, t, tg)

@@ -9,10 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+if TYPE_CHECKING:
+    from .paramtree import ParamTree
 
 LANES_MIN_BATCH = 128  # linear_solver="auto": the batch-vectorised elimination from this many variants (below,
 # its ~8 s longer compile costs more than it saves: ~10 ms per variant on static_loading)
@@ -85,7 +89,7 @@ class SolverOptions:
         if not self.max_step > 0.0:
             raise ValueError(f"solver max_step must be positive, not {self.max_step!r}")
 
-    def lands_on_rows(self, params):
+    def lands_on_rows(self, params: ParamTree) -> bool | jax.Array:
         """Whether adaptive steps land on the cycle rows for these parameters (``land_on_rows``).
 
         Automatic (None): where the command rate is the table's staircase slope, i.e. without a

@@ -31,7 +31,10 @@ import hashlib
 import os
 import threading
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from jax.export import Exported
 
 _STORE: Path | None = None
 _EVENTS: list[dict[str, Any]] = []
@@ -140,7 +143,7 @@ def summary(evts: list[dict[str, Any]]) -> dict[str, Any]:
     return {"store": None if _STORE is None else str(_STORE), **counts, "events": evts}
 
 
-def load(name: str):
+def load(name: str) -> Exported | None:
     """The stored Exported of ``name``, or None (not stored, or unreadable: then logged)."""
     if _STORE is None:
         return None
@@ -161,7 +164,7 @@ def load(name: str):
         return None
 
 
-def save(name: str, exported) -> str:
+def save(name: str, exported: Exported) -> str:
     """Write ``exported`` under ``name`` (atomically: a reader never sees half a file); "" when
     stored, else why not."""
     if _STORE is None:

@@ -10,10 +10,23 @@ builds from the model's own right-hand side.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+if TYPE_CHECKING:
+    from .arrays import Real
+
+# g(z) -> (f(z), (f(z), aux)), and jac(z) -> (J, (f(z), aux)); aux: the model's signals at z, a
+# pytree the step passes through
+StepFunction = Callable[[jax.Array], tuple[jax.Array, Any]]
+# factorize(J, gamma h) -> solve, solve(r) -> (u, ok) with (I - gamma h J) u = r
+Factorize = Callable[[jax.Array, Any], Callable[[jax.Array], tuple[jax.Array, jax.Array]]]
+# (z_new, error estimate, aux at z, all solves ok, f(z), f at the embedded solution)
+StepResult = tuple[jax.Array, jax.Array, Any, jax.Array, jax.Array, jax.Array]
 
 GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 # RODAS4 (Hairer and Wanner, Solving ODEs II, 2nd ed. 1996, sec. IV.7) in the transformed form of
@@ -31,7 +44,9 @@ RODAS4_C = np.array([[_RODAS4_C[i * (i - 1) // 2 + j] if j < i else 0.0 for j in
 RODAS4_GAMMA = 0.25
 
 
-def rodas3_step(g, factorize, z, h, jac=None):
+def rodas3_step(
+    g: StepFunction, factorize: Factorize, z: jax.Array, h: Real, jac: StepFunction | None = None
+) -> StepResult:
     """One RODAS3 step of z' = f(z) (module docstring), ``g(z) -> (f(z), (f(z), aux))``,
     ``factorize(J, gamma h) -> solve``, ``solve(r) -> (u, ok)`` with (I - gamma h J) u = r.
 
@@ -41,9 +56,9 @@ def rodas3_step(g, factorize, z, h, jac=None):
     e = (0, 0, 0, 1), gamma = 1/2), checked by tests/test_integrator.py (orders 3 and 2, stiff decay).
     ``jac(z) -> (J, (f(z), aux))``: the Jacobian (default ``jax.jacfwd(g, has_aux=True)``).
     """
-    jac, (f0, aux0) = (jac or jax.jacfwd(g, has_aux=True))(z)
+    jmat, (f0, aux0) = (jac or jax.jacfwd(g, has_aux=True))(z)
     gh = 0.5 * h  # gamma h, gamma = 1/2
-    solve = factorize(jac, gh)  # (1/(gamma h) - J) K = r  <=>  K = gamma h (I - gamma h J)^-1 r
+    solve = factorize(jmat, gh)  # (1/(gamma h) - J) K = r  <=>  K = gamma h (I - gamma h J)^-1 r
     u1, ok1 = solve(f0)
     k1 = gh * u1
     u2, ok2 = solve(f0 + (4.0 / h) * k1)  # stage 2 reuses f(z)
@@ -58,7 +73,9 @@ def rodas3_step(g, factorize, z, h, jac=None):
     return z4 + k4, k4, aux0, ok1 & ok2 & ok3 & ok4, f0, f4
 
 
-def rodas4_step(g, factorize, z, h, jac=None):
+def rodas4_step(
+    g: StepFunction, factorize: Factorize, z: jax.Array, h: Real, jac: StepFunction | None = None
+) -> StepResult:
     """One RODAS4 step of z' = f(z) (module docstring), with ``g``, ``factorize`` and ``jac`` as for
     ``rodas3_step``. Stages 2-6 run in a ``lax.scan`` over the rows of A and C, so the program
     holds one copy of the model for them (unrolled, the six evaluations made valve_hydrostatic's
@@ -70,9 +87,9 @@ def rodas4_step(g, factorize, z, h, jac=None):
     """
     a_rows, c_rows = jnp.asarray(RODAS4_A, z.dtype), jnp.asarray(RODAS4_C, z.dtype)
     s = a_rows.shape[0]
-    jac, (f0, aux0) = (jac or jax.jacfwd(g, has_aux=True))(z)
+    jmat, (f0, aux0) = (jac or jax.jacfwd(g, has_aux=True))(z)
     gh = RODAS4_GAMMA * h
-    solve = factorize(jac, gh)  # (1/(gamma h) - J) K = r  <=>  K = gamma h (I - gamma h J)^-1 r
+    solve = factorize(jmat, gh)  # (1/(gamma h) - J) K = r  <=>  K = gamma h (I - gamma h J)^-1 r
     u1, ok1 = solve(f0)
     ks0 = jnp.zeros((s,) + z.shape, z.dtype).at[0].set(gh * u1)
 

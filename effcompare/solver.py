@@ -17,7 +17,9 @@ import collections
 import functools
 import os
 import threading
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import jax
 import numpy as np
@@ -49,6 +51,14 @@ from .lookup import (  # noqa: F401
 from .options import LANES_MIN_BATCH, SolverOptions  # noqa: F401
 from .params import tracing
 from .rosenbrock import GAMMA, RODAS4_A, RODAS4_C, RODAS4_GAMMA, rodas3_step, rodas4_step  # noqa: F401
+
+if TYPE_CHECKING:
+    from .architectures import Architecture
+    from .cycles import Cycle
+    from .mechanics import Mechanics
+    from .paramtree import ParamTree
+
+T = TypeVar("T")  # a pytree of variants (a ParamTree of stacked leaves), returned as it came
 
 # XLA CPU compile options for every simulation program. The MLIR fusion emitters (XLA's CPU default
 # in this jaxlib) take about twice as long to compile these programs as the classic elemental
@@ -151,11 +161,11 @@ class Program:
     def __call__(self, *args):
         return executable(self, *args)(*args)
 
-    def lower(self, *args):
+    def lower(self, *args: Any) -> jax.stages.Lowered:
         """``jax.jit(fn).lower``: the program traced in this process."""
         return self.jitted.lower(*args)
 
-    def compile(self, *args):
+    def compile(self, *args: Any) -> Callable[..., Any]:
         """A callable of ``args``'s structure running the compiled program: the stored export
         where the store has it, else exported now (and stored), else (the store off, or the
         export failed: logged) ``jitted`` compiled directly."""
@@ -206,7 +216,7 @@ def batch_devices(n: int) -> int:
     return max(1, min(len(jax.devices()), n))
 
 
-def jit(fn, **kw):
+def jit(fn: Callable[..., Any], **kw: Any) -> jax.stages.Wrapped:
     """``jax.jit`` with effcompare's compile options (``COMPILER_OPTIONS``)."""
     return jax.jit(fn, compiler_options=dict(COMPILER_OPTIONS) or None, **kw)
 
@@ -238,7 +248,7 @@ def host_threads() -> int:
         raise ValueError(f"EFFCOMPARE_THREADS={env!r} is not a whole number of threads") from None
 
 
-def executable(jitted, *args):
+def executable(jitted: Program | jax.stages.Wrapped, *args: Any) -> Callable[..., Any]:
     """The compiled executable of ``jitted`` for these argument shapes (compiled once, then reused).
 
     Ahead-of-time, so that the compile is done once before threads call it (and can be timed
@@ -257,7 +267,7 @@ def executable(jitted, *args):
     return ex
 
 
-def split_batch(params, threads: int):
+def split_batch(params: T, threads: int) -> tuple[list[T], int]:
     """(parts, n): the leading (variant) axis cut into ``threads`` equal parts, the last padded
     by repeating the last variant so that every part has the same shape (one compile)."""
     n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0])
@@ -284,7 +294,7 @@ def lanes_per_device(n: int, devices: int = 1) -> int:
     return -(-per_call // devices)
 
 
-def chunk_batch(params, devices: int = 1):
+def chunk_batch(params: T, devices: int = 1) -> tuple[list[T], int]:
     """(chunks, n): the variants of ``params`` in k equal chunks of at most
     ``MAX_LANES_PER_DEVICE`` x ``devices`` variants, each a multiple of ``devices`` (the last padded
     by repeating the last variant: one shape, one compile). One chunk when the batch fits."""
@@ -296,7 +306,14 @@ def chunk_batch(params, devices: int = 1):
     return [jax.tree_util.tree_map(lambda a, i=i: np.asarray(a)[i * m : (i + 1) * m], padded) for i in range(k)], n
 
 
-def call_batched(jitted, params, cyc, threads: int | None = None, compiled=None, devices: int = 1):
+def call_batched(
+    jitted: Program | jax.stages.Wrapped,
+    params: ParamTree,
+    cyc: CycleArrays,
+    threads: int | None = None,
+    compiled: Callable[..., Any] | None = None,
+    devices: int = 1,
+) -> dict[str, Any]:
     """Run a vmapped, jitted simulation over the variants of ``params`` on ``threads`` host threads.
 
     With one thread (the default, see ``host_threads``) the batch runs in sequential calls of one
@@ -323,7 +340,7 @@ def call_batched(jitted, params, cyc, threads: int | None = None, compiled=None,
     return jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:n], *outs)
 
 
-def pad_batch(params, multiple: int):
+def pad_batch(params: T, multiple: int) -> T:
     """``params`` (leading axis: the variants) padded to a multiple of ``multiple`` variants by
     repeating the last one."""
     n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0])
@@ -334,7 +351,16 @@ def pad_batch(params, multiple: int):
     return jax.tree_util.tree_map(lambda a: np.asarray(a)[idx], params)
 
 
-def run(arch, mech, params, cycle, options: SolverOptions = SolverOptions(), *, batched=False, threads=None):
+def run(
+    arch: Architecture,
+    mech: Mechanics,
+    params: ParamTree,
+    cycle: Cycle | CycleArrays,
+    options: SolverOptions = SolverOptions(),
+    *,
+    batched: bool = False,
+    threads: int | None = None,
+) -> dict[str, Any]:
     """Run one variant (``batched=False``) or a batch whose params leaves lead with the variant axis.
 
     ``cycle``: a Cycle, or CycleArrays already built (cycles padded to one shape share a program).
@@ -359,7 +385,13 @@ def run(arch, mech, params, cycle, options: SolverOptions = SolverOptions(), *, 
     return out
 
 
-def run_cycles(arch, mech, params, cycles, options: SolverOptions = SolverOptions()):
+def run_cycles(
+    arch: Architecture,
+    mech: Mechanics,
+    params: ParamTree,
+    cycles: Sequence[Cycle],
+    options: SolverOptions = SolverOptions(),
+) -> list[dict[str, Any]]:
     """Run one variant on several cycles in one vmapped call.
 
     One compilation serves them all: the cycles are padded to the same row count. ``mech`` is
@@ -376,7 +408,7 @@ def run_cycles(arch, mech, params, cycles, options: SolverOptions = SolverOption
     longest = max(c.duration for c in cycles)
     n_out, per = program_grid(options, longest)
     union = isinstance(mech, Union)
-    sel = [mech.index(c.mechanics) if union else 0 for c in cycles]
+    sel = [mech.index(c.mechanics) if isinstance(mech, Union) else 0 for c in cycles]
     stacked = CycleArrays.stack(cycles, sel, rows=program_rows(max(c.time.size for c in cycles)))
     fn = _compiled(arch, mech, options.for_batch(len(cycles)), n_out, per, False, True)
     out = jax.tree_util.tree_map(np.asarray, executable(fn, params, stacked)(params, stacked))

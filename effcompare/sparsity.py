@@ -21,6 +21,9 @@ for entry (tests/test_sparsity.py checks it bitwise against ``jax.jacfwd``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -159,7 +162,7 @@ def _rule(eqn, ins, n):
     return _everything(ins, outvars, n)
 
 
-def jacobian_pattern(fun, x, *args) -> np.ndarray:
+def jacobian_pattern(fun: Callable[..., jax.Array], x: jax.Array, *args: Any) -> np.ndarray:
     """The structural sparsity of d fun(x, *args) / d x: a (len(fun(...)), len(x)) bool array.
 
     ``fun`` maps a vector ``x`` (and ``args``, held fixed) to a vector; only the shapes and
@@ -260,7 +263,9 @@ def colouring(pattern: np.ndarray) -> np.ndarray:
     return best if exact is None or exact.max() >= best.max() else exact
 
 
-def jacfwd(fun, pattern: np.ndarray):
+def jacfwd(
+    fun: Callable[[jax.Array], tuple[jax.Array, Any]], pattern: np.ndarray
+) -> Callable[[jax.Array], tuple[jax.Array, Any]]:
     """``jax.jacfwd(fun, has_aux=True)`` for ``fun(x) -> (vector, aux)`` with the Jacobian's
     ``pattern`` known: one tangent per colour of ``colouring(pattern)`` instead of one per column.
     Returns ``jac(x) -> (J, aux)``; the entries outside the pattern are zero."""
