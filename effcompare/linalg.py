@@ -37,14 +37,13 @@ Not differentiable in reverse mode (``custom_vmap``); the fixed-step method, whi
 from __future__ import annotations
 
 import functools
-from typing import Any
 
 import jax
 import jax.numpy as jnp
 from jax.custom_batching import custom_vmap
 
 # the LU's entries (one array over the lanes each, row by row) and the backward-error check
-Factors = tuple[list[list[Any]], Any]
+Factors = tuple[list[list[jax.Array]], jax.Array]
 
 BACKWARD_ERROR_TOL = 1e-10  # the relative (normwise) backward error accepted from the elimination
 

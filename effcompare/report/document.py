@@ -16,7 +16,9 @@ import json
 import math
 import os
 import shlex
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any, TypeGuard
 
 import numpy as np
 import pandas as pd
@@ -194,7 +196,7 @@ def _read_summary(path: Path) -> pd.DataFrame:
     return frame
 
 
-def load_run(run_dir) -> RunData:
+def load_run(run_dir: str | os.PathLike[str]) -> RunData:
     """Read and check a run folder; raises InputError with one sentence when it does not fit."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -225,11 +227,11 @@ def load_run(run_dir) -> RunData:
 
 
 # =============================================================================== formatting
-def _isnum(v) -> bool:
+def _isnum(v: object) -> TypeGuard[int | float | np.integer | np.floating]:
     return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and math.isfinite(float(v))
 
 
-def fmt(v, decimals: int = 3, scale: float = 1.0) -> str:
+def fmt(v: object, decimals: int = 3, scale: float = 1.0) -> str:
     """Fixed decimals; '–' for missing; 3 significant digits when the fixed form would read 0 and
     the value is within three decades of the last digit shown (a 0.04 J loss in a kJ column reads
     4e-05); below that, 0 (the smooth valve laws leave losses like 1.8e-55 kJ where a valve never
@@ -243,7 +245,7 @@ def fmt(v, decimals: int = 3, scale: float = 1.0) -> str:
     return s
 
 
-def kj(v) -> str:
+def kj(v: object) -> str:
     return fmt(v, 3, 1e-3)
 
 
@@ -268,10 +270,16 @@ def _row_class(row) -> str | None:
 
 
 def _pct(part, whole) -> float:
-    return 100.0 * part / whole if _isnum(part) and _isnum(whole) and whole != 0 else float("nan")
+    return float(100.0 * part / whole) if _isnum(part) and _isnum(whole) and whole != 0 else float("nan")
 
 
 # =============================================================================== document
+# a run of text: a string, or a list of str, ("code", s) and ("b", s) pieces; ``object`` because the
+# callers build these lists as literals of mixed pieces (inferred list[object]) and the renderers
+# tell the pieces apart by isinstance
+Run = object
+
+
 class Doc:
     """Blocks: ("h", level, text) ("p", runs) ("ul", [runs]) ("table", header, rows, classes, note)
     ("fig", path, caption, number). Runs: a string, or a list of str / ("code", s) / ("b", s)."""
@@ -279,20 +287,22 @@ class Doc:
     def __init__(self):
         self.blocks = []
 
-    def h(self, level, text):
+    def h(self, level: int, text: str) -> None:
         self.blocks.append(("h", level, text))
 
-    def p(self, *runs):
+    def p(self, *runs: Run) -> None:
         self.blocks.append(("p", list(runs)))
 
-    def ul(self, items):
+    def ul(self, items: Sequence[Run | list[Run]]) -> None:
         if items:
             self.blocks.append(("ul", [it if isinstance(it, list) else [it] for it in items]))
 
-    def table(self, header, rows, classes=None):
+    def table(
+        self, header: Sequence[str], rows: Sequence[Sequence[Run]], classes: Sequence[str | None] | None = None
+    ) -> None:
         self.blocks.append(("table", header, rows, classes or [None] * len(rows)))
 
-    def fig(self, path, caption, number):
+    def fig(self, path: str | os.PathLike[str], caption: str, number: int) -> None:
         self.blocks.append(("fig", Path(path), caption, number))
 
 
@@ -717,7 +727,7 @@ def _not_covered(doc: Doc, run: RunData, problems):
         doc.ul(notes)
 
 
-def compose(run: RunData, figures, problems) -> Doc:
+def compose(run: RunData, figures: list[dict[str, Any]], problems: list[str]) -> Doc:
     doc = Doc()
     archs = ", ".join(run.architectures)
     doc.h(1, "Steering energy comparison")
@@ -862,7 +872,7 @@ def atomic_write_text(path: Path, text: str) -> Path:
     return path
 
 
-def build_report(run_dir) -> dict:
+def build_report(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
     """Rebuild the figures, report.md and report.html of a run folder from its files alone.
 
     Returns ``{"figures": [Path, ...], "report_md": Path, "report_html": Path}``. Raises

@@ -12,6 +12,7 @@ import io
 import math
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
 
 import matplotlib
 import matplotlib.transforms
@@ -27,6 +28,23 @@ from matplotlib.patches import Patch  # noqa: E402
 DPI = 110
 
 from ..energy import CATEGORIES  # noqa: E402  (pure constants: no simulation import)
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+# one row of summary.csv as a dict (column -> value)
+Row = dict[str, Any]
+
+
+class RunFiles(Protocol):
+    """What the figures read of a run folder: report.document.RunData, which imports this module."""
+
+    architectures: list[str]
+    cycles: list[str]
+    manifest: dict
+    rows0: dict[tuple[str, str], Row]
+
+    def timeseries(self, arch: str, cycle: str) -> pd.DataFrame | None: ...
 
 CATEGORY_LABELS = {
     "pump_volumetric": "pump volumetric",
@@ -77,7 +95,7 @@ def safe_name(text: str) -> str:
     return file_name(text)
 
 
-def arch_color(run, arch: str) -> str:
+def arch_color(run: RunFiles, arch: str) -> str:
     archs = list(run.architectures)
     i = archs.index(arch) if arch in archs else len(archs)
     return _ARCH_COLORS[i % len(_ARCH_COLORS)]
@@ -179,7 +197,7 @@ def _panels(frame, three_dof: bool):
     return out
 
 
-def timeseries_figure(run, row, frame, out_dir: Path):
+def timeseries_figure(run: RunFiles, row: Row, frame: pd.DataFrame, out_dir: Path) -> tuple[Path, str]:
     """Multi-panel time history of one architecture on one cycle (angle, pressures, force, tires)."""
     arch, cycle = str(row["architecture"]), str(row["cycle"])
     info = _cycle_info(run, cycle)
@@ -211,7 +229,7 @@ def timeseries_figure(run, row, frame, out_dir: Path):
 
 
 # ------------------------------------------------------------------ comparisons
-def energy_bars_figure(run, rows, out_dir: Path):
+def energy_bars_figure(run: RunFiles, rows: dict[tuple[str, str], Row], out_dir: Path) -> tuple[Path, str]:
     """Stacked loss bars (kJ) per cycle, architectures side by side, with work/stored markers."""
     archs, cycles = list(run.architectures), list(run.cycles)
     used = [c for c in CATEGORIES if any(abs(_num(r.get(f"loss_{c}_J"))) > 0 for r in rows.values())]
@@ -302,7 +320,9 @@ def energy_bars_figure(run, rows, out_dir: Path):
     return path, caption
 
 
-def loss_flow_figure(run, cycle: str, rows, out_dir: Path):
+def loss_flow_figure(
+    run: RunFiles, cycle: str, rows: dict[tuple[str, str], Row], out_dir: Path
+) -> tuple[Path, str]:
     """Horizontal waterfall per architecture: shaft energy, minus each loss, leaving work + stored."""
     archs = [a for a in run.architectures if (a, cycle) in rows]
     with matplotlib.rc_context(_RC):
@@ -374,7 +394,13 @@ def loss_flow_figure(run, cycle: str, rows, out_dir: Path):
     return path, caption
 
 
-def overlay_figure(run, cycle: str, rows, frames, out_dir: Path):
+def overlay_figure(
+    run: RunFiles,
+    cycle: str,
+    rows: dict[tuple[str, str], Row],
+    frames: dict[tuple[str, str], pd.DataFrame],
+    out_dir: Path,
+) -> tuple[Path, str]:
     """Shaft power and chamber pressures of every architecture over time on one cycle."""
     archs = [a for a in run.architectures if (a, cycle) in frames]
     has_p = [a for a in archs if {"p_A_bar", "p_B_bar"} & set(frames[(a, cycle)].columns)]
@@ -428,7 +454,7 @@ def overlay_figure(run, cycle: str, rows, frames, out_dir: Path):
 
 
 # ------------------------------------------------------------------ all of them
-def draw_all(run, out_dir: Path):
+def draw_all(run: RunFiles, out_dir: Path) -> tuple[list[dict[str, Any]], list[str]]:
     """Draw every figure the run's files allow.
 
     Returns ``(figures, problems)``: ``figures`` is a list of dicts (``path``, ``caption``,

@@ -6,6 +6,7 @@ import base64
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -27,7 +28,7 @@ def _save(fig, path: Path):
     return path
 
 
-def pareto_front(x, y):
+def pareto_front(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Indices of the points not dominated in (x, y), both minimised."""
     order = np.lexsort((y, x))
     front, best = [], np.inf
@@ -38,7 +39,7 @@ def pareto_front(x, y):
     return np.array(front, dtype=int)
 
 
-def build_sweep_report(run_dir) -> dict:
+def build_sweep_report(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
     run_dir = Path(run_dir)
     man = json.loads((run_dir / "manifest.json").read_text())
     sweep = pd.read_csv(run_dir / "sweep.csv")
