@@ -13,6 +13,8 @@ because each architecture's powers close exactly at every instant (see the archi
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 CATEGORIES = (
     "pump_volumetric",
     "pump_torque",
@@ -31,12 +33,12 @@ LOSS_COLUMNS = tuple(f"loss_{c}_J" for c in CATEGORIES)
 BALANCE_TOLERANCE = 0.001
 
 
-def balance_residual(shaft, actuator, losses, stored_change):
+def balance_residual(shaft: float, actuator: float, losses: Iterable[float], stored_change: float) -> float:
     """shaft - actuator - sum(losses) - stored_change [J]."""
     return shaft - actuator - sum(losses) - stored_change
 
 
-def balance_ok(shaft, residual, *, tolerance=BALANCE_TOLERANCE, floor=1.0):
+def balance_ok(shaft: float, residual: float, *, tolerance: float = BALANCE_TOLERANCE, floor: float = 1.0) -> bool:
     """True when |residual| <= tolerance * max(|shaft|, floor) [J].
 
     ``floor`` [J] keeps a near-zero shaft energy (a zero-demand electric run) from turning

@@ -86,13 +86,21 @@ import dataclasses
 import functools
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+import jax
 import jax.numpy as jnp
 import numpy as np
+import numpy.typing as npt
 
 from .components.smooth import spos
 from .errors import InputError, csv_rows, require_columns
 from .params import file_digest
+
+if TYPE_CHECKING:
+    from .arrays import Real
+    from .params import ParamSet
+    from .paramtree import ParamTree
 
 MODELS = ("bsfc_map", "willans")
 GOVERNORS = ("governed", "prescribed")
@@ -107,14 +115,16 @@ RPM = math.pi / 30.0
 
 
 # ------------------------------------------------------------------------------ Willans line
-def fuel_rate(omega, brake_power, p):
+def fuel_rate(omega: Real, brake_power: Real, p: ParamTree) -> jax.Array:
     """Willans line: fuel mass rate [kg/s] at engine speed ``omega`` [rad/s] and brake power [W]."""
     e = p.engine
     denom = e.marginal_efficiency * e.lower_heating_value
     return (e.friction_torque * omega + spos(brake_power, 50.0)) / denom
 
 
-def steering_fuel_rates(omega, base_torque, steering_power, p, engine: Engine | None = None):
+def steering_fuel_rates(
+    omega: Real, base_torque: Real, steering_power: Real, p: ParamTree, engine: Engine | None = None
+) -> tuple[jax.Array, jax.Array]:
     """(fuel due to steering, fuel of the whole machine) [kg/s] (Willans line when no engine)."""
     if engine is not None:
         return engine.steering_fuel_rates(omega, base_torque, steering_power, p)
@@ -355,7 +365,7 @@ class Engine:
         self.full_load = full_load
 
     # fuel -------------------------------------------------------------------------
-    def map_fuel(self, omega, torque):
+    def map_fuel(self, omega: Real, torque: Real) -> jax.Array:
         """Bilinear fuel rate [kg/s] from the map at ``omega`` [rad/s], brake torque [N m] (>= 0)."""
         m = self.map
         assert m is not None, "map_fuel needs the BSFC map (engine.model = bsfc_map)"
@@ -371,7 +381,7 @@ class Engine:
         hi = f[i + 1, j] + b * (f[i + 1, j + 1] - f[i + 1, j])
         return lo + a * (hi - lo)
 
-    def fuel_rate(self, omega, brake_power, p):
+    def fuel_rate(self, omega: Real, brake_power: Real, p: ParamTree) -> jax.Array:
         """Fuel mass rate [kg/s] at engine speed [rad/s] and brake power [W], times the traced
         ``engine.bsfc_scale`` where the parameter set has it (the uncertainty of a synthetic map)."""
         scale = p["engine.bsfc_scale"] if "engine.bsfc_scale" in p else 1.0
@@ -380,20 +390,22 @@ class Engine:
         torque = brake_power / omega
         return scale * self.map_fuel(omega, _ramp(torque, FLOOR_WIDTH))
 
-    def steering_fuel_rates(self, omega, base_torque, steering_power, p):
+    def steering_fuel_rates(
+        self, omega: Real, base_torque: Real, steering_power: Real, p: ParamTree
+    ) -> tuple[jax.Array, jax.Array]:
         """(fuel due to steering, fuel of the whole machine) [kg/s]."""
         base_power = base_torque * omega
         with_steering = self.fuel_rate(omega, base_power + steering_power, p)
         return with_steering - self.fuel_rate(omega, base_power, p), with_steering
 
     # torque limit ------------------------------------------------------------------
-    def full_load_torque(self, omega):
+    def full_load_torque(self, omega: Real) -> jax.Array:
         """Full-load torque [N m] at ``omega`` (inf where no curve is given)."""
         if self.full_load is None:
             return jnp.full_like(jnp.asarray(omega, dtype=float), jnp.inf)
         return jnp.interp(omega, jnp.asarray(self.full_load.speed), jnp.asarray(self.full_load.torque))
 
-    def overload(self, omega, base_torque, steering_power):
+    def overload(self, omega: Real, base_torque: Real, steering_power: Real) -> jax.Array:
         """Base + steering torque above the full-load torque [N m] (> 0: the engine cannot deliver it)."""
         return base_torque + steering_power / omega - self.full_load_torque(omega)
 
@@ -402,19 +414,19 @@ class Engine:
     def governed(self) -> bool:
         return self.governor == "governed"
 
-    def governor_gain(self, omega_set, p):
+    def governor_gain(self, omega_set: Real, p: ParamTree) -> jax.Array:
         """K [N m s/rad]: the governor's torque per unit speed error, T_fl(omega_s) / (delta omega_s)."""
         return self.full_load_torque(omega_set) / (p.engine.governor_droop * omega_set)
 
-    def reference_torque(self, base_torque):
+    def reference_torque(self, base_torque: Real) -> Real:
         """The load at which the governor holds the set point exactly [N m] (governor_reference)."""
         return base_torque if self.reference == "base_load" else jnp.zeros_like(base_torque)
 
-    def demand_torque(self, omega, omega_set, base_torque, p):
+    def demand_torque(self, omega: Real, omega_set: Real, base_torque: Real, p: ParamTree) -> jax.Array:
         """The brake torque the governor asks for [N m] (before the engine's limits)."""
         return self.reference_torque(base_torque) + self.governor_gain(omega_set, p) * (omega_set - omega)
 
-    def brake_torque(self, omega, omega_set, base_torque, p):
+    def brake_torque(self, omega: Real, omega_set: Real, base_torque: Real, p: ParamTree) -> jax.Array:
         """The engine's brake torque [N m]: the governor's demand within [-friction, full load].
 
         Both limits are rounded over ``TORQUE_ROUNDING`` (C1; exactly the demand or the limit
@@ -425,7 +437,9 @@ class Engine:
         motoring = -p.engine.friction_torque
         return motoring + _ramp(below_full - motoring, TORQUE_ROUNDING)  # max(., motoring)
 
-    def speed_derivative(self, omega, omega_set, base_torque, steering_power, p):
+    def speed_derivative(
+        self, omega: Real, omega_set: Real, base_torque: Real, steering_power: Real, p: ParamTree
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
         """(d omega / dt [rad/s^2], brake torque [N m], steering torque [N m]) of the governed engine."""
         brake = self.brake_torque(omega, omega_set, base_torque, p)
         steer = steering_power / jnp.maximum(omega, MIN_SPEED)
@@ -433,24 +447,28 @@ class Engine:
         return self.stall_faded(accel, omega), brake, steer
 
     @staticmethod
-    def stall_faded(accel, omega):
+    def stall_faded(accel: Real, omega: Real) -> jax.Array:
         """The acceleration with a deceleration faded out below ``STALL_SPEED`` (continuous: both
         sides are 0 where ``accel`` is). The energy the fade holds back, J omega (accel - faded),
         is booked as the stall's (the ``engine_stall`` rate); it is 0 above the stall speed."""
         fade = jnp.clip(omega / STALL_SPEED, 0.0, 1.0)
         return jnp.where(accel < 0.0, accel * fade, accel)
 
-    def initial_speed(self, omega_set, base_torque, p):
+    def initial_speed(self, omega_set: Real, base_torque: Real, p: ParamTree) -> jax.Array:
         """The steady speed at the cycle's first row with no steering load [rad/s] (below full load)."""
         return steady_speed(self, omega_set, base_torque, 0.0, p)
 
-    def free_operating_point(self, omega_set, set_rate, base_torque, p):
+    def free_operating_point(
+        self, omega_set: Real, set_rate: Real, base_torque: Real, p: ParamTree
+    ) -> tuple[jax.Array, jax.Array]:
         """(speed [rad/s], brake torque [N m]) of the same engine without the steering load: the
         steady speed under the base load alone (the set point with the ``base_load`` reference)
         and the base torque plus the torque that follows the set point's slope, J d(omega_s)/dt."""
         return self.initial_speed(omega_set, base_torque, p), base_torque + p.engine.inertia * set_rate
 
-    def governed_fuel_rates(self, omega, brake_torque, omega_free, torque_free, p):
+    def governed_fuel_rates(
+        self, omega: Real, brake_torque: Real, omega_free: Real, torque_free: Real, p: ParamTree
+    ) -> tuple[jax.Array, jax.Array]:
         """(fuel due to steering, fuel of the whole machine) [kg/s]: the machine's fuel at the actual
         operating point, fuel(omega, T_e), less the fuel of the engine without the steering load
         at its own operating point (``free_operating_point``), so that over a cycle the steering's
@@ -462,7 +480,9 @@ class Engine:
     __eq__ = object.__eq__
 
 
-def steady_speed(engine: Engine, omega_set, base_torque, steering_torque, p):
+def steady_speed(
+    engine: Engine, omega_set: Real, base_torque: Real, steering_torque: Real, p: ParamTree
+) -> jax.Array:
     """The governed engine's steady speed under a constant base and steering torque [rad/s],
     below full load: the speed at which the governor's demand (``Engine.demand_torque``) equals
     the load, omega_s - (T_base + T_steer - T_ref) / K. With the ``base_load`` reference the
@@ -488,7 +508,7 @@ def _engine(
     return Engine(model, m, fl, governor, reference)
 
 
-def engine_model(paramset) -> Engine:
+def engine_model(paramset: ParamSet) -> Engine:
     """The engine of a parameter set (cached; Willans line when ``engine.model`` is absent, the
     prescribed speed when ``engine.governor`` is)."""
     choices = getattr(paramset, "choices", {})
@@ -540,7 +560,7 @@ def _friction_torque(n_rpm):
     return fmep * DISPLACEMENT / (4.0 * math.pi)
 
 
-def synthetic_fuel_rate(n_rpm, torque):
+def synthetic_fuel_rate(n_rpm: npt.ArrayLike, torque: np.ndarray | float) -> np.ndarray:
     """Fuel rate [kg/s] of the synthetic default engine (the formula the default map samples).
 
     mdot * LHV = omega * (T + T_f(n)) * (1 + 0.08 x^3) / eta_i(n), x = T / T_fl(n) with the

@@ -6,7 +6,7 @@ names it too (imported on first use).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 import jax
@@ -48,13 +48,13 @@ class ParamTree:
     def __contains__(self, path: str) -> bool:
         return (self._prefix + path) in self._flat
 
-    def keys(self):
+    def keys(self) -> list[str]:
         return list(self._flat)
 
     def flat(self) -> dict[str, Any]:
         return dict(self._flat)
 
-    def replace(self, **updates) -> ParamTree:
+    def replace(self, **updates: Any) -> ParamTree:
         flat = dict(self._flat)
         for k, v in updates.items():
             key = k.replace("__", ".")
@@ -71,11 +71,11 @@ class ParamTree:
             flat[k] = v
         return ParamTree(flat, self._prefix)
 
-    def tree_flatten(self):
+    def tree_flatten(self) -> tuple[tuple[Any, ...], tuple[tuple[str, ...], str]]:
         keys = tuple(sorted(self._flat))
         return tuple(self._flat[k] for k in keys), (keys, self._prefix)
 
     @classmethod
-    def tree_unflatten(cls, aux, children):
+    def tree_unflatten(cls, aux: tuple[tuple[str, ...], str], children: Iterable[Any]) -> ParamTree:
         keys, prefix = aux
         return cls(dict(zip(keys, children, strict=True)), prefix)
