@@ -12,7 +12,12 @@ from typing import TYPE_CHECKING, TypeAlias
 
 if TYPE_CHECKING:
     import jax
+    import numpy as np
 
 Real: TypeAlias = "jax.Array | float"
 
-__all__ = ["Real"]
+# a value the limits and summaries read with numpy or jax alike: one number, an array over the
+# variants, or a traced value
+Values: TypeAlias = "float | np.ndarray | jax.Array"
+
+__all__ = ["Real", "Values"]

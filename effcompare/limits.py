@@ -31,9 +31,33 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from .arrays import Values
+    from .paramtree import ParamTree
+
+
+class ParamValues(Protocol):
+    """What the limits read of a parameter set: a ParamSet, or one sweep variant's view of one
+    (cases._Variant: the variant's own values of the swept paths, the set's everything else)."""
+
+    @property
+    def architecture(self) -> str: ...
+
+    @property
+    def params(self) -> Mapping[str, Any]: ...
+
+    @property
+    def sources(self) -> tuple[Path, ...]: ...
+
+    def value(self, path: str) -> float: ...
 
 BAR = 1e5
 
@@ -88,7 +112,7 @@ class Limit:
     def paths(self) -> tuple[str, ...]:
         return self.threshold if isinstance(self.threshold, tuple) else ()
 
-    def threshold_value(self, get: Callable[[str], object]):
+    def threshold_value(self, get: Callable[[str], object]) -> Values:
         """Threshold in metric units; ``get(path)`` gives a parameter's SI value (a float, an
         array over variants, or a traced jax value)."""
         if isinstance(self.threshold, tuple):
@@ -99,12 +123,13 @@ class Limit:
             total = self.threshold
         return total * (self.share * self.si_to_metric)
 
-    def scale_value(self, ps, threshold):
+    def scale_value(self, ps: ParamValues, threshold: Values) -> Values:
         if self.scale is not None:
             return self.scale(ps)
-        return abs(threshold)
+        # abs of the union: mypy joins the float, ndarray and jax.Array results to object
+        return cast("Values", abs(threshold))
 
-    def source(self, ps=None) -> str:
+    def source(self, ps: ParamValues | None = None) -> str:
         """How the threshold is made, e.g. ``0.98 x limits.motor_current (400 A)``."""
         if not isinstance(self.threshold, tuple):
             return ""
@@ -119,7 +144,7 @@ class Limit:
     def _fmt(self, v) -> str:
         return f"{float(v) * self.shown:.{self.digits}f} {self.unit}"
 
-    def reason(self, value: float, threshold: float, ps=None, when: float | None = None) -> str:
+    def reason(self, value: float, threshold: float, ps: ParamValues | None = None, when: float | None = None) -> str:
         """The reason text of a broken limit: which limit, by how much, when if known."""
         excess = value - threshold if self.direction == "max" else threshold - value
         when_txt = f", first at t = {when:.2f} s" if when is not None and math.isfinite(when) else ""
@@ -138,7 +163,7 @@ class Limit:
                 text = f"{self.quantity} fell to {fields['value']}, below {against}, {fields['excess']} under{when_txt}"
         return f"{text} {self.consequence}" if self.consequence else text
 
-    def against(self, value: float, threshold: float, ps=None) -> str:
+    def against(self, value: float, threshold: float, ps: ParamValues | None = None) -> str:
         """What a margin is measured against, e.g. ``tracking error 2.10 deg against
         requirement.tracking_max 3.00 deg``."""
         src = self.source(ps)
@@ -146,13 +171,13 @@ class Limit:
         target = f"{self.what} {thr}" + (f" ({src})" if src else "") if self.what else f"{src} {thr}".strip()
         return f"{self.quantity} {self._fmt(value)} against {target}"
 
-    def broken(self, value, threshold):
+    def broken(self, value: Values, threshold: Values) -> Values:
         """True where the value breaks the limit (numpy or jax arrays, or floats)."""
         if self.direction == "max":
             return value >= threshold if self.inclusive else value > threshold
         return value <= threshold if self.inclusive else value < threshold
 
-    def slack(self, value, threshold, scale):
+    def slack(self, value: Values, threshold: Values, scale: Values) -> Values:
         """Normalised margin: > 0 inside, < 0 outside."""
         d = threshold - value if self.direction == "max" else value - threshold
         return d / scale
@@ -253,7 +278,7 @@ def _getter(ps) -> Callable[[str], float]:
     return get
 
 
-def evaluate(limits: Sequence[Limit], metrics: Mapping, ps) -> list[Verdict]:
+def evaluate(limits: Sequence[Limit], metrics: Mapping, ps: ParamValues) -> list[Verdict]:
     """Each applicable limit on one run's metrics (a limit whose metric is missing or NaN is left out)."""
     out = []
     get = _getter(ps)
@@ -272,7 +297,7 @@ def evaluate(limits: Sequence[Limit], metrics: Mapping, ps) -> list[Verdict]:
     return out
 
 
-def check(limits: Sequence[Limit], metrics: Mapping, ps) -> tuple[list[str], float, str]:
+def check(limits: Sequence[Limit], metrics: Mapping, ps: ParamValues) -> tuple[list[str], float, str]:
     """(reasons of the broken limits in declaration order, smallest margin, its limit's name).
 
     The margin is NaN and the name empty when no limit applies."""
@@ -284,13 +309,18 @@ def check(limits: Sequence[Limit], metrics: Mapping, ps) -> tuple[list[str], flo
     return reasons, worst.margin, worst.limit.name
 
 
-def binding(limits: Sequence[Limit], metrics: Mapping, ps) -> Verdict | None:
+def binding(limits: Sequence[Limit], metrics: Mapping, ps: ParamValues) -> Verdict | None:
     """The limit with the smallest margin on one run (None when none applies)."""
     verdicts = evaluate(limits, metrics, ps)
     return min(verdicts, key=lambda v: v.margin) if verdicts else None
 
 
-def batch_margins(limits: Sequence[Limit], rows, ps, overrides: Mapping[str, np.ndarray] | None = None):
+def batch_margins(
+    limits: Sequence[Limit],
+    rows: pd.DataFrame | Mapping[str, np.ndarray],
+    ps: ParamValues,
+    overrides: Mapping[str, np.ndarray] | None = None,
+) -> tuple[np.ndarray, list[str]]:
     """Margins of many variants at once (numpy over the rows).
 
     rows : a DataFrame or a mapping of metric -> (n,) arrays
@@ -338,7 +368,7 @@ def smallest(margins: np.ndarray, names: Sequence[str]) -> tuple[np.ndarray, np.
     return best, label
 
 
-def violations(limits: Sequence[Limit], metrics: Mapping, tree, ps):
+def violations(limits: Sequence[Limit], metrics: Mapping, tree: ParamTree, ps: ParamValues) -> list[Values]:
     """Normalised violations (> 0 outside the limit) as jax values: ``size --refine``'s constraint.
 
     metrics : metric -> traced value (``extrema_metrics(out["extrema"], xp=jax.numpy)``)
@@ -349,12 +379,12 @@ def violations(limits: Sequence[Limit], metrics: Mapping, tree, ps):
         if lim.metric not in metrics:
             continue
         thr = lim.threshold_value(lambda p: tree[p])
-        scale = lim.scale(ps) if lim.scale is not None else abs(thr)
+        scale = lim.scale(ps) if lim.scale is not None else cast("Values", abs(thr))  # as in scale_value
         out.append(-lim.slack(metrics[lim.metric], thr, scale))
     return out
 
 
-def extrema_metrics(ext: Mapping, *, hydraulic: bool = True, xp=np) -> dict:
+def extrema_metrics(ext: Mapping, *, hydraulic: bool = True, xp: ModuleType = np) -> dict:
     """The limit metrics of a run from its running extrema (``solver._extrema``), in the units
     their names carry; numpy or jax (``xp``) so that summaries and the refinement read one map."""
     nan = float("nan")
@@ -382,7 +412,7 @@ def extrema_metrics(ext: Mapping, *, hydraulic: bool = True, xp=np) -> dict:
     return m
 
 
-def describe(limits: Sequence[Limit], ps) -> list[dict]:
+def describe(limits: Sequence[Limit], ps: ParamValues) -> list[dict]:
     """The limits with their thresholds (manifest and report)."""
     out = []
     for lim in limits:
