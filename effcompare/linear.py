@@ -41,6 +41,7 @@ import functools
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -48,6 +49,13 @@ import numpy as np
 
 from .errors import RunError
 from .mechanics import Inputs, Mechanics
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from scipy.signal import StateSpace
+
+    from .architectures import Architecture
+    from .paramtree import ParamTree
 
 INPUT_NAMES = ("articulation_cmd_deg", "articulation_cmd_rate_deg_s", "speed_kmh", "engine_speed_rpm")
 # the time-series signals offered as outputs, in this order, where the model gives them
@@ -60,7 +68,7 @@ NEWTON_TOL = 1e-9  # [1/s] RMS of dx/dt / state_scale at an accepted equilibrium
 NEWTON_MAX_ITER = 200  # pseudo-transient steps
 
 
-def inputs_from_u(u, base: Inputs) -> Inputs:
+def inputs_from_u(u: jax.Array, base: Inputs) -> Inputs:
     """The mechanics' ``Inputs`` with the linear model's inputs ``u`` (INPUT_NAMES, display
     units) put in: the other fields (time, acceleration, base torque, tire friction, the
     mechanics selector) are those of ``base``."""
@@ -72,7 +80,7 @@ def inputs_from_u(u, base: Inputs) -> Inputs:
     )
 
 
-def model(arch, mech: Mechanics, outputs: Sequence[str]) -> Callable:
+def model(arch: Architecture, mech: Mechanics, outputs: Sequence[str]) -> Callable:
     """``f(x, u, p, base) -> (dx/dt, y)``: the coupled right-hand side of ``solver._system`` with
     the inputs as an argument, and the named output signals ``y``."""
     na = len(arch.state_names)
@@ -90,7 +98,9 @@ def model(arch, mech: Mechanics, outputs: Sequence[str]) -> Callable:
     return f
 
 
-def available_outputs(arch, mech: Mechanics, x, u, p, base: Inputs) -> tuple[str, ...]:
+def available_outputs(
+    arch: Architecture, mech: Mechanics, x: jax.Array, u: jax.Array, p: ParamTree, base: Inputs
+) -> tuple[str, ...]:
     """The OUTPUT_CANDIDATES this architecture and mechanics give (read off a trace)."""
     na = len(arch.state_names)
 
@@ -108,7 +118,7 @@ def available_outputs(arch, mech: Mechanics, x, u, p, base: Inputs) -> tuple[str
 
 
 @functools.lru_cache(maxsize=8)
-def jacobians(arch, mech: Mechanics, outputs: tuple[str, ...]):
+def jacobians(arch: Architecture, mech: Mechanics, outputs: tuple[str, ...]) -> jax.stages.Wrapped:
     """Jitted ``(x, u, p, base) -> (dx/dt, y, A, B, C, D)`` (one compile per architecture,
     mechanics and output set)."""
     f = model(arch, mech, outputs)
@@ -159,8 +169,8 @@ def _newton(jac, x, u, p, base, scale, tol, max_iter):
     return x, res, max_iter, res <= tol
 
 
-def equilibrium(jac, x_guess, u, p, base: Inputs, scale: np.ndarray, *, tol: float = NEWTON_TOL,
-                max_iter: int = NEWTON_MAX_ITER) -> OperatingPoint:
+def equilibrium(jac: Callable[..., Any], x_guess: np.ndarray, u: np.ndarray, p: ParamTree, base: Inputs,
+                scale: np.ndarray, *, tol: float = NEWTON_TOL, max_iter: int = NEWTON_MAX_ITER) -> OperatingPoint:
     """dx/dt = 0 at held inputs ``u``, on the scaled states z = x / scale.
 
     Damped Newton from ``x_guess`` (``_newton``); where it stalls (a far guess: the 3-DOF
@@ -206,7 +216,7 @@ def equilibrium(jac, x_guess, u, p, base: Inputs, scale: np.ndarray, *, tol: flo
     )
 
 
-def modal_table(a: np.ndarray, state_names: Sequence[str]):
+def modal_table(a: np.ndarray, state_names: Sequence[str]) -> tuple[np.ndarray, list[str]]:
     """(eigenvalues sorted by magnitude, then by imaginary part; the dominant state of each: the
     largest participation factor |v_ki w_ik| of the right and left eigenvectors)."""
     lam, v = np.linalg.eig(a)
@@ -266,13 +276,13 @@ class Linearization:
     quadratures: tuple[str, ...] = ()
     manifest: dict = dataclasses.field(default_factory=dict)
 
-    def to_statespace(self):
+    def to_statespace(self) -> StateSpace:
         """The model as ``scipy.signal.StateSpace`` (deviation variables)."""
         from scipy import signal
 
         return signal.StateSpace(self.A, self.B, self.C, self.D)
 
-    def eigen_table(self):
+    def eigen_table(self) -> pd.DataFrame:
         import pandas as pd
 
         return pd.DataFrame(eigen_rows(self.eigenvalues, self.dominant_states),
@@ -425,8 +435,17 @@ def describe_mode(row: dict) -> str:
     return _MODE_NAMES.get(state, state)
 
 
-def linearize_at(arch, mech: Mechanics, p, base: Inputs, u0: np.ndarray, x_guess: np.ndarray, *,
-                 steady: bool, description: dict) -> Linearization:
+def linearize_at(
+    arch: Architecture,
+    mech: Mechanics,
+    p: ParamTree,
+    base: Inputs,
+    u0: np.ndarray,
+    x_guess: np.ndarray,
+    *,
+    steady: bool,
+    description: dict,
+) -> Linearization:
     """The linear model at ``u0`` (INPUT_NAMES): at the equilibrium near ``x_guess`` (``steady``)
     or at the state ``x_guess`` itself (a cycle's state at a time)."""
     state_names = tuple(arch.state_names) + tuple(mech.state_names)
@@ -459,7 +478,9 @@ def linearize_at(arch, mech: Mechanics, p, base: Inputs, u0: np.ndarray, x_guess
 
 
 # ---------------------------------------------------------------------------- mechanics alone
-def mechanics_jacobian(mech: Mechanics, p, x0, inp: Inputs, torque0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def mechanics_jacobian(
+    mech: Mechanics, p: ParamTree, x0: jax.Array | np.ndarray, inp: Inputs, torque0: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """(A, b): the mechanics alone linearised at state ``x0`` and joint torque ``torque0``:
     dx/dt = A dx + b dT."""
 

@@ -22,12 +22,21 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+if TYPE_CHECKING:
+    import jax
 
-def fixed_step(options, record: bool = False):
+    from .architectures import Architecture
+    from .cases import Case
+    from .limits import Limit
+    from .options import SolverOptions
+    from .paramtree import ParamTree
+
+
+def fixed_step(options: SolverOptions | Mapping[str, Any] | None, record: bool = False) -> SolverOptions:
     """The fixed-step (ROS2, step ``options.dt``) counterpart of ``options`` (a SolverOptions or a
     mapping of its fields)."""
     from .solver import SolverOptions
@@ -36,7 +45,7 @@ def fixed_step(options, record: bool = False):
     return dataclasses.replace(base, method="fixed", record=record)
 
 
-def run_fixed(case, opts, values: Mapping[str, Any]) -> tuple[dict, Any]:
+def run_fixed(case: Case, opts: SolverOptions, values: Mapping[str, Any]) -> tuple[dict, Any]:
     """(result, parameter tree) of ``case`` through the fixed-step solver with ``values`` (SI,
     traced or not) replacing its parameters by path; pure, to be traced."""
     from .solver import CycleArrays, simulate
@@ -46,7 +55,7 @@ def run_fixed(case, opts, values: Mapping[str, Any]) -> tuple[dict, Any]:
     return simulate(case.arch, case.mechanics, opts, n_out, per, p, CycleArrays.from_cycle(case.cycle)), p
 
 
-def applicable_limits(arch, row: Mapping) -> list:
+def applicable_limits(arch: Architecture, row: Mapping) -> list[Limit]:
     """The architecture's limits whose metric ``row`` (a summary row) has a finite value."""
     return [
         lim
@@ -55,7 +64,7 @@ def applicable_limits(arch, row: Mapping) -> list:
     ]
 
 
-def limit_penalty(limits: Sequence, out: Mapping, p, case):
+def limit_penalty(limits: Sequence[Limit], out: Mapping, p: ParamTree, case: Case) -> jax.Array:
     """sum(max(0, g_i)^2) over the normalised violations g_i of ``limits`` on one traced run."""
     import jax.numpy as jnp
 
