@@ -9,12 +9,13 @@ import dataclasses
 import datetime as _dt
 import json
 import math
+import os
 import platform
 import subprocess
 import sys
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -30,6 +31,13 @@ from .mechanics import MODELS
 from .params import ParamSet, sha256
 from .rundir import atomic_write_text
 from .solver import COMPILER_OPTIONS, SolverOptions, run
+
+if TYPE_CHECKING:
+    from .architectures.base import Architecture
+    from .mechanics import Mechanics
+
+# what a run of one case gives: (summary row, time-series frame or None when not recorded, raw result)
+CaseResult = tuple[dict[str, Any], pd.DataFrame | None, dict[str, Any]]
 
 DEFAULT_CYCLES = ("static_loading", "lane_change_20kmh", "short_loading")
 
@@ -109,11 +117,15 @@ class Case:
     cycle: Cycle
 
     @property
-    def mechanics(self):
+    def mechanics(self) -> Mechanics:
         return MODELS[self.cycle.mechanics]
 
 
-def resolve_case(arch_ref, cycle_ref, sets: Mapping[str, str] | None = None) -> Case:
+def resolve_case(
+    arch_ref: str | os.PathLike[str] | ParamSet | Architecture,
+    cycle_ref: str | os.PathLike[str] | Cycle | pd.DataFrame,
+    sets: Mapping[str, str] | None = None,
+) -> Case:
     """A case from an architecture (name, parameter file, ParamSet or architecture object) and a
     cycle (name, file, log, Cycle or DataFrame), with ``sets`` overriding parameters."""
     arch, ps = as_architecture(arch_ref)
@@ -590,7 +602,9 @@ def _run_group_logged(cases: list[Case], options: SolverOptions):
     return _run_group(cases, options), programs.events(since)
 
 
-def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions(), workers: int = 1):
+def simulate_cases(
+    cases: list[Case], options: SolverOptions = SolverOptions(), workers: int = 1
+) -> list[CaseResult]:
     """Run many cases; the cycles of one architecture share one vmapped call (mechanics/union.py).
 
     ``workers`` > 1: the calls run on that many spawned local processes (at most one per call),
@@ -641,7 +655,7 @@ def simulate_cases(cases: list[Case], options: SolverOptions = SolverOptions(), 
     return results
 
 
-def simulate_case(case: Case, options: SolverOptions = SolverOptions()):
+def simulate_case(case: Case, options: SolverOptions = SolverOptions()) -> CaseResult:
     """Run one variant; returns (summary row, timeseries frame or None, raw result)."""
     out = run(case.arch, case.mechanics, case.paramset.tree(), case.cycle, options)
     row = summarize(case, out)
@@ -681,7 +695,9 @@ def new_output_dir(command: str, base: Path = Path("results")) -> Path:
 TUNED_SOURCE = "tuned by effcompare tune"  # how a tuned parameter's source begins (effcompare/tuning.py)
 
 
-def controller_gains(arch, ps: ParamSet, paths=None) -> dict[str, dict[str, Any]]:
+def controller_gains(
+    arch: Architecture, ps: ParamSet, paths: Iterable[str] | None = None
+) -> dict[str, dict[str, Any]]:
     """The architecture's controller parameters (``paths``, default ``Architecture.tunable``) as a
     run uses them: {path: {value (in the file's unit), unit, source, origin}}, origin "override"
     (``--set``), "tuned" (a parameter file written by ``effcompare tune``) or "file"."""
@@ -697,7 +713,7 @@ def controller_gains(arch, ps: ParamSet, paths=None) -> dict[str, dict[str, Any]
     return out
 
 
-def controller_description(arch, ps: ParamSet) -> dict:
+def controller_description(arch: Architecture, ps: ParamSet) -> dict:
     """Which controller a case runs with (the manifest's ``controllers``): the architecture's
     ``control.schedule`` choice where it has one ("tuned", or "fixed": the hand-set gains) and the
     gains it runs with (``controller_gains``: every ``tunable`` parameter, or with "fixed" those it
@@ -707,7 +723,7 @@ def controller_description(arch, ps: ParamSet) -> dict:
             "gains": controller_gains(arch, ps, tunable_paths(arch, ps))}
 
 
-def tunable_paths(arch, ps: ParamSet) -> tuple[str, ...]:
+def tunable_paths(arch: Architecture, ps: ParamSet) -> tuple[str, ...]:
     """The controller parameters that act in this parameter set: the architecture's ``tunable``
     ones, or with ``control.schedule = "fixed"`` those it declares ``hand_set_gains``."""
     schedule = ps.choices.get("control.schedule")

@@ -559,6 +559,8 @@ def tune(
                              "limit": row["limit"], "reason": row["reason"]})
     responses = {}
     for c, (_, fb, _), (_, fa, _) in zip(cases, before, after, strict=True):
+        if fb is None or fa is None:  # the adaptive runs record (``adaptive`` above): a fault of the code
+            raise RuntimeError(f"tune: the run on {c.cycle.name} recorded no time series")
         responses[c.cycle.name] = pd.DataFrame({
             "time_s": fb["time_s"].to_numpy(),
             "articulation_cmd_deg": fb["articulation_cmd_deg"].to_numpy(),
