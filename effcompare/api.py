@@ -27,11 +27,13 @@ from typing import TYPE_CHECKING, Any, Union
 from .arguments import _grid_axes, _options, _ref_label, _weight_items
 
 if TYPE_CHECKING:
+    import jax
     import pandas as pd
 
     from .linear import Linearization
     from .solver import SolverOptions
     from .tuning import Tuning
+    from .workday import Study
 
 __all__ = ["Run", "Comparison", "Sweep", "simulate", "compare", "size", "list_architectures", "list_cycles",
            "parameters", "linearize", "Linearization", "study", "tune", "Tuning"]  # noqa: F822  (module __getattr__)
@@ -484,7 +486,7 @@ def linearize(
     return dataclasses.replace(result, manifest=manifest)
 
 
-def jnp_scalar(v: float):
+def jnp_scalar(v: float) -> jax.Array:
     import jax.numpy as jnp
 
     return jnp.asarray(float(v))
@@ -527,7 +529,7 @@ def study(
     overrides: Mapping[str, Any] | None = None,
     samples: int | None = None,
     **kw: Any,
-):
+) -> Study:
     """The working-day study (``effcompare study``, effcompare/workday.py): each architecture
     sized on the cycles (default: the working cycles short_loading and load_and_carry), its
     saving of the machine's fuel against ``baseline`` per working hour, the 5-95 % band over

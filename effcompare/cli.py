@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from .errors import InputError, RunError, short
@@ -60,7 +61,7 @@ def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None, ba
     return result._rows
 
 
-def cmd_list(args):
+def cmd_list(args: argparse.Namespace) -> int:
     from .architectures.registry import default_params_file, names, resolve_architecture
     from .cycles import builtin_cycles, load_cycle
     from .units import from_si
@@ -108,12 +109,12 @@ def cmd_list(args):
     return 0
 
 
-def cmd_simulate(args):
+def cmd_simulate(args: argparse.Namespace) -> int:
     rows = _run_cases(args, [args.architecture], [args.cycle], _parse_sets(args.set), "simulate")
     return 1 if any(r["status"] == "failed" for r in rows) else 0
 
 
-def cmd_compare(args):
+def cmd_compare(args: argparse.Namespace) -> int:
     from .architectures.registry import names
 
     archs = args.architecture or names()
@@ -150,7 +151,7 @@ def cmd_params(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_report(args):
+def cmd_report(args: argparse.Namespace) -> int:
     d = Path(args.dir)
     if not d.is_dir():
         raise InputError("is not a results folder (expected manifest.json and summary.csv in it)", file=str(d))
@@ -166,7 +167,7 @@ def cmd_report(args):
     return 0
 
 
-def cmd_size(args):
+def cmd_size(args: argparse.Namespace) -> int:
     import dataclasses
 
     from .sizing import size
@@ -251,7 +252,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     return 1 if (result.table.status == "failed").all() else 0
 
 
-def cmd_tune(args):
+def cmd_tune(args: argparse.Namespace) -> int:
     from .cases import new_output_dir
     from .tuning import tune
 
@@ -434,7 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """The command line (``argv`` None: ``sys.argv``, and Ctrl-C/SIGTERM end the run within a
     second with exit 130/143, its unfinished output removed: effcompare/interrupt.py)."""
     if argv is None:
