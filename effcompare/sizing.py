@@ -41,8 +41,9 @@ import math
 import os
 import sys
 import time
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -51,10 +52,15 @@ from .errors import InputError
 from .units import parse_value
 from .workers import available_cores, spawn_pool, workers  # noqa: F401  (available_cores: sizing's public name)
 
+if TYPE_CHECKING:
+    from .architectures import Architecture
+    from .cycles import Cycle
+    from .params import ParamSet
+
 STATUS_ORDER = {"ok": 0, "infeasible": 1, "failed": 2}
 
 
-def parse_grid(items, ps) -> dict[str, np.ndarray]:
+def parse_grid(items: Iterable[str], ps: ParamSet) -> dict[str, np.ndarray]:
     axes = {}
     for item in items:
         if "=" not in item:
@@ -93,7 +99,7 @@ def grid_points(axes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {k: np.array([m[i] for m in mesh]) for i, k in enumerate(axes)}
 
 
-def contract_si(path: str, value: float, ps) -> float:
+def contract_si(path: str, value: float, ps: ParamSet) -> float:
     """SI value for sweep.csv: displacements per revolution (m^3/rev), others SI base."""
     unit = ps.params[path].unit
     return value * 2 * math.pi if _is_per_rev(unit) else value
@@ -103,7 +109,7 @@ def _is_per_rev(unit: str) -> bool:
     return "/rev" in unit.replace(" ", "")
 
 
-def display(path: str, contract_value: float, ps) -> str:
+def display(path: str, contract_value: float, ps: ParamSet) -> str:
     """'22 cm^3/rev' from a sweep.csv value (contract SI)."""
     from .units import from_si
 
@@ -112,7 +118,9 @@ def display(path: str, contract_value: float, ps) -> str:
     return f"{from_si(internal, unit):.4g} {unit}"
 
 
-def run_chunk(arch_ref, sets: dict, cycle_ref, points: dict, solver: dict, chunk_size: int) -> list[dict]:
+def run_chunk(
+    arch_ref: str, sets: dict, cycle_ref: str, points: dict, solver: dict, chunk_size: int
+) -> list[dict]:
     """Simulate one chunk of variants on one cycle (a task: rebuilds everything from names)."""
     from . import cases as study
     from .params import broadcast_batch
@@ -186,7 +194,9 @@ def _combine(per_cycle: dict[str, list[dict]], weights: dict[str, float], n: int
     return out
 
 
-def margins(frame: pd.DataFrame, arch, ps, points: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def margins(
+    frame: pd.DataFrame, arch: Architecture, ps: ParamSet, points: dict[str, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
     """Each variant's margin and the limit it is measured against (``limits.batch_margins`` over
     the rows of ``frame``, thresholds moving with swept parameters; NaN and '' for failed rows)."""
     from .limits import batch_margins, smallest
@@ -197,7 +207,7 @@ def margins(frame: pd.DataFrame, arch, ps, points: dict[str, np.ndarray]) -> tup
     return np.where(failed, np.nan, best), np.where(failed, "", label)
 
 
-def default_grid(arch, ps) -> list[str]:
+def default_grid(arch: Architecture, ps: ParamSet) -> list[str]:
     """``--grid`` items from the architecture's declared sizing axes, around the file's values."""
     from .units import from_si
 
@@ -236,7 +246,7 @@ def _file_sha(path) -> str:
         return "missing"
 
 
-def architecture_fingerprint(arch_ref: str, arch, ps, sets: dict) -> dict:
+def architecture_fingerprint(arch_ref: str, arch: Architecture, ps: ParamSet, sets: dict) -> dict:
     """The architecture's inputs: its parameter files with their includes, the data files they
     name, the ``--set`` overrides and the class's source file (a plug-in lives outside effcompare)."""
     import inspect
@@ -257,7 +267,7 @@ def architecture_fingerprint(arch_ref: str, arch, ps, sets: dict) -> dict:
     }
 
 
-def cycle_fingerprint(ref: str, cycle) -> dict:
+def cycle_fingerprint(ref: str, cycle: Cycle) -> dict:
     """A cycle's inputs: the content the simulation sees (every column, the name, the mechanics,
     the header), the file it came from and, for a log, its mapping file."""
     h = hashlib.sha256()
@@ -413,7 +423,8 @@ def is_sweep_folder(folder: Path) -> bool:
     return (Path(folder) / "chunks" / "fingerprint.json").is_file()
 
 
-def size(arch_ref: object, cycle_refs: list, grid: object = None, sets: dict | None = None,
+def size(arch_ref: str | os.PathLike[str] | ParamSet | Architecture, cycle_refs: list,
+         grid: Sequence[str] | Mapping[str, Sequence[float]] | None = None, sets: dict | None = None,
          weights: list | None = None, solver: dict | None = None, *, out_dir: Path | None = None,
          new_dir: bool = False, overwrite: bool = False, **options: Any) -> dict:
     """:func:`sweep` written as a run folder (effcompare.rundir), with its chunks kept for a resume.
@@ -468,9 +479,23 @@ def _carry_chunks(src: Path, dst: Path) -> None:
                 shutil.copy2(f, dst / f.name)
 
 
-def sweep(arch_ref, cycle_refs, grid=None, sets=None, weights=None, solver=None, *, chunk: int = 256,
-          n_workers=None, scheduler: str | None = None, refine_best: bool = False, out_dir: Path | None = None,
-          new_dir: bool = False, argv=None, max_variants: int = MAX_VARIANTS) -> dict:
+def sweep(
+    arch_ref: str | os.PathLike[str] | ParamSet | Architecture,
+    cycle_refs: Sequence[object],
+    grid: Sequence[str] | Mapping[str, Sequence[float]] | None = None,
+    sets: dict | None = None,
+    weights: list | None = None,
+    solver: dict | None = None,
+    *,
+    chunk: int = 256,
+    n_workers: int | str | None = None,
+    scheduler: str | None = None,
+    refine_best: bool = False,
+    out_dir: Path | None = None,
+    new_dir: bool = False,
+    argv: Sequence[str] | None = None,
+    max_variants: int = MAX_VARIANTS,
+) -> dict:
     """A design sweep: every variant of the grid on every cycle, combined over the cycles.
 
     ``arch_ref``: an architecture name, a parameter file, a ``ParamSet`` or an architecture;
@@ -727,7 +752,13 @@ def _report_resume(chunk_dir: Path, fingerprint: dict, tasks) -> None:
         atomic_write_text(state, text)
 
 
-def recommend(frame: pd.DataFrame, axes, ps, arch=None, points=None):
+def recommend(
+    frame: pd.DataFrame,
+    axes: Mapping[str, np.ndarray],
+    ps: ParamSet,
+    arch: Architecture | None = None,
+    points: Mapping[str, np.ndarray] | None = None,
+) -> dict[str, Any] | None:
     """The feasible variant of least fuel, the limit its margin is measured against, and a note
     for each swept parameter whose recommended value lies on the edge of the grid."""
     from .limits import binding
@@ -822,7 +853,13 @@ def _edge_note(path: str, side: str, values: np.ndarray, ps, inward: float, inwa
     }
 
 
-def axis_bounds(frame, axes, arch, ps, points):
+def axis_bounds(
+    frame: pd.DataFrame,
+    axes: Mapping[str, np.ndarray],
+    arch: Architecture,
+    ps: ParamSet,
+    points: Mapping[str, np.ndarray],
+) -> list[dict[str, Any]]:
     """For each declared sizing axis in the grid that has a safe direction (``SizingAxis.safer``):
     the smallest (or largest) value that keeps that axis's limits, for each value of the other
     swept axes (e.g. the charge pump with and without an accumulator)."""
@@ -961,7 +998,7 @@ def _failed_rows(label, task, reason):
 
 
 def refine(
-    arch_ref,
+    arch_ref: str | os.PathLike[str] | ParamSet | Architecture,
     sets: dict,
     axes: dict,
     best: dict,

@@ -43,16 +43,26 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
 from .cases import TUNED_SOURCE
 from .errors import InputError
+
+if TYPE_CHECKING:
+    from .architectures import Architecture
+    from .arrays import Values
+    from .cases import Case
+    from .cycles import Cycle
+    from .limits import Limit
+    from .params import ParamSet
 
 WEIGHTS = {"tracking": 1.0, "overshoot": 1.0, "energy": 1.0}  # the objective's default weights
 PENALTY = 200.0  # the limits' penalty factor (as size --refine)
@@ -130,7 +140,7 @@ def _bounds(ps, elems: Sequence[Element], x0: np.ndarray, span: float) -> list[t
 
 
 # ---------------------------------------------------------------------------- the terms
-def command_direction(cycle, t: np.ndarray) -> np.ndarray:
+def command_direction(cycle: Cycle, t: np.ndarray) -> np.ndarray:
     """+1 / -1: the way the articulation command last moved at the times ``t`` (from the cycle's
     start); 0 before its first move."""
     tt = np.asarray(cycle.time - cycle.time[0], dtype=float)
@@ -145,13 +155,13 @@ def command_direction(cycle, t: np.ndarray) -> np.ndarray:
     return held[seg]
 
 
-def overshoot_ms(direction, phi, cmd, xp=np):
+def overshoot_ms(direction: Values, phi: Values, cmd: Values, xp: ModuleType = np) -> Values:
     """Mean square of max(0, d (phi - cmd)) over the samples [rad^2] (``xp``: numpy or jax.numpy)."""
     o = xp.maximum(direction * (phi - cmd), 0.0)
     return xp.mean(o * o)
 
 
-def adaptive_terms(case, row: Mapping, frame: pd.DataFrame, limits) -> dict[str, float]:
+def adaptive_terms(case: Case, row: Mapping, frame: pd.DataFrame, limits: Sequence[Limit]) -> dict[str, float]:
     """The objective's raw terms of one adaptive run (a summary row and its time series)."""
     from .limits import evaluate
 
@@ -351,7 +361,7 @@ def _check_weights(weights: Mapping[str, float] | None) -> dict[str, float]:
 
 
 def tune(
-    architecture,
+    architecture: str | os.PathLike[str] | ParamSet | Architecture,
     cycles: Sequence,
     overrides: Mapping[str, Any] | None = None,
     weights: Mapping[str, float] | None = None,
