@@ -1,7 +1,10 @@
 """The import graph of the package has no circles: each module imports only modules below it in
 the flow files -> parameters -> physics -> solver -> results -> report (README.md, Layout). Imports
 inside functions count as much as those at the top. The package itself (``effcompare/__init__.py``,
-whose API names are imported on first use) is not a node: every module is loaded under it."""
+whose API names are imported on first use) is not a node: every module is loaded under it.
+
+And every public function of the package has its parameters and its return annotated (mypy checks
+the bodies against them), but for the modules listed in UNANNOTATED."""
 
 import ast
 from pathlib import Path
@@ -86,3 +89,87 @@ def test_no_import_circles():
 def test_the_circle_finder_finds_a_circle():
     assert _circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [frozenset({"a", "b", "c"})]
     assert _circles({"a": {"b"}, "b": set()}) == []
+
+
+# Modules whose public functions are not all annotated yet: work in progress on each of them is to
+# merge first, then they are annotated (logs.py and workday.py, in the same state, are annotated
+# already and so checked). A module that becomes fully annotated leaves this list:
+# test_exempt_modules_still_lack_annotations fails until it does.
+UNANNOTATED = {
+    "effcompare/bounds.py",
+    "effcompare/cycles.py",
+    "effcompare/errors.py",
+    "effcompare/interrupt.py",
+    "effcompare/params.py",
+    "effcompare/report/study.py",
+    "effcompare/workers.py",
+}
+
+
+def _unannotated(source: str) -> list[str]:
+    """Public functions of a module (module level, and methods of its public classes, nested
+    classes included; names without a leading underscore) lacking a parameter or return
+    annotation, as ``name (line): what is missing``. ``self`` and ``cls`` need none."""
+    found = []
+
+    def visit(body: list[ast.stmt], owner: str | None) -> None:
+        for node in body:
+            if isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
+                visit(node.body, f"{owner}.{node.name}" if owner else node.name)
+            elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and not node.name.startswith("_"):
+                a = node.args
+                params = [*a.posonlyargs, *a.args, *a.kwonlyargs, *(p for p in (a.vararg, a.kwarg) if p)]
+                if owner and params and params[0].arg in ("self", "cls"):
+                    params = params[1:]
+                missing = [p.arg for p in params if p.annotation is None]
+                if node.returns is None:
+                    missing.append("return")
+                if missing:
+                    name = f"{owner}.{node.name}" if owner else node.name
+                    found.append(f"{name} (line {node.lineno}): {', '.join(missing)}")
+
+    visit(ast.parse(source).body, None)
+    return found
+
+
+def _by_module() -> dict[str, list[str]]:
+    return {
+        f.relative_to(PACKAGE.parent).as_posix(): _unannotated(f.read_text(encoding="utf-8"))
+        for f in sorted(PACKAGE.rglob("*.py"))
+    }
+
+
+def test_public_functions_are_annotated():
+    missing = {m: found for m, found in _by_module().items() if found and m not in UNANNOTATED}
+    assert not missing, f"public functions without annotations: {missing}"
+
+
+def test_exempt_modules_still_lack_annotations():
+    modules = _by_module()
+    assert UNANNOTATED <= set(modules), f"exempt modules that do not exist: {UNANNOTATED - set(modules)}"
+    done = sorted(m for m in UNANNOTATED if not modules[m])
+    assert not done, f"fully annotated now, so take them off UNANNOTATED: {done}"
+
+
+def test_the_annotation_check_finds_what_is_missing():
+    src = '''
+def typed(x: int, *a: int, k: str = "", **kw: int) -> int: ...
+def bare(x, y: int): ...
+def _private(x): ...
+class Public:
+    def method(self, v: float) -> None: ...
+    @classmethod
+    def build(cls, v) -> "Public": ...
+    @staticmethod
+    def helper(v: float): ...
+    class Inner:
+        def deep(self, w) -> None: ...
+class _Hidden:
+    def method(self, v): ...
+'''
+    assert _unannotated(src) == [
+        "bare (line 3): x, return",
+        "Public.build (line 8): v",
+        "Public.helper (line 10): return",
+        "Public.Inner.deep (line 12): w",
+    ]
