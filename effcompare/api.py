@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any, Union
 from .arguments import _grid_axes, _options, _ref_label, _weight_items
 
 if TYPE_CHECKING:
+    import jax
     import pandas as pd
 
     from .linear import Linearization
@@ -485,7 +486,7 @@ def linearize(
     return dataclasses.replace(result, manifest=manifest)
 
 
-def jnp_scalar(v: float):
+def jnp_scalar(v: float) -> jax.Array:
     import jax.numpy as jnp
 
     return jnp.asarray(float(v))
