@@ -28,8 +28,12 @@ import dataclasses
 import math
 import os
 from collections.abc import Iterable
+from typing import TYPE_CHECKING
 
 from .errors import InputError
+
+if TYPE_CHECKING:
+    from .options import SolverOptions
 
 MAX_DURATION_S = 12 * 3600.0
 MIN_DURATION_S = 1e-3
@@ -83,7 +87,7 @@ def _nice_ceiling(x: float) -> float:
     return 10.0 ** (k + 1)
 
 
-def recording_options(options, duration: float):
+def recording_options(options: SolverOptions, duration: float) -> SolverOptions:
     """``options`` (SolverOptions) for a recorded run of a cycle of ``duration`` seconds: the same
     when its samples fit ``MAX_RECORDED_SAMPLES``, else at the coarser ``output_interval`` that
     fits (``max_steps_per_sample`` scaled with it, so that the stall criterion stays
@@ -103,7 +107,7 @@ def interval_note(requested: float, used: float, longest: float) -> str | None:
             "the integration and the energies are unchanged")
 
 
-def estimate_bytes(cases: Iterable[tuple[float, int]], options) -> int:
+def estimate_bytes(cases: Iterable[tuple[float, int]], options: SolverOptions) -> int:
     """The peak memory of a run of ``cases`` ((duration, rows) each) under ``options``."""
     total = BASE_BYTES
     for duration, rows in cases:

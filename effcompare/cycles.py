@@ -17,12 +17,16 @@ from __future__ import annotations
 import hashlib
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .bounds import MAX_ROWS, check_cycle_size, check_file_import
 from .cycle_data import BOUNDS, MECHANICS, OPTIONAL, REQUIRED, Cycle, build_cycle
 from .errors import InputError, exists, path_error, require_columns
 from .paths import CYCLE_DIR
 from .tables import parse_table
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["BOUNDS", "MECHANICS", "OPTIONAL", "REQUIRED", "Cycle", "as_cycle", "builtin_cycles", "cycle_from_bytes",
            "cycle_from_frame", "load_cycle", "resolve_cycle"]
@@ -62,7 +66,7 @@ def resolve_cycle(name_or_path: str) -> Cycle:
     )
 
 
-def as_cycle(ref) -> Cycle:
+def as_cycle(ref: str | os.PathLike[str] | Cycle | pd.DataFrame) -> Cycle:
     """``resolve_cycle`` for a name, path or log; a Cycle as it is; a pandas DataFrame through
     :func:`cycle_from_frame`."""
     if isinstance(ref, Cycle):
@@ -74,7 +78,7 @@ def as_cycle(ref) -> Cycle:
     raise InputError(f"cycle {ref!r} is not a name, a cycle file, a Cycle or a DataFrame", key="cycle")
 
 
-def cycle_from_frame(frame, *, name: str | None = None, source: str | None = None,
+def cycle_from_frame(frame: pd.DataFrame, *, name: str | None = None, source: str | None = None,
                      mechanics: str | None = None) -> Cycle:
     """A cycle from a pandas DataFrame with a cycle file's columns (``time_s``,
     ``articulation_cmd_deg``, ``speed_kmh``, ``engine_speed_rpm``, optional

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+from collections.abc import Iterable
 
 
 class InputError(Exception):
@@ -20,7 +21,7 @@ class InputError(Exception):
         super().__init__(prefix + message)
 
 
-def require_columns(columns, required, where: str) -> None:
+def require_columns(columns: Iterable[str], required: Iterable[str], where: str) -> None:
     """A CSV header must name every required column: InputError naming the first one missing."""
     for req in required:
         if req not in columns:
@@ -67,7 +68,7 @@ def exists(path: str | os.PathLike) -> bool:
         return False
 
 
-def csv_rows(lines, where: str, delimiter: str = ",") -> list[list[str]]:
+def csv_rows(lines: Iterable[str], where: str, delimiter: str = ",") -> list[list[str]]:
     """The rows of CSV ``lines``: InputError for what the csv module refuses (a field over its
     size limit, a delimiter it cannot use)."""
     import csv

@@ -23,6 +23,10 @@ import os
 import signal
 import sys
 import threading
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from concurrent.futures import ProcessPoolExecutor
 
 _INSTALLED = False
 
@@ -114,7 +118,7 @@ def quiet_resource_tracker() -> None:
         sys.warnoptions[:] = saved
 
 
-def start_workers(pool) -> None:
+def start_workers(pool: ProcessPoolExecutor) -> None:
     """Start the processes of a spawning ``ProcessPoolExecutor`` now, with SIGINT ignored while
     they start: a spawned interpreter keeps an ignored SIGINT ignored (Python installs its
     KeyboardInterrupt handler only over the default), so a Ctrl-C at the terminal, which reaches

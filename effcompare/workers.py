@@ -4,6 +4,10 @@ the pool of local worker processes that ``size --workers`` and ``compare --worke
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from concurrent.futures import ProcessPoolExecutor
 
 from .errors import InputError
 
@@ -45,7 +49,7 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def workers(value, chunks: int, split_batches: bool = False) -> int:
+def workers(value: int | str | None, chunks: int, split_batches: bool = False) -> int:
     """Local worker processes for ``chunks`` chunks: ``value`` as ``--workers`` takes it (a count, or
     "auto" or None: one per core).
 
@@ -88,7 +92,7 @@ def _worker_init(devices: int = 1):
     enable_compilation_cache()
 
 
-def spawn_pool(n_workers: int):
+def spawn_pool(n_workers: int) -> ProcessPoolExecutor:
     """A pool of ``n_workers`` spawned local processes (JAX does not survive fork), each set up
     by ``_worker_init``: what ``size --workers`` and ``compare --workers`` run on."""
     import multiprocessing

@@ -92,13 +92,8 @@ def test_the_circle_finder_finds_a_circle():
 # already and so checked). A module that becomes fully annotated leaves this list:
 # test_exempt_modules_still_lack_annotations fails until it does.
 UNANNOTATED = {
-    "effcompare/bounds.py",
-    "effcompare/cycles.py",
-    "effcompare/errors.py",
-    "effcompare/interrupt.py",
     "effcompare/params.py",
     "effcompare/report/study.py",
-    "effcompare/workers.py",
 }
 
 
