@@ -62,7 +62,9 @@ def shift(hours: float, rate: float, seed: int = 0):
     t, art, speed, rpm, torque = (np.concatenate(x) for x in zip(*parts, strict=True))
     keep = t <= total
     t, art, speed, rpm, torque = t[keep], art[keep], speed[keep], rpm[keep], torque[keep]
-    rpm = rate_limited(rpm, RPM_RATE, dt)  # the cycles' idle <-> working speed changes, as an engine makes them
+    # the idle <-> working speed changes as an operator and an engine make them: up to the next
+    # cycle's speed before it starts (the rate limit run backwards), down after it has ended
+    rpm = np.maximum(rate_limited(rpm, RPM_RATE, dt), rate_limited(rpm[::-1], RPM_RATE, dt)[::-1])
     art = art + rng.normal(0.0, 0.02, t.size)  # sensor noise
     rpm = rpm + rng.normal(0.0, 2.0, t.size)
     return t, art, speed, rpm, torque
