@@ -131,7 +131,7 @@ def parameters(architecture: ArchitectureRef) -> pd.DataFrame:
     """Every parameter of an architecture: columns path, value (in ``unit``, as ``effcompare
     list`` shows it), unit, source; choices have their options as unit, data files 'file';
     ``range_low``, ``range_high`` (in ``unit``) and ``range_source`` for an uncertain value (NaN
-    and '' otherwise)."""
+    and '' otherwise; ``range_source`` alone, ``fixed: <reason>``, for an assumption held fixed)."""
     import pandas as pd
 
     from .architectures.registry import as_architecture

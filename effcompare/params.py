@@ -52,7 +52,9 @@ class Param:
     description: str = ""
     origin: str = ""
     # the range an uncertain value may take (``range = [low, high]`` in the file, in its unit) and
-    # why (``range_source``): what ``effcompare study`` samples and differentiates the saving over
+    # why (``range_source``): what ``effcompare study`` samples and differentiates the saving over.
+    # ``range_source = "fixed: <reason>"`` without a range: consciously not uncertain (a
+    # requirement, a sizing axis, a controller setting, a table breakpoint), see ``fixed``
     range_si: tuple[float, float] | None = None
     range_source: str = ""
     # the parameter file's value where an override replaced it (None: not overridden)
@@ -66,6 +68,17 @@ class Param:
     @property
     def si_unit(self) -> str:
         return si_unit_label(self.unit)
+
+    @property
+    def fixed(self) -> bool:
+        """Marked not uncertain in its file (``range_source = "fixed: <reason>"``, no range)."""
+        return self.range_si is None and is_fixed_marker(self.range_source)
+
+    @property
+    def is_assumption(self) -> bool:
+        """Its source names it an assumption (engineering judgement): it needs a range or a
+        fixed marker (tests/test_assumption_ranges.py)."""
+        return "assumption" in self.source.lower()
 
     def check(self, value_si: float, *, where: str) -> float:
         shown = f"{from_si(value_si, self.unit):g} {self.unit}"
@@ -186,6 +199,8 @@ class ParamSet:
             if p.range_si is not None:
                 out[k]["range"] = {"low": from_si(p.range_si[0], p.unit), "high": from_si(p.range_si[1], p.unit),
                                    "unit": p.unit, "source": p.range_source}
+            elif p.fixed:
+                out[k]["fixed"] = p.range_source
             if p.default_si is not None and p.default_si != p.value_si:
                 out[k]["override"] = p.origin
                 out[k]["default_display"] = {"value": from_si(p.default_si, p.unit), "unit": p.unit}
@@ -472,10 +487,18 @@ def _walk(table: Mapping[str, Any], prefix: str, file: Path, out_p, out_f, out_c
 
 def _read_range(item: Mapping[str, Any], path: str, unit: str, where: str) -> tuple[float, float] | None:
     """``range = [low, high]`` (in the parameter's unit, with a ``range_source``) in SI, or None."""
+    marker = item.get("range_source", "")
     if "range" not in item:
-        if "range_source" in item:
-            raise InputError(f"key '{path}': 'range_source' is given without a 'range'", file=where, key=path)
+        if "range_source" in item and not is_fixed_marker(marker):
+            raise InputError(f"key '{path}': 'range_source' is given without a 'range' (write 'fixed: <reason>' "
+                             "to mark the value not uncertain)", file=where, key=path)
+        if "range_source" in item and not str(marker).split(":", 1)[1].strip():
+            raise InputError(f"key '{path}': range_source {marker!r} gives no reason after 'fixed:'", file=where,
+                             key=path)
         return None
+    if is_fixed_marker(marker):
+        raise InputError(f"key '{path}': range_source {short(str(marker))!r} marks it fixed, yet a 'range' is "
+                         "given: drop one of them", file=where, key=path)
     rng = item["range"]
     if (
         not isinstance(rng, list)
@@ -488,6 +511,20 @@ def _read_range(item: Mapping[str, Any], path: str, unit: str, where: str) -> tu
         raise InputError(f"key '{path}': the range needs a 'range_source' (where it comes from, or why)",
                          file=where, key=path)
     return to_si(rng[0], unit, where=where, key=path), to_si(rng[1], unit, where=where, key=path)
+
+
+FIXED_MARKER = "fixed:"
+
+
+def unranged_assumptions(ps: ParamSet) -> list[str]:
+    """The numeric parameters of ``ps`` whose source says "assumption" and that have neither a
+    ``range`` nor a ``fixed: <reason>`` marker: an uncertainty the study would leave out unseen."""
+    return [k for k, p in ps.params.items() if p.is_assumption and p.range_si is None and not p.fixed]
+
+
+def is_fixed_marker(range_source: object) -> bool:
+    """``range_source`` says the value is not uncertain (``"fixed: <reason>"``)."""
+    return isinstance(range_source, str) and range_source.strip().lower().startswith(FIXED_MARKER)
 
 
 def _check_range(p: Param, where: str) -> None:
@@ -583,6 +620,8 @@ def param_file_text(ps: ParamSet) -> str:
             e["description"] = p.description
         if p.range_si is not None:
             e["range"] = [from_si(v, p.unit) for v in p.range_si]
+            e["range_source"] = p.range_source
+        elif p.fixed:
             e["range_source"] = p.range_source
         entries[k] = e
     for k, c in ps.choices.items():

@@ -52,6 +52,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError
+from .params import unranged_assumptions
 
 WORKING_CYCLES = ("short_loading", "load_and_carry")  # the working cycles: a loader's day, not a test maneuver
 DEFAULT_SAMPLES = 16
@@ -75,7 +76,7 @@ STUDY_COLUMNS = (
     "limit",
 )
 # extensions (the contract allows more columns)
-STUDY_EXTRA = ("baseline", "machine_fuel_saving_L_per_h", "samples_ok", "samples", "standby_W")
+STUDY_EXTRA = ("baseline", "machine_fuel_saving_L_per_h", "samples_ok", "samples", "standby_W", "samples_infeasible")
 SENSITIVITY_COLUMNS = ("architecture", "parameter", "elasticity", "saving_at_low_pct", "saving_at_high_pct")
 SENSITIVITY_EXTRA = ("method", "value", "low", "high", "unit", "range_source", "dsaving_dlnparam_pct", "swing_pct")
 
@@ -127,6 +128,12 @@ class Study:
         except ImportError:  # report module not installed
             return
         build_study_report(out)
+
+
+def uncertain_paths(ps) -> list[str]:
+    """The parameters the study samples and differentiates: those with a ``range`` (a parameter
+    marked ``range_source = "fixed: <reason>"`` has none and is held at its value)."""
+    return [k for k, p in ps.params.items() if p.range_si is not None]
 
 
 # ---------------------------------------------------------------------------- batches
@@ -201,8 +208,10 @@ _JVP_PROGRAMS: dict = {}
 
 
 def _jvp_program(arch, mech, options, n_out: int = 1, per: int = 1):
-    """The machine fuel of a run and its forward-mode derivative along one tangent, vmapped over
-    (parameters, tangent) pairs: one compiled program per architecture, mechanics and options."""
+    """The machine fuel of a run and its forward-mode derivative along each of a batch of
+    tangents: the primal run is not batched (one run, its step sequence and Jacobian
+    factorisations shared), only the tangents are vmapped, so a tangent costs a fraction of a
+    run. One compiled program per architecture, mechanics, options and tangent count."""
     import jax
     import jax.numpy as jnp
 
@@ -219,7 +228,7 @@ def _jvp_program(arch, mech, options, n_out: int = 1, per: int = 1):
             value, tangent = jax.jvp(fuel, (p,), (dp,))
             return value, tangent, jnp.isfinite(value) & jnp.isfinite(tangent)
 
-        fn = _JVP_PROGRAMS[key] = jit(jax.vmap(one, in_axes=(0, 0, None)))
+        fn = _JVP_PROGRAMS[key] = jit(jax.vmap(one, in_axes=(None, 0, None)))
     return fn
 
 
@@ -238,23 +247,24 @@ def _derivatives(a: _Arch, cycles, arrays, paths: list[str], weights, options) -
     ps = a.design_ps
     base = ps.tree()
     k = len(paths)
-    flat = {key: jnp.broadcast_to(jnp.asarray(v, dtype=jnp.float64), (k,)) for key, v in base.flat().items()}
-    tang = {key: jnp.zeros((k,), dtype=jnp.float64) for key in flat}
+    flat = {key: jnp.asarray(v, dtype=jnp.float64) for key, v in base.flat().items()}
+    tang = {key: np.zeros((k,)) for key in flat}
     for j, path in enumerate(paths):  # tangent j: d(param_j) = param_j, i.e. d ln(param_j) = 1
-        tang[path] = tang[path].at[j].set(float(ps.value(path)))
-    opts = SolverOptions(**{**dataclasses.asdict(options), "record": False}).for_batch(k)
+        tang[path][j] = float(ps.value(path))
+    # one primal run: the linear solver of a single variant
+    opts = SolverOptions(**{**dataclasses.asdict(options), "record": False}).for_batch(1)
     density = ps.value("engine.fuel_density")
     total, grads = 0.0, np.zeros(k)
     for cycle in cycles:
         fn = _jvp_program(a.arch, MODELS[cycle.mechanics], opts, *program_grid(opts, float(cycle.duration)))
-        res = fn(ParamTree(flat), ParamTree(tang), arrays[cycle.name])
+        res = fn(ParamTree(flat), ParamTree({key: jnp.asarray(v) for key, v in tang.items()}), arrays[cycle.name])
         value, tangent, finite = jax.tree_util.tree_map(np.asarray, res)
         if not np.all(finite):
             from .errors import RunError
 
             raise RunError(f"{a.label} on {cycle.name}: the run at the sized design diverged in the derivative pass")
         per_h = weights[cycle.name] * 3600.0 / float(cycle.duration) / density * 1e3  # kg per cycle -> L/h
-        total += float(value[0]) * per_h
+        total += float(np.ravel(value)[0]) * per_h
         grads += tangent * per_h
     return total, dict(zip(paths, map(float, grads), strict=True))
 
@@ -454,7 +464,11 @@ def study(
 
     live = [a for a in archs if a.design_ps is not None]
     for a in live:
-        a.uncertain = [k for k, p in a.design_ps.params.items() if p.range_si is not None]
+        a.uncertain = uncertain_paths(a.design_ps)
+        loose = unranged_assumptions(a.design_ps)
+        if loose:
+            say(f"{a.label}: {len(loose)} assumptions have neither a range nor a 'fixed: <reason>' marker and are "
+                f"held at their values: {', '.join(loose[:5])}{' ...' if len(loose) > 5 else ''}")
     union = list(dict.fromkeys(k for a in live for k in a.uncertain))
     quantiles = (
         qmc.LatinHypercube(d=len(union), seed=seed).random(samples) if samples and union else np.zeros((0, len(union)))
@@ -530,7 +544,13 @@ def study(
     def saving(ma: float, mb: float) -> float:
         return 100.0 * (1.0 - ma / mb)
 
-    table, sens, sample_rows = [], [], []
+    def sample_status(label: str, s: int) -> str:
+        """Status of an architecture's run of joint sample ``s`` (ok, infeasible or failed)."""
+        r = results[label]
+        return str(r["mix"][r["layout"].index(("sample", str(s)))]["status"])
+
+    table, sens = [], []
+    sample_rows: list[dict[str, Any]] = []
     for s in range(len(quantiles)):
         sample_rows.append({"sample": s, **{f"q_{k}": float(quantiles[s, j]) for j, k in enumerate(union)}})
     for a in archs:
@@ -555,13 +575,23 @@ def study(
             margin=nom["margin"],
             limit=nom["limit"],
         )
-        sv = []
+        # the band is over the samples at which the sized design and the baseline's both meet
+        # their requirements: an infeasible sample (say, tracking lost at high friction) is a
+        # design that would be sized again there, not the same comparison
+        sv, infeasible = [], 0
         for s in range(len(quantiles)):
             x = saving(fuel(a.label, "sample", str(s)), fuel(base, "sample", str(s)))
+            status = sample_status(a.label, s)
             sample_rows[s][f"saving_{a.label}_pct"] = x
-            sv.append(x)
-        good = np.array([x for x in sv if math.isfinite(x)])
+            sample_rows[s][f"status_{a.label}"] = status
+            both = (status, sample_status(base, s))
+            if both == ("ok", "ok") and math.isfinite(x):
+                sv.append(x)
+            elif "failed" not in both:
+                infeasible += 1
+        good = np.array(sv)
         row["samples_ok"] = int(good.size)
+        row["samples_infeasible"] = infeasible
         if good.size:
             row["saving_p05_pct"], row["saving_p95_pct"] = (float(v) for v in np.percentile(good, [5, 95]))
         table.append(row)
@@ -647,6 +677,11 @@ def study(
                 "uncertain_parameters": {k: {a.label: list(a.design_ps.params[k].range_si)
                                              for a in live if k in a.design_ps.params} for k in union},
                 "shared_parameters": "a path two architectures have takes the same quantile of its range in both",
+                "fixed_parameters": {k: p.range_source for a in live for k, p in a.design_ps.params.items()
+                                     if p.fixed},
+                "assumptions_without_range": {a.label: unranged_assumptions(a.design_ps) for a in live},
+                "band": "5th and 95th percentiles of the saving over the samples at which the architecture and the "
+                "baseline are both feasible (status ok); samples_infeasible counts the others",
                 "sensitivity": "jvp through the adaptive run with its steps held fixed (traced parameters); central "
                 f"difference at +-{CENTRAL_STEP:.0%} (structural); elasticity = d saving / d parameter x "
                 "parameter / saving",
