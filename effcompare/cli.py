@@ -223,7 +223,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     """The working-day study (effcompare/workday.py): a thin layer over ``workday.study``."""
     from . import cases
     from .rundir import claimed
-    from .workday import DEFAULT_SAMPLES, study
+    from .workday import DEFAULT_ENDS, DEFAULT_SAMPLES, study
 
     grids: dict[str, list[str]] = {}
     for item in args.grid or []:
@@ -237,12 +237,14 @@ def cmd_study(args: argparse.Namespace) -> int:
         samples = 0
     else:
         samples = _whole_number(args.samples, "--samples")
+    ends = (DEFAULT_ENDS if args.ends is None else None if args.ends.strip() == "all"
+            else 0 if args.ends.strip() == "0" else _whole_number(args.ends, "--ends"))
     out_dir = Path(args.output) if args.output else cases.new_output_dir("study")
     with claimed(out_dir, overwrite=args.overwrite):
         result = study(args.architecture or None, args.cycle or None, list(args.weight or []) or None,
                        args.baseline, _parse_sets(args.set), samples, grids=grids or None,
                        options={"solver": args.solver, "rtol": args.rtol, "dt": args.dt}, seed=args.seed,
-                       argv=sys.argv)
+                       argv=sys.argv, ends=ends)
         result.write(out_dir, overwrite=args.overwrite)
     print(str(out_dir))
     return 1 if (result.table.status == "failed").all() else 0
@@ -391,6 +393,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grid", action="append", metavar="ARCH:PATH=START:STOP:NUM",
                    help="a sizing axis of one architecture (default: its declared sizing axes)")
     p.add_argument("--seed", type=int, default=20260422, help="seed of the sample (in the manifest)")
+    p.add_argument("--ends", default=None, metavar="N",
+                   help="parameters per architecture whose range ends are simulated for sensitivity.csv, those of "
+                   "largest linearised effect (default 12; 'all'); the others' ends are linear estimates")
     common(p)
     p.set_defaults(func=cmd_study)
     p = sub.add_parser("tune", help="tune an architecture's controller gains on cycles by gradients through the "

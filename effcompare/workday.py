@@ -57,6 +57,10 @@ from .params import unranged_assumptions
 WORKING_CYCLES = ("short_loading", "load_and_carry")  # the working cycles: a loader's day, not a test maneuver
 DEFAULT_SAMPLES = 16
 DEFAULT_BATCH = 32
+# the parameters of each architecture whose range ends are simulated: the ones of largest
+# linearised effect on its fuel over their range (jvp x range); the others' ends are the
+# linear estimate from the same derivative (sensitivity.csv's ``ends`` says which)
+DEFAULT_ENDS = 12
 DEFAULT_SEED = 20260422
 STANDBY_RPM = 1500.0  # the reference study's engine speed
 CENTRAL_STEP = 0.05  # relative step of the central difference for structural parameters
@@ -78,7 +82,8 @@ STUDY_COLUMNS = (
 # extensions (the contract allows more columns)
 STUDY_EXTRA = ("baseline", "machine_fuel_saving_L_per_h", "samples_ok", "samples", "standby_W", "samples_infeasible")
 SENSITIVITY_COLUMNS = ("architecture", "parameter", "elasticity", "saving_at_low_pct", "saving_at_high_pct")
-SENSITIVITY_EXTRA = ("method", "value", "low", "high", "unit", "range_source", "dsaving_dlnparam_pct", "swing_pct")
+SENSITIVITY_EXTRA = ("method", "value", "low", "high", "unit", "range_source", "dsaving_dlnparam_pct", "swing_pct",
+                     "ends")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -407,6 +412,7 @@ def study(
     batch: int = DEFAULT_BATCH,
     min_margin: float = 0.0,
     argv: Sequence[str] | None = None,
+    ends: int | None = DEFAULT_ENDS,
 ) -> Study:
     """The working-day study (module docstring): size, compare, sample, differentiate.
 
@@ -419,7 +425,9 @@ def study(
     ``size``'s: {PATH: values or (start, stop, num)}, or ``PATH=START:STOP:NUM`` items; default
     the declared sizing axes); ``options``: solver options as ``simulate`` takes them;
     ``seed``: of the sample (in the manifest); ``batch``: variants per vmapped call (one compiled
-    program per architecture); ``min_margin``: the margin a sized design must keep."""
+    program per architecture); ``min_margin``: the margin a sized design must keep; ``ends``: the
+    parameters per architecture whose range ends are simulated (those of largest linearised effect
+    on its fuel; None: all), the others' ends estimated linearly from their derivative."""
     from scipy.stats import qmc
 
     from . import cases
@@ -431,6 +439,8 @@ def study(
     started, t0 = cases.now_utc(), time.time()
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 0:
         raise InputError(f"--samples {samples!r} is not allowed: it must be a whole number >= 0", key="--samples")
+    if ends is not None and (isinstance(ends, bool) or not isinstance(ends, (int, np.integer)) or ends < 0):
+        raise InputError(f"ends {ends!r} is not allowed: it must be a whole number >= 0 (or None: all)", key="ends")
     if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
         raise InputError(f"batch {batch!r} is not allowed: it must be a whole number >= 1", key="batch")
     opts = _options(options, record=False)
@@ -497,7 +507,12 @@ def study(
         layout: list[tuple[str, str]] = [("nominal", "")]
         values: list[dict[str, float]] = [{}]
         effective = [k for k in a.uncertain if k not in structural[a.label] and deriv[a.label].get(k, 0.0) != 0.0]
-        for k in effective:
+        # linearised change of the fuel over the range [L/h]: |dF/dln p| x (high - low) / p
+        reach = {k: abs(deriv[a.label][k]) * (ps.params[k].range_si[1] - ps.params[k].range_si[0]) / abs(ps.value(k))
+                 for k in effective}
+        ranked = sorted(effective, key=reach.__getitem__, reverse=True)
+        simulated = ranked if ends is None else ranked[:ends]
+        for k in simulated:
             lo, hi = ps.params[k].range_si
             layout += [("low", k), ("high", k)]
             values += [{k: lo}, {k: hi}]
@@ -519,24 +534,36 @@ def study(
         for k in structural[a.label]:
             v = ps.value(k)
             lo, hi = ps.params[k].range_si
-            ends = (("low", lo), ("high", hi), ("minus", v * (1 - CENTRAL_STEP)), ("plus", v * (1 + CENTRAL_STEP)))
-            for kind, x in ends:
+            points_k = (("low", lo), ("high", hi), ("minus", v * (1 - CENTRAL_STEP)), ("plus", v * (1 + CENTRAL_STEP)))
+            for kind, x in points_k:
                 ps_k = ps.with_overrides({k: x}, where="si")
                 b_k = _Arch(a.label, build(ps_k), ps_k)
                 rows_k = _run_points(b_k, ps_k, cycs, arrays, {k: np.array([x])}, opts, batch)
                 layout.append((kind, k))
                 mixes.append(cases.weighted_mix_row({c.name: rows_k[c.name][0] for c in cycs}, w))
-        results[a.label] = {"layout": layout, "mix": mixes, "per_cycle": per_cycle, "effective": effective}
+        # the other effective parameters' ends: first order in the derivative about the nominal run
+        f0 = float(mixes[0]["machine_fuel_L_per_h"])
+        linear = {}
+        for k in ranked[len(simulated):]:
+            v = ps.value(k)
+            linear[k] = {end: f0 + deriv[a.label][k] * (x / v - 1.0)
+                         for end, x in zip(("low", "high"), ps.params[k].range_si, strict=True)}
+        results[a.label] = {"layout": layout, "mix": mixes, "per_cycle": per_cycle, "effective": effective,
+                            "linear": linear}
         timings[f"samples_{a.label}_s"] = time.time() - t1
-        say(f"{a.label}: {len(values)} runs at the sized design (nominal, range ends, {len(quantiles)} samples)")
+        say(f"{a.label}: {len(values)} runs at the sized design (nominal, the range ends of {len(simulated)} of "
+            f"{len(effective)} effective parameters, {len(quantiles)} samples)")
 
     def fuel(label: str, kind: str, key: str) -> float:
-        """Machine fuel [L/h] of an architecture at a row of its batch; the nominal where it has
-        no such row (the parameter is not one of its own, or has no effect on it)."""
+        """Machine fuel [L/h] of an architecture at a row of its batch; a range end that was not
+        simulated: its linear estimate; the nominal where it has no such row (the parameter is
+        not one of its own, or has no effect on it)."""
         r = results[label]
         try:
             i = r["layout"].index((kind, key))
         except ValueError:
+            if key in r["linear"] and kind in ("low", "high"):
+                return float(r["linear"][key][kind])
             i = 0
         m = r["mix"][i]
         return float(m["machine_fuel_L_per_h"]) if m["status"] != "failed" else float("nan")
@@ -625,6 +652,7 @@ def study(
                 s_ref = s_jvp
             from .units import from_si
 
+            lin = [x for x, q in ((a.label, own), (base, pb)) if q is not None and k in results[x]["linear"]]
             sens.append({
                 "architecture": a.label,
                 "parameter": k,
@@ -639,6 +667,7 @@ def study(
                 "range_source": p.range_source,
                 "dsaving_dlnparam_pct": d,
                 "swing_pct": abs(hi_s - lo_s),
+                "ends": "linear (jvp) for " + ", ".join(lin) if lin else "simulated",
             })
     sens_frame = pd.DataFrame(sens, columns=list(SENSITIVITY_COLUMNS + SENSITIVITY_EXTRA))
     if not sens_frame.empty:
@@ -686,6 +715,9 @@ def study(
                 f"difference at +-{CENTRAL_STEP:.0%} (structural); elasticity = d saving / d parameter x "
                 "parameter / saving",
                 "batch": batch,
+                "ends": "simulated for all effective parameters" if ends is None else
+                f"simulated for the {ends} parameters of largest |d fuel / d ln p| x range / p per architecture, "
+                "the others first order in their derivative",
                 "standby_engine_speed_rpm": STANDBY_RPM,
                 "timings_s": timings,
                 "architectures": [_ref_label(r) for r in refs],
