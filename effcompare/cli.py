@@ -83,6 +83,8 @@ def cmd_list(args):
             if prm.range_si is not None:
                 lo, hi = (from_si(v, prm.unit) for v in prm.range_si)
                 rng = f"  [range {lo:g}..{hi:g}: {prm.range_source}]"
+            elif prm.fixed:
+                rng = f"  [{prm.range_source}]"
             print(f"  {path:40s} {prm.value:>12g} {prm.unit:14s} {prm.source}{rng}")
         for path, c in ps.choices.items():
             print(f"  {path:40s} {c.value:>12s} {'(' + '|'.join(c.options) + ')':14s} {c.source}")
