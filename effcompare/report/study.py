@@ -132,6 +132,9 @@ def compose_study(sd: StudyData, figures: list[tuple[Path, str]]) -> Doc:
                f"working hour ({_num(r.machine_fuel_saving_pct):+.2f} % of the machine's fuel; 5-95 %: "
                f"{_num(r.saving_p05_pct):+.2f} to {_num(r.saving_p95_pct):+.2f} %) against {base}. "
                f"It moves most with: {movers or 'no uncertain parameter'}."
+               + (f" The band is over the {_num(r.get('samples_ok')):.0f} samples at which it and {base} are both "
+                  f"feasible ({_num(r.get('samples_infeasible')):.0f} of {_num(r.get('samples')):.0f} infeasible)."
+                  if math.isfinite(_num(r.get("samples_infeasible"))) else "")
                + (f" Status {r.status}: {_text(r.reason)}" if r.status != "ok" else ""))
     doc.table(["architecture", "status", "saving [L/h]", "saving [%]", "band 5-95 % [%]",
                "the three assumptions that move it most (saving at the range's low and high end)"], rows)
