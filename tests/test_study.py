@@ -82,9 +82,16 @@ def test_study_files_and_columns(result):
     sens = pd.read_csv(out / "sensitivity.csv", keep_default_na=False)
     assert list(sens.columns[: len(SENSITIVITY_COLUMNS)]) == list(SENSITIVITY_COLUMNS)
     assert set(sens.architecture) == {"dc_pump"}
-    # every uncertain parameter of either architecture, each with its simulated range ends
+    # every uncertain parameter of either architecture, each with its range ends: simulated for the
+    # parameters of largest effect, linear in the derivative for the rest
     assert {"pump.loss_scale", "charge_pump.hm_efficiency", "priority_valve.spring_pressure",
             "tires.friction_standstill", "engine.bsfc_scale"} <= set(sens.parameter)
+    assert set(sens.ends) <= {"simulated", "linear (jvp) for dc_pump", "linear (jvp) for valve_hydrostatic",
+                              "linear (jvp) for dc_pump, valve_hydrostatic"}
+    assert (sens.ends == "simulated").any() and (sens.ends != "simulated").any()
+    assert sens.saving_at_low_pct.map(lambda x: math.isfinite(float(x))).all()
+    assert {"samples_ok", "samples_infeasible"} <= set(table.columns)
+    assert table.samples_ok.astype(int).add(table.samples_infeasible.astype(int)).le(4).all()
     assert sens.elasticity.map(lambda x: math.isfinite(float(x))).all()
     assert sens["method"].str.startswith("jvp").all()
     moved = sens[sens.parameter == "charge_pump.hm_efficiency"].iloc[0]
@@ -113,7 +120,11 @@ def test_sized_design_is_feasible_and_the_one_below_is_not(result):
 
 @pytest.mark.slow
 def test_elasticity_agrees_with_a_central_difference(result, ramp):
-    """The largest traced sensitivity against (S(+5 %) - S(-5 %)) / 0.1 / S, the designs fixed."""
+    """The largest traced sensitivity against (S(+5 %) - S(-5 %)) / 0.1 / S, the designs fixed,
+    among the parameters whose saving is close to linear over their range (each simulated range
+    end within 25 % of the first-order prediction from the derivative): a central difference at
+    +-5 % estimates the derivative only there. operator.feedforward, for one, is not: the
+    baseline's steering fuel rises 0.6 % from 1.0 to 1.02, then falls, below its nominal at 1.1."""
     import effcompare as ec
 
     st, _ = result
@@ -124,7 +135,11 @@ def test_elasticity_agrees_with_a_central_difference(result, ramp):
     candidates = []
     for _, r in sens.iterrows():
         lo, hi, v = float(r["low"]), float(r["high"]), float(r["value"])
-        if lo < v * (1 - h) and v * (1 + h) < hi:
+        d = float(r["dsaving_dlnparam_pct"])
+        linear = r["ends"] == "simulated" and all(
+            abs(s0 + d * (end / v - 1) - sim) <= 0.25 * abs(sim - s0)
+            for end, sim in ((lo, float(r["saving_at_low_pct"])), (hi, float(r["saving_at_high_pct"]))))
+        if lo < v * (1 - h) and v * (1 + h) < hi and linear:
             candidates.append(r)
     top = max(candidates, key=lambda r: abs(r["dsaving_dlnparam_pct"]))
     fixed = {arch: {k: [float(v)] for k, v in d["parameters_si"].items()}
