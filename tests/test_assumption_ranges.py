@@ -89,3 +89,10 @@ def test_a_bad_marker_is_an_input_error(tmp_path, line, words):
     with pytest.raises(InputError, match="part.x") as exc:
         load_param_file(_file(tmp_path, line))
     assert words in str(exc.value)
+
+
+def test_study_ends_option_is_checked(capsys):
+    from effcompare.cli import main
+
+    assert main(["study", "--ends", "-1"]) == 2
+    assert "--ends" in capsys.readouterr().err

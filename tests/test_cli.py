@@ -58,6 +58,7 @@ def test_list_shows_paths_units_sources(capsys):
     assert "charge_pump.displacement" in out
     assert "static_loading" in out and "lane_change_20kmh" in out
     assert "[range 0.7..1.3: assumption: the map is synthetic" in out  # pump.loss_scale's range and its reason
+    assert "[fixed: a sizing axis: the study sizes it]" in out  # charge_pump.displacement, held out of the study
 
 
 def test_simulate_writes_the_contract_files(capsys, tmp_path):
