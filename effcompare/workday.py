@@ -52,10 +52,15 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError
+from .params import unranged_assumptions
 
 WORKING_CYCLES = ("short_loading", "load_and_carry")  # the working cycles: a loader's day, not a test maneuver
 DEFAULT_SAMPLES = 16
 DEFAULT_BATCH = 32
+# the parameters of each architecture whose range ends are simulated: the ones of largest
+# linearised effect on its fuel over their range (jvp x range); the others' ends are the
+# linear estimate from the same derivative (sensitivity.csv's ``ends`` says which)
+DEFAULT_ENDS = 12
 DEFAULT_SEED = 20260422
 STANDBY_RPM = 1500.0  # the reference study's engine speed
 CENTRAL_STEP = 0.05  # relative step of the central difference for structural parameters
@@ -75,9 +80,10 @@ STUDY_COLUMNS = (
     "limit",
 )
 # extensions (the contract allows more columns)
-STUDY_EXTRA = ("baseline", "machine_fuel_saving_L_per_h", "samples_ok", "samples", "standby_W")
+STUDY_EXTRA = ("baseline", "machine_fuel_saving_L_per_h", "samples_ok", "samples", "standby_W", "samples_infeasible")
 SENSITIVITY_COLUMNS = ("architecture", "parameter", "elasticity", "saving_at_low_pct", "saving_at_high_pct")
-SENSITIVITY_EXTRA = ("method", "value", "low", "high", "unit", "range_source", "dsaving_dlnparam_pct", "swing_pct")
+SENSITIVITY_EXTRA = ("method", "value", "low", "high", "unit", "range_source", "dsaving_dlnparam_pct", "swing_pct",
+                     "ends")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,6 +133,12 @@ class Study:
         except ImportError:  # report module not installed
             return
         build_study_report(out)
+
+
+def uncertain_paths(ps) -> list[str]:
+    """The parameters the study samples and differentiates: those with a ``range`` (a parameter
+    marked ``range_source = "fixed: <reason>"`` has none and is held at its value)."""
+    return [k for k, p in ps.params.items() if p.range_si is not None]
 
 
 # ---------------------------------------------------------------------------- batches
@@ -201,8 +213,10 @@ _JVP_PROGRAMS: dict = {}
 
 
 def _jvp_program(arch, mech, options, n_out: int = 1, per: int = 1):
-    """The machine fuel of a run and its forward-mode derivative along one tangent, vmapped over
-    (parameters, tangent) pairs: one compiled program per architecture, mechanics and options."""
+    """The machine fuel of a run and its forward-mode derivative along each of a batch of
+    tangents: the primal run is not batched (one run, its step sequence and Jacobian
+    factorisations shared), only the tangents are vmapped, so a tangent costs a fraction of a
+    run. One compiled program per architecture, mechanics, options and tangent count."""
     import jax
     import jax.numpy as jnp
 
@@ -219,7 +233,7 @@ def _jvp_program(arch, mech, options, n_out: int = 1, per: int = 1):
             value, tangent = jax.jvp(fuel, (p,), (dp,))
             return value, tangent, jnp.isfinite(value) & jnp.isfinite(tangent)
 
-        fn = _JVP_PROGRAMS[key] = jit(jax.vmap(one, in_axes=(0, 0, None)))
+        fn = _JVP_PROGRAMS[key] = jit(jax.vmap(one, in_axes=(None, 0, None)))
     return fn
 
 
@@ -238,23 +252,24 @@ def _derivatives(a: _Arch, cycles, arrays, paths: list[str], weights, options) -
     ps = a.design_ps
     base = ps.tree()
     k = len(paths)
-    flat = {key: jnp.broadcast_to(jnp.asarray(v, dtype=jnp.float64), (k,)) for key, v in base.flat().items()}
-    tang = {key: jnp.zeros((k,), dtype=jnp.float64) for key in flat}
+    flat = {key: jnp.asarray(v, dtype=jnp.float64) for key, v in base.flat().items()}
+    tang = {key: np.zeros((k,)) for key in flat}
     for j, path in enumerate(paths):  # tangent j: d(param_j) = param_j, i.e. d ln(param_j) = 1
-        tang[path] = tang[path].at[j].set(float(ps.value(path)))
-    opts = SolverOptions(**{**dataclasses.asdict(options), "record": False}).for_batch(k)
+        tang[path][j] = float(ps.value(path))
+    # one primal run: the linear solver of a single variant
+    opts = SolverOptions(**{**dataclasses.asdict(options), "record": False}).for_batch(1)
     density = ps.value("engine.fuel_density")
     total, grads = 0.0, np.zeros(k)
     for cycle in cycles:
         fn = _jvp_program(a.arch, MODELS[cycle.mechanics], opts, *program_grid(opts, float(cycle.duration)))
-        res = fn(ParamTree(flat), ParamTree(tang), arrays[cycle.name])
+        res = fn(ParamTree(flat), ParamTree({key: jnp.asarray(v) for key, v in tang.items()}), arrays[cycle.name])
         value, tangent, finite = jax.tree_util.tree_map(np.asarray, res)
         if not np.all(finite):
             from .errors import RunError
 
             raise RunError(f"{a.label} on {cycle.name}: the run at the sized design diverged in the derivative pass")
         per_h = weights[cycle.name] * 3600.0 / float(cycle.duration) / density * 1e3  # kg per cycle -> L/h
-        total += float(value[0]) * per_h
+        total += float(np.ravel(value)[0]) * per_h
         grads += tangent * per_h
     return total, dict(zip(paths, map(float, grads), strict=True))
 
@@ -397,6 +412,7 @@ def study(
     batch: int = DEFAULT_BATCH,
     min_margin: float = 0.0,
     argv: Sequence[str] | None = None,
+    ends: int | None = DEFAULT_ENDS,
 ) -> Study:
     """The working-day study (module docstring): size, compare, sample, differentiate.
 
@@ -409,7 +425,9 @@ def study(
     ``size``'s: {PATH: values or (start, stop, num)}, or ``PATH=START:STOP:NUM`` items; default
     the declared sizing axes); ``options``: solver options as ``simulate`` takes them;
     ``seed``: of the sample (in the manifest); ``batch``: variants per vmapped call (one compiled
-    program per architecture); ``min_margin``: the margin a sized design must keep."""
+    program per architecture); ``min_margin``: the margin a sized design must keep; ``ends``: the
+    parameters per architecture whose range ends are simulated (those of largest linearised effect
+    on its fuel; None: all), the others' ends estimated linearly from their derivative."""
     from scipy.stats import qmc
 
     from . import cases
@@ -421,6 +439,8 @@ def study(
     started, t0 = cases.now_utc(), time.time()
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 0:
         raise InputError(f"--samples {samples!r} is not allowed: it must be a whole number >= 0", key="--samples")
+    if ends is not None and (isinstance(ends, bool) or not isinstance(ends, (int, np.integer)) or ends < 0):
+        raise InputError(f"ends {ends!r} is not allowed: it must be a whole number >= 0 (or None: all)", key="ends")
     if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
         raise InputError(f"batch {batch!r} is not allowed: it must be a whole number >= 1", key="batch")
     opts = _options(options, record=False)
@@ -454,7 +474,11 @@ def study(
 
     live = [a for a in archs if a.design_ps is not None]
     for a in live:
-        a.uncertain = [k for k, p in a.design_ps.params.items() if p.range_si is not None]
+        a.uncertain = uncertain_paths(a.design_ps)
+        loose = unranged_assumptions(a.design_ps)
+        if loose:
+            say(f"{a.label}: {len(loose)} assumptions have neither a range nor a 'fixed: <reason>' marker and are "
+                f"held at their values: {', '.join(loose[:5])}{' ...' if len(loose) > 5 else ''}")
     union = list(dict.fromkeys(k for a in live for k in a.uncertain))
     quantiles = (
         qmc.LatinHypercube(d=len(union), seed=seed).random(samples) if samples and union else np.zeros((0, len(union)))
@@ -483,7 +507,12 @@ def study(
         layout: list[tuple[str, str]] = [("nominal", "")]
         values: list[dict[str, float]] = [{}]
         effective = [k for k in a.uncertain if k not in structural[a.label] and deriv[a.label].get(k, 0.0) != 0.0]
-        for k in effective:
+        # linearised change of the fuel over the range [L/h]: |dF/dln p| x (high - low) / p
+        reach = {k: abs(deriv[a.label][k]) * (ps.params[k].range_si[1] - ps.params[k].range_si[0]) / abs(ps.value(k))
+                 for k in effective}
+        ranked = sorted(effective, key=reach.__getitem__, reverse=True)
+        simulated = ranked if ends is None else ranked[:ends]
+        for k in simulated:
             lo, hi = ps.params[k].range_si
             layout += [("low", k), ("high", k)]
             values += [{k: lo}, {k: hi}]
@@ -505,24 +534,36 @@ def study(
         for k in structural[a.label]:
             v = ps.value(k)
             lo, hi = ps.params[k].range_si
-            ends = (("low", lo), ("high", hi), ("minus", v * (1 - CENTRAL_STEP)), ("plus", v * (1 + CENTRAL_STEP)))
-            for kind, x in ends:
+            points_k = (("low", lo), ("high", hi), ("minus", v * (1 - CENTRAL_STEP)), ("plus", v * (1 + CENTRAL_STEP)))
+            for kind, x in points_k:
                 ps_k = ps.with_overrides({k: x}, where="si")
                 b_k = _Arch(a.label, build(ps_k), ps_k)
                 rows_k = _run_points(b_k, ps_k, cycs, arrays, {k: np.array([x])}, opts, batch)
                 layout.append((kind, k))
                 mixes.append(cases.weighted_mix_row({c.name: rows_k[c.name][0] for c in cycs}, w))
-        results[a.label] = {"layout": layout, "mix": mixes, "per_cycle": per_cycle, "effective": effective}
+        # the other effective parameters' ends: first order in the derivative about the nominal run
+        f0 = float(mixes[0]["machine_fuel_L_per_h"])
+        linear = {}
+        for k in ranked[len(simulated):]:
+            v = ps.value(k)
+            linear[k] = {end: f0 + deriv[a.label][k] * (x / v - 1.0)
+                         for end, x in zip(("low", "high"), ps.params[k].range_si, strict=True)}
+        results[a.label] = {"layout": layout, "mix": mixes, "per_cycle": per_cycle, "effective": effective,
+                            "linear": linear}
         timings[f"samples_{a.label}_s"] = time.time() - t1
-        say(f"{a.label}: {len(values)} runs at the sized design (nominal, range ends, {len(quantiles)} samples)")
+        say(f"{a.label}: {len(values)} runs at the sized design (nominal, the range ends of {len(simulated)} of "
+            f"{len(effective)} effective parameters, {len(quantiles)} samples)")
 
     def fuel(label: str, kind: str, key: str) -> float:
-        """Machine fuel [L/h] of an architecture at a row of its batch; the nominal where it has
-        no such row (the parameter is not one of its own, or has no effect on it)."""
+        """Machine fuel [L/h] of an architecture at a row of its batch; a range end that was not
+        simulated: its linear estimate; the nominal where it has no such row (the parameter is
+        not one of its own, or has no effect on it)."""
         r = results[label]
         try:
             i = r["layout"].index((kind, key))
         except ValueError:
+            if key in r["linear"] and kind in ("low", "high"):
+                return float(r["linear"][key][kind])
             i = 0
         m = r["mix"][i]
         return float(m["machine_fuel_L_per_h"]) if m["status"] != "failed" else float("nan")
@@ -530,7 +571,13 @@ def study(
     def saving(ma: float, mb: float) -> float:
         return 100.0 * (1.0 - ma / mb)
 
-    table, sens, sample_rows = [], [], []
+    def sample_status(label: str, s: int) -> str:
+        """Status of an architecture's run of joint sample ``s`` (ok, infeasible or failed)."""
+        r = results[label]
+        return str(r["mix"][r["layout"].index(("sample", str(s)))]["status"])
+
+    table, sens = [], []
+    sample_rows: list[dict[str, Any]] = []
     for s in range(len(quantiles)):
         sample_rows.append({"sample": s, **{f"q_{k}": float(quantiles[s, j]) for j, k in enumerate(union)}})
     for a in archs:
@@ -555,13 +602,23 @@ def study(
             margin=nom["margin"],
             limit=nom["limit"],
         )
-        sv = []
+        # the band is over the samples at which the sized design and the baseline's both meet
+        # their requirements: an infeasible sample (say, tracking lost at high friction) is a
+        # design that would be sized again there, not the same comparison
+        sv, infeasible = [], 0
         for s in range(len(quantiles)):
             x = saving(fuel(a.label, "sample", str(s)), fuel(base, "sample", str(s)))
+            status = sample_status(a.label, s)
             sample_rows[s][f"saving_{a.label}_pct"] = x
-            sv.append(x)
-        good = np.array([x for x in sv if math.isfinite(x)])
+            sample_rows[s][f"status_{a.label}"] = status
+            both = (status, sample_status(base, s))
+            if both == ("ok", "ok") and math.isfinite(x):
+                sv.append(x)
+            elif "failed" not in both:
+                infeasible += 1
+        good = np.array(sv)
         row["samples_ok"] = int(good.size)
+        row["samples_infeasible"] = infeasible
         if good.size:
             row["saving_p05_pct"], row["saving_p95_pct"] = (float(v) for v in np.percentile(good, [5, 95]))
         table.append(row)
@@ -595,6 +652,7 @@ def study(
                 s_ref = s_jvp
             from .units import from_si
 
+            lin = [x for x, q in ((a.label, own), (base, pb)) if q is not None and k in results[x]["linear"]]
             sens.append({
                 "architecture": a.label,
                 "parameter": k,
@@ -609,6 +667,7 @@ def study(
                 "range_source": p.range_source,
                 "dsaving_dlnparam_pct": d,
                 "swing_pct": abs(hi_s - lo_s),
+                "ends": "linear (jvp) for " + ", ".join(lin) if lin else "simulated",
             })
     sens_frame = pd.DataFrame(sens, columns=list(SENSITIVITY_COLUMNS + SENSITIVITY_EXTRA))
     if not sens_frame.empty:
@@ -647,10 +706,18 @@ def study(
                 "uncertain_parameters": {k: {a.label: list(a.design_ps.params[k].range_si)
                                              for a in live if k in a.design_ps.params} for k in union},
                 "shared_parameters": "a path two architectures have takes the same quantile of its range in both",
+                "fixed_parameters": {k: p.range_source for a in live for k, p in a.design_ps.params.items()
+                                     if p.fixed},
+                "assumptions_without_range": {a.label: unranged_assumptions(a.design_ps) for a in live},
+                "band": "5th and 95th percentiles of the saving over the samples at which the architecture and the "
+                "baseline are both feasible (status ok); samples_infeasible counts the others",
                 "sensitivity": "jvp through the adaptive run with its steps held fixed (traced parameters); central "
                 f"difference at +-{CENTRAL_STEP:.0%} (structural); elasticity = d saving / d parameter x "
                 "parameter / saving",
                 "batch": batch,
+                "ends": "simulated for all effective parameters" if ends is None else
+                f"simulated for the {ends} parameters of largest |d fuel / d ln p| x range / p per architecture, "
+                "the others first order in their derivative",
                 "standby_engine_speed_rpm": STANDBY_RPM,
                 "timings_s": timings,
                 "architectures": [_ref_label(r) for r in refs],
