@@ -233,7 +233,7 @@ _TRACING: contextvars.ContextVar[bool] = contextvars.ContextVar("effcompare_trac
 
 
 @contextlib.contextmanager
-def tracing():
+def tracing() -> collections.abc.Iterator[None]:
     """While a simulation program is traced: a :class:`BuildView` refuses numeric reads that its
     architecture did not make when it was built (they would be constants of the program missing
     from the architecture's key)."""

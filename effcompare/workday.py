@@ -52,7 +52,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError
-from .params import unranged_assumptions
+from .params import ParamSet, unranged_assumptions
 
 WORKING_CYCLES = ("short_loading", "load_and_carry")  # the working cycles: a loader's day, not a test maneuver
 DEFAULT_SAMPLES = 16
@@ -135,7 +135,7 @@ class Study:
         build_study_report(out)
 
 
-def uncertain_paths(ps) -> list[str]:
+def uncertain_paths(ps: ParamSet) -> list[str]:
     """The parameters the study samples and differentiates: those with a ``range`` (a parameter
     marked ``range_source = "fixed: <reason>"`` has none and is held at its value)."""
     return [k for k, p in ps.params.items() if p.range_si is not None]

@@ -87,14 +87,10 @@ def test_the_circle_finder_finds_a_circle():
     assert _circles({"a": {"b"}, "b": set()}) == []
 
 
-# Modules whose public functions are not all annotated yet: work in progress on each of them is to
-# merge first, then they are annotated (logs.py and workday.py, in the same state, are annotated
-# already and so checked). A module that becomes fully annotated leaves this list:
-# test_exempt_modules_still_lack_annotations fails until it does.
-UNANNOTATED = {
-    "effcompare/params.py",
-    "effcompare/report/study.py",
-}
+# Modules whose public functions may lack annotations, each with its reason (none today). A module
+# that becomes fully annotated leaves this set: test_exempt_modules_still_lack_annotations fails
+# until it does.
+UNANNOTATED: set[str] = set()
 
 
 def _unannotated(source: str) -> list[str]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 from pathlib import Path
 
 import pandas as pd
@@ -34,7 +35,7 @@ class StudyData:
     standby: pd.DataFrame
 
 
-def load_study(folder) -> StudyData:
+def load_study(folder: str | os.PathLike[str]) -> StudyData:
     """The study folder's files (InputError naming the file when one is missing)."""
     d = Path(folder)
 
@@ -197,7 +198,7 @@ def compose_study(sd: StudyData, figures: list[tuple[Path, str]]) -> Doc:
     return doc
 
 
-def build_study_report(run_dir) -> dict:
+def build_study_report(run_dir: str | os.PathLike[str]) -> dict:
     """The tornado charts, report.md and report.html of a study folder, from its files alone."""
     sd = load_study(run_dir)
     out = sd.dir / "figures"
