@@ -86,19 +86,12 @@ def _grid_axes(grid: Mapping[str, Any], ps) -> dict:
     import numpy as np
 
     from .errors import InputError
-    from .params import _suggest
-    from .sizing import _is_per_rev
+    from .sizing import _is_per_rev, check_grid_path
     from .units import parse_value
 
     axes = {}
     for path, spec in grid.items():
-        if path not in ps.params:
-            raise InputError(
-                f"key '{path}': no such numeric parameter for architecture '{ps.architecture}'"
-                f"{_suggest(path, ps.params)}",
-                file="grid",
-                key=path,
-            )
+        check_grid_path(ps, path, "grid")
         p = ps.params[path]
 
         def si(v, path=path, p=p):

@@ -60,21 +60,27 @@ if TYPE_CHECKING:
 STATUS_ORDER = {"ok": 0, "infeasible": 1, "failed": 2}
 
 
+def check_grid_path(ps: ParamSet, path: str, where: str) -> None:
+    """InputError naming ``where`` (``--grid`` or the API's ``grid``) when ``path`` is not a numeric
+    parameter of the architecture, with the nearest names."""
+    if path not in ps.params:
+        from .params import _suggest
+
+        raise InputError(
+            f"key '{path}': no such numeric parameter for architecture '{ps.architecture}'"
+            f"{_suggest(path, ps.params)}",
+            file=where,
+            key=path,
+        )
+
+
 def parse_grid(items: Iterable[str], ps: ParamSet) -> dict[str, np.ndarray]:
     axes = {}
     for item in items:
         if "=" not in item:
             raise InputError(f"--grid '{item}' is not of the form PATH=START:STOP:NUM", key="--grid")
         path, spec = (s.strip() for s in item.split("=", 1))
-        if path not in ps.params:
-            from .params import _suggest
-
-            raise InputError(
-                f"key '{path}': no such numeric parameter for architecture '{ps.architecture}'"
-                f"{_suggest(path, ps.params)}",
-                file="--grid",
-                key=path,
-            )
+        check_grid_path(ps, path, "--grid")
         parts = spec.split(":")
         if len(parts) != 3:
             raise InputError(f"--grid '{item}': expected START:STOP:NUM, got '{spec}'", file="--grid", key=path)
