@@ -74,7 +74,7 @@ from . import linalg, sparsity
 from .engine import engine_model
 from .lookup import CycleArrays, _interp_index, _slope_at, inputs_at, row_index
 from .mechanics import Inputs, Mechanics
-from .options import SolverOptions
+from .options import TRACED, SolverOptions
 from .rosenbrock import GAMMA, rodas3_step, rodas4_step
 
 if TYPE_CHECKING:
@@ -231,9 +231,20 @@ _UNCONTROLLED = ("tracking_sq",)
 
 
 def simulate(
-    arch: Architecture, mech: Mechanics, options: SolverOptions, n_out: int, per: int, p: ParamTree, cyc: CycleArrays
+    arch: Architecture,
+    mech: Mechanics,
+    options: SolverOptions,
+    n_out: int,
+    per: int,
+    p: ParamTree,
+    cyc: CycleArrays,
+    tol: jax.Array | None = None,
 ) -> dict[str, Any]:
     """Simulate one variant (pure; jit with arch, mech, options, n_out, per static).
+
+    ``tol``: the adaptive run's tolerances and step limits as a traced array, in the order of
+    ``options.TRACED`` (``SolverOptions.traced_values``), in place of ``options``' own: compiled
+    programs take them so (``solver._compiled``), and runs that differ only in them share one.
 
     The integrator's state is ``z = [x / scale, t, Q]``: the scaled model state (architecture,
     mechanics and, with the governed engine, the engine's speed: ``model_initial_state``), time
@@ -377,7 +388,11 @@ def simulate(
         alive = jnp.asarray(True)
     else:
         factor = float(arch.tolerance_factor)  # declared by the contract (architectures/base.py)
-        rtol, atol = options.rtol * factor * float(arch.rtol_factor), options.atol * factor
+        if tol is None:
+            rtol0, atol0, dt0, dt_min, max_step, max_iters = (getattr(options, k) for k in TRACED)
+        else:
+            rtol0, atol0, dt0, dt_min, max_step, max_iters = (tol[i] for i in range(len(TRACED)))
+        rtol, atol = rtol0 * factor * float(arch.rtol_factor), atol0 * factor
         # this cycle's own samples (a batch of cycles shares the longest one's count n_out; a
         # shorter cycle keeps its own output_interval and holds its end state for the rest)
         n_own = jnp.maximum(1, jnp.ceil(duration / options.output_interval - 1e-9)).astype(jnp.int32)
@@ -395,7 +410,7 @@ def simulate(
                 row = jnp.clip(row_index(cyc, t + _T_EPS), 0, tgrid.shape[0] - 1)
                 t_row = jnp.minimum(t_stop, jnp.where(tgrid[row] > t, tgrid[row], t_stop))
                 t_stop = t_row if land_rows is True else jnp.where(land_rows, t_row, t_stop)
-            hh = jnp.minimum(jnp.minimum(h, t_stop - t), options.max_step)
+            hh = jnp.minimum(jnp.minimum(h, t_stop - t), max_step)
             clipped = hh < h
             z_new, err, aux0, solved = rstep(z, hh)
             ext = jnp.fmax(ext, evec(aux0["signals"]))  # at z: an accepted point
@@ -406,8 +421,8 @@ def simulate(
             en = jnp.where(finite, en, jnp.inf)
             # a factorisation that failed its backward-error check rejects the step (quartered below:
             # W -> I as h -> 0, where the elimination without row exchanges is stable)
-            lu_reject = finite & ~solved & (hh > options.dt_min)
-            accept = ((en <= 1.0) | ((hh <= options.dt_min) & finite)) & ~lu_reject
+            lu_reject = finite & ~solved & (hh > dt_min)
+            accept = ((en <= 1.0) | ((hh <= dt_min) & finite)) & ~lu_reject
             # elementary controller, at most 2x up: exponent 1/(q+1) for the embedded order q (RODAS4
             # 1/4, RODAS3 1/3, ROS2 1/2). After a rejection the step shrinks faster (one order lower:
             # RODAS4 err^-1/3, RODAS3 err^-1/2, ROS2 1/err):
@@ -421,7 +436,7 @@ def simulate(
             # the step sequence is held fixed under differentiation (forward-mode derivatives of a
             # run are those of the same steps at the perturbed parameters, as a fixed step's are):
             # through the controller's err^-1/4 the tangent of a near-zero error estimate is unbounded
-            h_next = jax.lax.stop_gradient(jnp.maximum(h_next, options.dt_min))
+            h_next = jax.lax.stop_gradient(jnp.maximum(h_next, dt_min))
             t_new = jnp.where(hh >= t_stop - t, t_stop, t + hh)
             z = jnp.where(accept, z_new.at[m].set(t_new), z)
             st = {
@@ -433,7 +448,7 @@ def simulate(
                 "lu_rejections": st["lu_rejections"] + lu_reject.astype(st["steps"].dtype),
             }
             iters = iters + 1
-            within = iters < options.max_steps_per_sample
+            within = iters < max_iters
             st["stalled_at"] = jnp.where(alive & ~within & jnp.all(jnp.isfinite(z)), z[m], st["stalled_at"])
             alive = alive & jnp.all(jnp.isfinite(z)) & within
             return (z, ext, h_next, alive, st, iters)
@@ -477,7 +492,7 @@ def simulate(
             "stalled_at": jnp.asarray(jnp.nan),
             "lu_rejections": jnp.asarray(0),
         }
-        h0 = jnp.asarray(float(options.dt))
+        h0 = jnp.asarray(dt0, dtype=z0.dtype)
         carry0 = (z0, jnp.stack([ext0[k] for k in ekeys]), h0, jnp.asarray(True), st0)
         if options.record:
             (z_end, ext, _, alive, stats), series = jax.lax.scan(sample, carry0, jnp.arange(n_out))

@@ -1,7 +1,8 @@
 """Solver settings: the integrator, its tolerances and what a run records.
 
-``SolverOptions`` is a static argument of the compiled simulation (``solver._compiled``): two
-runs with equal options share a program. The integrator they configure: effcompare/integrator.py
+``SolverOptions`` is a static argument of the compiled simulation (``solver._compiled``), less
+the adaptive tolerances and step limits (``TRACED``), which the program takes as an argument: two
+runs whose options differ only in those share a program. The integrator they configure: effcompare/integrator.py
 and docs/solver.md.
 """
 
@@ -23,9 +24,14 @@ LANES_MIN_BATCH = 128  # linear_solver="auto": the batch-vectorised elimination 
 
 
 
+# the adaptive settings a compiled program takes as a traced argument, not as a constant
+# (``SolverOptions.program_options``): tolerances and step limits change no shape of the program
+TRACED = ("rtol", "atol", "dt", "dt_min", "max_step", "max_steps_per_sample")
+
+
 @dataclasses.dataclass(frozen=True)
 class SolverOptions:
-    """Solver settings (static under jit).
+    """Solver settings (static under jit, except the adaptive ``TRACED`` values).
 
     ``method="adaptive"`` (default): RODAS4 (``scheme``) with its embedded third-order solution
     as the error estimate and step-size control on the scaled state (``rtol``, ``atol``), steps at
@@ -103,6 +109,19 @@ class SolverOptions:
         if isinstance(window, jax.core.Tracer):
             return jnp.logical_not(window > 0.0)
         return bool(np.all(np.asarray(window) <= 0.0))
+
+    def program_options(self) -> SolverOptions:
+        """These options as the static key of a compiled program: an adaptive run takes its
+        tolerances and step limits (``TRACED``) as an argument of the program (``traced_values``),
+        so runs that differ only in them share one program; a fixed-step run's step sets the
+        program's step count and stays static."""
+        if self.method != "adaptive":
+            return self
+        return dataclasses.replace(self, rtol=1.0, atol=1.0, dt=1.0, dt_min=1.0, max_step=1.0, max_steps_per_sample=1)
+
+    def traced_values(self) -> np.ndarray:
+        """The values of ``TRACED`` as the program's argument (float64, in that order)."""
+        return np.array([float(getattr(self, k)) for k in TRACED], dtype=np.float64)
 
     def for_batch(self, n: int) -> SolverOptions:
         """These options with ``linear_solver="auto"`` resolved for a batch of ``n`` variants."""

@@ -71,12 +71,12 @@ COMPILER_OPTIONS = {} if os.environ.get("EFFCOMPARE_XLA_DEFAULTS", "").strip() i
 }
 
 
-def _traced(arch, mech, options, n_out, per, p, cyc):
+def _traced(arch, mech, options, n_out, per, p, cyc, tol=None):
     """``simulate`` as ``_compiled`` traces it: a numeric parameter that the architecture reads
     from its parameter set rather than from ``p`` raises (params.tracing), unless its build read
-    it (then it is part of the architecture's key)."""
+    it (then it is part of the architecture's key). ``tol``: the traced tolerances (``simulate``)."""
     with tracing():
-        return simulate(arch, mech, options, n_out, per, p, cyc)
+        return simulate(arch, mech, options, n_out, per, p, cyc, tol)
 
 # The static shapes ``run`` and ``run_cycles`` give a program, rounded up to powers of two with these
 # floors, so that cycles of one mechanics model share compiled programs (in a process and in the
@@ -113,11 +113,22 @@ def trim_series(series: dict, options: SolverOptions, duration: float, axis: int
     return {k: np.take(v, take, axis=axis) for k, v in series.items()}
 
 
-@functools.lru_cache(maxsize=16)  # each compiled program maps ~1,000 memory regions (vm.max_map_count)
+@functools.lru_cache(maxsize=64)
 def _compiled(arch, mech, options, n_out, per, batched, over_cycles=False, devices=1):
+    """The simulation for these static arguments as a function of (params, cycle arrays): the
+    program of ``_program`` for the options' static part (``SolverOptions.program_options``)
+    with their tolerances and step limits bound as its traced argument, so that runs differing
+    only in those share one compiled program (``Bound``)."""
+    program = _program(arch, mech, options.program_options(), n_out, per, batched, over_cycles, devices)
+    return Bound(program, options.traced_values())  # a fixed step's: unused (the step is static)
+
+
+@functools.lru_cache(maxsize=16)  # each compiled program maps ~1,000 memory regions (vm.max_map_count)
+def _program(arch, mech, options, n_out, per, batched, over_cycles=False, devices=1):
     """The jitted simulation, one per distinct set of static arguments: architectures and
     mechanics compare by structure (architectures/base.py), so every case, chunk and override
-    of one design shares it (and ``executable``'s compiled programs).
+    of one design shares it (and ``executable``'s compiled programs). Its function takes
+    (params, cycle arrays, tolerances): ``_compiled`` binds the last (unused by a fixed step).
 
     ``batched``: vmapped over the variants (params' leading axis); with ``devices`` > 1 the
     variants are split over that many devices (``jax.shard_map``): each device runs the vmapped
@@ -125,8 +136,10 @@ def _compiled(arch, mech, options, n_out, per, batched, over_cycles=False, devic
     communication: a device's loop ends when its own variants are done). The batch must be a
     multiple of ``devices`` (``call_batched`` pads it)."""
     fn = functools.partial(_traced, arch, mech, options, n_out, per)
+    if options.method != "adaptive":  # the fixed step: static, its tolerance argument unused
+        fn = functools.partial(_drop_tol, fn)
     if batched:
-        fn = jax.vmap(fn, in_axes=(0, None))
+        fn = jax.vmap(fn, in_axes=(0, None, None))
         if devices > 1:
             from jax.sharding import Mesh, PartitionSpec
 
@@ -136,14 +149,61 @@ def _compiled(arch, mech, options, n_out, per, batched, over_cycles=False, devic
             fn = jax.shard_map(
                 fn,
                 mesh=mesh,
-                in_specs=(PartitionSpec("variants"), PartitionSpec()),
+                in_specs=(PartitionSpec("variants"), PartitionSpec(), PartitionSpec()),
                 out_specs=PartitionSpec("variants"),
                 check_vma=False,
             )
     if over_cycles:
-        fn = jax.vmap(fn, in_axes=(None, 0))
+        fn = jax.vmap(fn, in_axes=(None, 0, None))
     what = (arch, mech, options, n_out, per, batched, over_cycles, devices)
     return Program(fn, ", ".join(programs.describe(w) for w in what), devices if batched else 1)
+
+
+def _drop_tol(fn, p, cyc, tol):
+    return fn(p, cyc)
+
+
+class Bound:
+    """A ``Program`` of (params, cycle arrays, tolerances) with the tolerances bound: called,
+    lowered and compiled as a function of (params, cycle arrays), as ``executable`` and
+    ``call_batched`` take it. Runs that differ only in the bound values share the program's
+    compiled executable."""
+
+    def __init__(self, program: Program, tol: np.ndarray):
+        self.program = program
+        self.tol = np.asarray(tol, dtype=np.float64)
+        self._key = (id(program), tuple(self.tol.tolist()))
+
+    def __hash__(self) -> int:
+        return hash(self._key)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Bound) and other.program is self.program and other._key == self._key
+
+    @property
+    def description(self) -> str:
+        return self.program.description
+
+    @property
+    def devices(self) -> int:
+        return self.program.devices
+
+    def __call__(self, *args: Any) -> Any:
+        return executable(self, *args)(*args)
+
+    def lower(self, *args: Any) -> jax.stages.Lowered:
+        """The program lowered for ``args`` and the bound tolerances."""
+        return self.program.lower(*args, self.tol)
+
+    def compile(self, *args: Any) -> Callable[..., Any]:
+        """A callable of ``args`` running the program's executable with the bound tolerances."""
+        ex = executable(self.program, *args, self.tol)
+        tol = self.tol
+
+        def call(*a: Any) -> Any:
+            return ex(*a, tol)
+
+        return call
 
 
 class Program:
@@ -222,7 +282,7 @@ def jit(fn: Callable[..., Any], **kw: Any) -> jax.stages.Wrapped:
 
 
 _EXECUTABLES: collections.OrderedDict = collections.OrderedDict()
-_EXECUTABLES_LOCK = threading.Lock()
+_EXECUTABLES_LOCK = threading.RLock()  # reentrant: a Bound compiles through its Program
 _EXECUTABLES_KEEP = 8
 
 
@@ -248,7 +308,7 @@ def host_threads() -> int:
         raise ValueError(f"EFFCOMPARE_THREADS={env!r} is not a whole number of threads") from None
 
 
-def executable(jitted: Program | jax.stages.Wrapped, *args: Any) -> Callable[..., Any]:
+def executable(jitted: Program | Bound | jax.stages.Wrapped, *args: Any) -> Callable[..., Any]:
     """The compiled executable of ``jitted`` for these argument shapes (compiled once, then reused).
 
     Ahead-of-time, so that the compile is done once before threads call it (and can be timed
@@ -259,7 +319,7 @@ def executable(jitted: Program | jax.stages.Wrapped, *args: Any) -> Callable[...
     with _EXECUTABLES_LOCK:
         ex = _EXECUTABLES.get(key)
         if ex is None:
-            ex = _EXECUTABLES[key] = (jitted.compile(*args) if isinstance(jitted, Program)
+            ex = _EXECUTABLES[key] = (jitted.compile(*args) if isinstance(jitted, (Program, Bound))
                                       else jitted.lower(*args).compile())
             while len(_EXECUTABLES) > _EXECUTABLES_KEEP:  # the oldest go: their code is unmapped
                 _EXECUTABLES.popitem(last=False)
@@ -307,7 +367,7 @@ def chunk_batch(params: T, devices: int = 1) -> tuple[list[T], int]:
 
 
 def call_batched(
-    jitted: Program | jax.stages.Wrapped,
+    jitted: Program | Bound | jax.stages.Wrapped,
     params: ParamTree,
     cyc: CycleArrays,
     threads: int | None = None,

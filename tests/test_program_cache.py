@@ -136,6 +136,22 @@ def test_overrides_share_one_program_with_the_results_of_their_own(run_case, tra
     np.testing.assert_array_equal(out["final_state"], ref["final_state"])
 
 
+def test_tolerances_are_arguments_of_the_program(run_case, traces):
+    """Adaptive tolerances and step limits are traced arguments (``SolverOptions.program_options``):
+    a run at tighter tolerances, a shorter longest step and a smaller first step runs the default
+    run's program, and the values take effect (more steps: the recorded run lands on its 100 Hz samples either way)."""
+    default, _, raw = run_case("dc_pump", "lane_change_20kmh")
+    before = traces["n"]
+    opts = SolverOptions(rtol=1e-5, atol=1e-5, max_step=0.004, dt=1e-5)  # shorter than a sample
+    assert opts.program_options() == SolverOptions().program_options()
+    assert SolverOptions(method="fixed", dt=1e-3).program_options() == SolverOptions(method="fixed", dt=1e-3)
+    tight, _, raw_tight = run_case("dc_pump", "lane_change_20kmh", solver=dataclasses.asdict(opts))
+    assert traces["n"] == before
+    assert tight["status"] == "ok" and tight["solver_steps"] > 1.5 * default["solver_steps"]
+    assert float(raw_tight["solver"]["max_step"]) <= 0.004 + 1e-12 < 0.01 - 1e-12 <= float(raw["solver"]["max_step"])
+    assert float(raw_tight["solver"]["min_step"]) <= 1e-5 + 1e-15  # the first step
+
+
 def test_cycles_of_one_shape_share_a_program():
     """The program depends on the cycle's size class (rows, row-lookup bins, with time series the
     output samples: ``program_rows``, ``program_grid``), not its values: the three 701-row
