@@ -5,15 +5,15 @@ import subprocess
 import sys
 
 from effcompare import cases, columns
-from effcompare.report import document
+from effcompare.report import loading
 
 
 def test_writer_and_reader_share_one_declaration():
     assert cases.SUMMARY_COLUMNS is columns.SUMMARY_COLUMNS
     assert cases.EXTRA_COLUMNS is columns.EXTRA_COLUMNS
     assert cases.MIX_COLUMNS is columns.MIX_COLUMNS
-    assert document.NUMERIC_COLUMNS is columns.NUMERIC_COLUMNS
-    assert document.TEXT_COLUMNS is columns.TEXT_COLUMNS
+    assert loading.NUMERIC_COLUMNS is columns.NUMERIC_COLUMNS
+    assert loading.TEXT_COLUMNS is columns.TEXT_COLUMNS
 
 
 def test_every_column_is_named_once_and_read_as_text_or_number():
@@ -26,7 +26,7 @@ def test_every_column_is_named_once_and_read_as_text_or_number():
 
 
 def test_columns_and_report_import_neither_jax_nor_the_solver():
-    code = ("import sys, effcompare.columns, effcompare.report; "
+    code = ("import sys, effcompare.columns, effcompare.report.document; "
             "print(sorted(m for m in sys.modules if m == 'jax' or m.startswith(('jax.', 'effcompare.solver', "
             "'effcompare.cases'))))")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

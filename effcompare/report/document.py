@@ -1,11 +1,11 @@
-"""Read a run folder (the results contract) and write report.md and report.html from it.
+"""Write report.md and report.html of a run folder from its loaded files.
 
-The run folder is the only input: ``manifest.json``, ``summary.csv`` and, where present,
-``timeseries/<architecture>__<cycle>.csv`` and ``mix.csv`` (``compare --weight``: one working
-hour of the cycles in the given shares, a row per architecture). The document is first built as
-a short list of blocks (headings, paragraphs, tables, figures) and then rendered twice, as
-Markdown that references ``figures/<name>.png`` and as one self-contained HTML file with the
-PNGs embedded as base64 data URIs and the CSS inline.
+The run folder is the only input, read by loading.py into a ``RunData``: ``manifest.json``,
+``summary.csv`` and, where present, ``timeseries/<architecture>__<cycle>.csv`` and ``mix.csv``
+(``compare --weight``: one working hour of the cycles in the given shares, a row per
+architecture). The document is first built as a short list of blocks (headings, paragraphs,
+tables, figures) and then rendered twice, as Markdown that references ``figures/<name>.png`` and
+as one self-contained HTML file with the PNGs embedded as base64 data URIs and the CSS inline.
 """
 
 from __future__ import annotations
@@ -21,209 +21,20 @@ from pathlib import Path
 from typing import Any, TypeGuard
 
 import numpy as np
-import pandas as pd
 
-from ..columns import NUMERIC_COLUMNS, REQUIRED_COLUMNS, STATUSES, TEXT_COLUMNS
-from ..errors import InputError
+from ..columns import STATUSES
 from .figures import CATEGORIES, CATEGORY_LABELS, draw_all
+from .loading import RunData, load_run
 
 SAVING_COLUMNS = (
     ("shaft_energy_saving_pct", "shaft energy saving [%]"),
     ("fuel_saving_pct", "steering fuel saving [%]"),
     ("machine_fuel_saving_pct", "machine fuel saving [%]"),
 )
-# manifest keys that must have this JSON type when present
-_MANIFEST_TYPES = {
-    "command_line": (list, "a list of strings"),
-    "platform": (dict, "an object"),
-    "solver": (dict, "an object"),
-    "cycles": (dict, "an object (cycle name -> description)"),
-    "inputs_sha256": (dict, "an object (path -> hash)"),
-    "parameters_si": (dict, "an object (architecture -> parameters)"),
-    "limitations": (list, "a list of strings"),
-    "notes": (list, "a list of strings"),
-}
 DEFAULT_LIMITATION = (
     "The manifest lists no limitations: the numbers hold only for the architectures, cycles and "
     "parameter values recorded in this report, as computed by the model and solver named in the setup."
 )
-
-
-# =============================================================================== loading
-class RunData:
-    """The files of one run folder, checked against the results contract."""
-
-    def __init__(self, run_dir: Path, manifest: dict, summary: pd.DataFrame):
-        self.dir = run_dir
-        self.manifest = manifest
-        self.summary = summary
-        self.problems: list[str] = []  # one sentence per input that could not be used
-        self.architectures = list(dict.fromkeys(summary["architecture"]))
-        cycles = list(dict.fromkeys(summary["cycle"]))
-        listed = [c for c in manifest.get("cycles", {}) if c in cycles]
-        self.cycles = listed + [c for c in cycles if c not in listed]
-        self.n_variants = int(summary.groupby(["architecture", "cycle"]).size().max())
-        # the comparison uses variant 0 (the lowest variant where 0 is absent)
-        self.rows0: dict[tuple[str, str], dict] = {}
-        for (arch, cycle), grp in summary.groupby(["architecture", "cycle"], sort=False):
-            self.rows0[(arch, cycle)] = grp.sort_values("variant").iloc[0].to_dict()
-        self._frames: dict[tuple[str, str], pd.DataFrame | None] = {}
-        self.mix: pd.DataFrame | None = None  # mix.csv (compare --weight), when present and usable
-
-    def timeseries_path(self, arch: str, cycle: str) -> Path:
-        from ..names import file_name
-
-        return self.dir / "timeseries" / f"{file_name(arch)}__{file_name(cycle)}.csv"
-
-    def timeseries(self, arch: str, cycle: str) -> pd.DataFrame | None:
-        """The recorded time series of a pair, or None (absent or unusable: see ``problems``)."""
-        key = (arch, cycle)
-        if key not in self._frames:
-            self._frames[key] = self._read_timeseries(arch, cycle)
-        return self._frames[key]
-
-    def _read_timeseries(self, arch, cycle):
-        path = self.timeseries_path(arch, cycle)
-        if not path.is_file():
-            return None
-        rel = path.relative_to(self.dir).as_posix()
-        try:
-            frame = pd.read_csv(path, comment="#")
-        except Exception as exc:
-            self.problems.append(f"The time series {rel} could not be read ({type(exc).__name__}: {exc}).")
-            return None
-        if "time_s" not in frame.columns or len(frame) < 2:
-            self.problems.append(
-                f"The time series {rel} has no time_s column or fewer than two rows, so it is not drawn.")
-            return None
-        frame = frame.apply(pd.to_numeric, errors="coerce")
-        frame = frame.loc[:, frame.notna().any()]
-        if "time_s" not in frame.columns or frame["time_s"].notna().sum() < 2:
-            self.problems.append(f"The time series {rel} has no numeric time_s values, so it is not drawn.")
-            return None
-        return frame
-
-
-def _check_manifest(manifest, file: str) -> dict:
-    if not isinstance(manifest, dict):
-        raise InputError(f"manifest.json must hold a JSON object, not a {type(manifest).__name__}.", file=file)
-    for key, (typ, what) in _MANIFEST_TYPES.items():
-        if key in manifest and manifest[key] is not None and not isinstance(manifest[key], typ):
-            raise InputError(
-                f"key '{key}' must be {what}, not a {type(manifest[key]).__name__}.", file=file, key=key
-            )
-    for key in ("limitations", "notes", "command_line"):
-        for i, item in enumerate(manifest.get(key) or []):
-            if not isinstance(item, (str, int, float)):
-                raise InputError(f"item {i} of '{key}' must be a string, not a {type(item).__name__}.",
-                                 file=file, key=key)
-    for name, info in (manifest.get("cycles") or {}).items():
-        if not isinstance(info, dict):
-            raise InputError(f"cycle '{name}' must be described by an object, not a {type(info).__name__}.",
-                             file=file, key=f"cycles.{name}")
-    for arch, params in (manifest.get("parameters_si") or {}).items():
-        if not isinstance(params, dict):
-            raise InputError(f"the parameters of '{arch}' must be an object, not a {type(params).__name__}.",
-                             file=file, key=f"parameters_si.{arch}")
-        for pname, entry in params.items():
-            if not isinstance(entry, dict):
-                raise InputError(
-                    f"parameter '{pname}' of '{arch}' must be an object with value, unit and source, "
-                    f"not a {type(entry).__name__}.", file=file, key=f"parameters_si.{arch}.{pname}")
-    return manifest
-
-
-def _read_summary(path: Path) -> pd.DataFrame:
-    file = str(path)
-    try:
-        frame = pd.read_csv(path, dtype={c: str for c in TEXT_COLUMNS}, keep_default_na=True)
-    except pd.errors.EmptyDataError:
-        raise InputError("summary.csv is empty (it needs a header and one row per architecture, cycle and variant).",
-                         file=file) from None
-    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
-        raise InputError(f"summary.csv is not a readable CSV table ({exc}).", file=file) from None
-    frame.columns = [str(c).strip() for c in frame.columns]
-    missing = [c for c in REQUIRED_COLUMNS if c not in frame.columns]
-    if missing:
-        raise InputError(f"summary.csv lacks the column(s) {', '.join(missing)} (columns found: "
-                         f"{', '.join(frame.columns) or 'none'}).", file=file, key=missing[0])
-    if frame.empty:
-        raise InputError("summary.csv has a header but no rows, so there is nothing to report.", file=file)
-    for col in ("architecture", "cycle"):
-        bad = frame[col].isna() | (frame[col].astype(str).str.strip() == "")
-        if bad.any():
-            raise InputError(f"row {int(np.flatnonzero(bad)[0]) + 2} has an empty '{col}'.", file=file, key=col)
-        frame[col] = frame[col].astype(str).str.strip()
-    frame["status"] = frame["status"].fillna("").astype(str).str.strip().str.lower()
-    bad = ~frame["status"].isin(STATUSES)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise InputError(f"row {i + 2} has status '{frame['status'].iloc[i]}', but status must be one of "
-                         f"{', '.join(STATUSES)}.", file=file, key="status")
-    frame["reason"] = frame["reason"].fillna("").astype(str).str.strip() if "reason" in frame else ""
-    if "variant" not in frame:
-        frame["variant"] = 0
-    variant = pd.to_numeric(frame["variant"], errors="coerce")
-    bad = variant.isna() | (variant != np.round(variant))
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise InputError(f"row {i + 2} has variant '{frame['variant'].iloc[i]}', which is not a whole number.",
-                         file=file, key="variant")
-    frame["variant"] = variant.astype(int)
-    for col in NUMERIC_COLUMNS:
-        if col not in frame:
-            frame[col] = np.nan
-            continue
-        raw = frame[col]
-        num = pd.to_numeric(raw, errors="coerce")
-        bad = num.isna() & raw.notna() & (raw.astype(str).str.strip() != "")
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise InputError(f"row {i + 2}, column '{col}' holds '{raw.iloc[i]}', which is not a number.",
-                             file=file, key=col)
-        frame[col] = num.astype(float)
-    dup = frame.duplicated(["architecture", "cycle", "variant"])
-    if dup.any():
-        i = int(np.flatnonzero(dup)[0])
-        r = frame.iloc[i]
-        raise InputError(f"row {i + 2} repeats architecture '{r['architecture']}', cycle '{r['cycle']}', "
-                         f"variant {r['variant']}, which an earlier row already holds.", file=file)
-    # derived columns where the extensions are missing
-    rel = frame["balance_residual_J"] / np.maximum(frame["shaft_energy_J"].abs(), 1.0)
-    frame["balance_residual_rel"] = frame["balance_residual_rel"].fillna(rel)
-    per_h = frame["fuel_L"] * 3600.0 / frame["duration_s"].where(frame["duration_s"] > 0)
-    frame["fuel_L_per_h"] = frame["fuel_L_per_h"].fillna(per_h)
-    return frame
-
-
-def load_run(run_dir: str | os.PathLike[str]) -> RunData:
-    """Read and check a run folder; raises InputError with one sentence when it does not fit."""
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise InputError("the run folder does not exist or is not a folder.", file=str(run_dir))
-    mpath = run_dir / "manifest.json"
-    if not mpath.is_file():
-        raise InputError("the run folder has no manifest.json, so it is not a results folder written by "
-                         "effcompare simulate or compare.", file=str(mpath))
-    try:
-        manifest = json.loads(mpath.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise InputError(f"manifest.json is not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno}).",
-                         file=str(mpath)) from None
-    except UnicodeDecodeError:
-        raise InputError("manifest.json is not UTF-8 text.", file=str(mpath)) from None
-    _check_manifest(manifest, str(mpath))
-    spath = run_dir / "summary.csv"
-    if not spath.is_file():
-        raise InputError("the run folder has no summary.csv, so there are no results to report.", file=str(spath))
-    run = RunData(run_dir, manifest, _read_summary(spath))
-    xpath = run_dir / "mix.csv"
-    if xpath.is_file():  # optional: a mix.csv that cannot be read is reported, not fatal
-        try:
-            run.mix = _read_summary(xpath)
-        except InputError as exc:
-            run.problems.append(f"mix.csv could not be used: {str(exc).replace('summary.csv', 'mix.csv')}")
-    return run
 
 
 # =============================================================================== formatting
@@ -716,8 +527,7 @@ def _not_covered(doc: Doc, run: RunData, problems):
         if len(bad) > limit:
             items.append(f"... and {len(bad) - limit} more (see summary.csv).")
         doc.ul(items)
-    missing = [(a, c) for a, c, _ in _ordered_rows(run) if run.timeseries(a, c) is None
-               and not run.timeseries_path(a, c).is_file()]
+    missing = list(run.unrecorded)
     notes = list(run.problems) + list(problems)
     if missing:
         notes.append("No time series was recorded for " + "; ".join(f"{a} on {c}" for a, c in missing)
@@ -878,7 +688,12 @@ def build_report(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
     Returns ``{"figures": [Path, ...], "report_md": Path, "report_html": Path}``. Raises
     ``InputError`` when the folder lacks manifest.json or summary.csv or they are malformed.
     """
-    run = load_run(run_dir)
+    return write_report(load_run(run_dir))
+
+
+def write_report(run: RunData) -> dict[str, Any]:
+    """Draw the figures under ``figures/`` and write report.md and report.html of a loaded run
+    folder; returns what :func:`build_report` returns."""
     figures, problems = draw_all(run, run.dir / "figures")
     doc = compose(run, figures, problems)
     md = atomic_write_text(run.dir / "report.md", render_markdown(doc, run.dir))

@@ -1,6 +1,6 @@
 """Figures of a run folder, drawn from its files alone (numpy, pandas, matplotlib/Agg).
 
-Every function takes the loaded run (``document.RunData``: ``summary`` frame, ``manifest``
+Every function takes the loaded run (``loading.RunData``: ``summary`` frame, ``manifest``
 dict, ``timeseries(arch, cycle)`` lookup, ``architectures`` and ``cycles`` in order) and
 writes one PNG atomically, returning ``(path, caption)``. Nothing here knows the simulation:
 columns are used only when a file has them.
@@ -37,7 +37,7 @@ Row = dict[str, Any]
 
 
 class RunFiles(Protocol):
-    """What the figures read of a run folder: report.document.RunData, which imports this module."""
+    """What the figures read of a run folder: report.loading.RunData."""
 
     architectures: list[str]
     cycles: list[str]

@@ -1,18 +1,17 @@
 """The working-day study's report, rebuilt from the files of its folder alone.
 
-``load_study(dir)`` reads study.csv, sensitivity.csv, summary.csv, mix.csv, standby.csv and
-manifest.json; ``compose_study`` turns them into a document whose first screen answers the
-question (each architecture's saving of the machine's fuel against the baseline per working
-hour, with its band and the three assumptions that move it most), then the sized designs and
-their margins, the per-cycle breakdown, where the energy goes, the standby draw and the
-parameters with their sources; ``build_study_report`` draws the tornado chart and writes
-report.md and report.html (document.py renders them). It does not import the simulation.
+``load_study(dir)`` (loading.py) reads study.csv, sensitivity.csv, summary.csv, mix.csv,
+standby.csv and manifest.json into a ``StudyData``; ``compose_study`` turns them into a document
+whose first screen answers the question (each architecture's saving of the machine's fuel
+against the baseline per working hour, with its band and the three assumptions that move it
+most), then the sized designs and their margins, the per-cycle breakdown, where the energy goes,
+the standby draw and the parameters with their sources; ``write_study_report`` draws the tornado
+chart and writes report.md and report.html (document.py renders them), ``build_study_report``
+loads a folder and writes its report. It does not import the simulation.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import math
 import os
 from pathlib import Path
@@ -20,40 +19,10 @@ from pathlib import Path
 import pandas as pd
 
 from ..energy import CATEGORIES
-from ..errors import InputError
 from .document import Doc, atomic_write_text, fmt, parameter_tables, render_html, render_markdown
+from .loading import StudyData, load_study
 
-
-@dataclasses.dataclass
-class StudyData:
-    dir: Path
-    manifest: dict
-    table: pd.DataFrame
-    sensitivity: pd.DataFrame
-    summary: pd.DataFrame
-    mix: pd.DataFrame
-    standby: pd.DataFrame
-
-
-def load_study(folder: str | os.PathLike[str]) -> StudyData:
-    """The study folder's files (InputError naming the file when one is missing)."""
-    d = Path(folder)
-
-    def csv(name):
-        f = d / name
-        if not f.is_file():
-            raise InputError("is not a study folder (no such file)", file=str(f))
-        return pd.read_csv(f, keep_default_na=False, na_values=[""])
-
-    f = d / "manifest.json"
-    if not f.is_file():
-        raise InputError("is not a study folder (no such file)", file=str(f))
-    try:
-        manifest = json.loads(f.read_text())
-    except ValueError as exc:
-        raise InputError(f"is not valid JSON ({exc})", file=str(f)) from None
-    return StudyData(d, manifest, csv("study.csv"), csv("sensitivity.csv"), csv("summary.csv"), csv("mix.csv"),
-                     csv("standby.csv"))
+__all__ = ["StudyData", "build_study_report", "compose_study", "load_study", "tornado_figure", "write_study_report"]
 
 
 def _num(v) -> float:
@@ -200,7 +169,11 @@ def compose_study(sd: StudyData, figures: list[tuple[Path, str]]) -> Doc:
 
 def build_study_report(run_dir: str | os.PathLike[str]) -> dict:
     """The tornado charts, report.md and report.html of a study folder, from its files alone."""
-    sd = load_study(run_dir)
+    return write_study_report(load_study(run_dir))
+
+
+def write_study_report(sd: StudyData) -> dict:
+    """The tornado charts under ``figures/``, report.md and report.html of a loaded study folder."""
     out = sd.dir / "figures"
     figures = []
     base = sd.manifest.get("study", {}).get("baseline", "")

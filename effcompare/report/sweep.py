@@ -1,17 +1,21 @@
-"""Figures and report of a sizing sweep (``effcompare size``), rebuilt from the run folder."""
+"""Figures and report of a sizing sweep (``effcompare size``), rebuilt from the run folder.
+
+``load_sweep`` (loading.py) reads the folder's manifest.json and sweep.csv into a ``SweepData``;
+``write_sweep_report`` draws the contour and Pareto figures and writes report.md and report.html
+from it; ``build_sweep_report`` does both.
+"""
 
 from __future__ import annotations
 
 import base64
-import json
 import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from .document import gains_lines
+from .loading import SweepData, load_sweep
 
 
 def _fig():
@@ -40,9 +44,13 @@ def pareto_front(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def build_sweep_report(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
-    run_dir = Path(run_dir)
-    man = json.loads((run_dir / "manifest.json").read_text())
-    sweep = pd.read_csv(run_dir / "sweep.csv")
+    """The figures, report.md and report.html of a sizing folder, from its files alone."""
+    return write_sweep_report(load_sweep(run_dir))
+
+
+def write_sweep_report(sd: SweepData) -> dict[str, Any]:
+    """The figures under ``figures/``, report.md and report.html of a loaded sizing folder."""
+    run_dir, man, sweep = sd.dir, sd.manifest, sd.sweep
     info = man["sweep"]
     axes = list(info["axes"])
     figs = []

@@ -285,7 +285,7 @@ def test_single_architecture_single_cycle(tmp_path):
 
 
 def test_report_does_not_import_the_simulation():
-    code = ("import sys, effcompare.report; "
+    code = ("import sys, effcompare.report.document, effcompare.report.sweep, effcompare.report.study; "
             "bad = [m for m in sys.modules if m.startswith(('effcompare.solver', 'effcompare.architectures', "
             "'effcompare.mechanics', 'effcompare.cases', 'effcompare.components'))]; print(bad)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
