@@ -13,11 +13,11 @@ from effcompare.report import loading
 from tests.report.test_report import make_run
 
 
-def test_loading_imports_no_matplotlib(tmp_path):
+def test_loading_imports_neither_matplotlib_nor_jax(tmp_path):
     run = make_run(tmp_path / "run")
     code = ("import sys; from effcompare.report import loading; r = loading.load_run(sys.argv[1]); "
             "print(sum(f is not None for f in r.frames.values()), "
-            "sorted(m for m in sys.modules if m.startswith(('matplotlib', 'effcompare.report.'))))")
+            "sorted(m for m in sys.modules if m.startswith(('matplotlib', 'jax', 'effcompare.report.'))))")
     res = subprocess.run([sys.executable, "-c", code, str(run)], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip() == "3 ['effcompare.report.loading']"
