@@ -1,6 +1,6 @@
 """A whole-shift log end to end: the import, and `effcompare simulate` on it or on its first part.
 
-    python benchmarks/bench_shift_log.py [--hours 8] [--rate 100] [--simulate-s S] [--out DIR]
+    python benchmarks/bench_shift_log.py [--hours 8] [--rate 100] [--simulate-s S] [--filter-hz F] [--out DIR]
 
 writes the synthetic shift log (scripts/make_shift_log.py) into DIR (default a temporary folder),
 then measures, each in its own process under ``/usr/bin/time -v``:
@@ -13,8 +13,9 @@ then measures, each in its own process under ``/usr/bin/time -v``:
   0.2 s for 8 hours): recorded steps land on every sample, so the interval sets the step count
   as much as the cycle does, and the part's rate is the whole run's.
 
-Prints one JSON object. It asserts nothing: the figures depend on the machine and its load (on a
-shared machine the CPU seconds are the steadier figure).
+``--filter-hz F`` sets ``filter_hz = F`` in the mapping (effcompare/logs.py: the command and
+the speeds low-passed at F Hz) for both. Prints one JSON object. It asserts nothing: the figures
+depend on the machine and its load (on a shared machine the CPU seconds are the steadier figure).
 """
 
 from __future__ import annotations
@@ -56,14 +57,19 @@ def main() -> None:
     ap.add_argument("--hours", type=float, default=8.0)
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--simulate-s", default="600", help="seconds of the log to simulate (0: none; all: the whole)")
+    ap.add_argument("--filter-hz", type=float, default=None, help="filter_hz in the mapping (default: none)")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
     out = a.out or Path(tempfile.mkdtemp(prefix="effcompare-shift-"))
     import make_shift_log
 
     log, mapping = make_shift_log.write(out, a.hours, a.rate)
+    if a.filter_hz is not None:
+        mapping.write_text(mapping.read_text(encoding="utf-8").replace(
+            "\n[columns.time_s]", f"\nfilter_hz = {a.filter_hz!r}\n[columns.time_s]", 1), encoding="utf-8")
     py = sys.executable
-    record: dict = {"hours": a.hours, "rate_hz": a.rate, "log_MB": round(log.stat().st_size / 2**20, 1)}
+    record: dict = {"hours": a.hours, "rate_hz": a.rate, "log_MB": round(log.stat().st_size / 2**20, 1),
+                    "filter_hz": a.filter_hz}
     probe = ("import time; t = time.perf_counter(); from effcompare.logs import load_log; "
              f"c = load_log({str(mapping)!r}); print(c.time.size, c.duration, round(time.perf_counter() - t, 2))")
     imp = timed([py, "-c", probe], ROOT)
@@ -83,7 +89,7 @@ def main() -> None:
         interval = recording_options(SolverOptions(), a.hours * 3600.0).output_interval
         run_dir = out / "run"
         sim = timed([py, "-m", "effcompare", "simulate", "-a", "dc_pump", "-c", str(part), "--output-interval",
-                     f"{interval:g}", "-o", str(run_dir)], ROOT)
+                     f"{interval:g}", "--max-cpu-hours", "inf", "-o", str(run_dir)], ROOT)
         rec = {k: sim[k] for k in ("rc", "wall_s", "cpu_s", "peak_rss_MB")}
         summary = run_dir / "summary.csv"
         if summary.exists():

@@ -154,13 +154,15 @@ def parameters(architecture: ArchitectureRef) -> pd.DataFrame:
 # ---------------------------------------------------------------------------- runs
 def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleRef], sets: Mapping[str, Any] | None,
                options: SolverOptions, weight_items: Iterable[str] | None = None, workers: int | str | None = 1,
-               argv: Sequence[str] | None = None, baseline: str | None = None) -> Comparison:
+               argv: Sequence[str] | None = None, baseline: str | None = None,
+               max_cpu_hours: float | None = None) -> Comparison:
     """Every architecture on every cycle (what ``simulate`` and ``compare`` run): ``sets`` apply
     to the architectures that have the parameter (each key must belong to one of them);
     ``weight_items`` (``CYCLE=SHARE``) add the weighted mix; ``workers`` as ``--workers``;
     ``argv`` is the manifest's command line; ``baseline``: the architecture the savings columns
     are measured against (``cases.resolve_baseline``: default valve_hydrostatic when compared,
-    "none" for none). Progress goes to stderr."""
+    "none" for none); ``max_cpu_hours``: the bound on the run's estimated CPU time
+    (``--max-cpu-hours``; None: ``bounds.MAX_CPU_HOURS``, ``math.inf``: none). Progress goes to stderr."""
     import pandas as pd
 
     from . import cases as study
@@ -215,6 +217,7 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
     check_memory(estimate_bytes([(c.cycle.duration, c.cycle.time.size) for c in cases], options),
                  "run fewer or shorter cycles at a time (a log: a coarser resample_interval, or start/end), "
                  "or a coarser --output-interval")
+    cpu = _check_cpu(cases, max_cpu_hours)
     rows, series = [], {}
     print(
         f"effcompare: {len(cases)} runs ({', '.join(sorted({c.arch_label for c in cases}))} on "
@@ -236,7 +239,10 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
         )
     study.add_savings(rows, saving_baseline)
     extra: dict[str, Any] = {"limitations": LIMITATIONS, "saving_baseline": saving_baseline,
-                             "programs": programs.summary(programs.events(since))}
+                             "programs": programs.summary(programs.events(since)), "cpu_estimate": cpu}
+    filtered = [f"cycle {c.name}: {c.header['filtered']}" for c in cycles if "filtered" in c.header]
+    if filtered:
+        extra["notes"] = filtered
     note = interval_note(requested, options.output_interval, longest)
     mix = None
     if weights is not None:
@@ -268,6 +274,41 @@ def run_matrix(arch_refs: Sequence[ArchitectureRef], cycle_refs: Sequence[CycleR
     )
 
 
+def _check_cpu(cases: Sequence[Any], max_cpu_hours: float | None) -> dict[str, Any]:
+    """The run's CPU-time estimate (effcompare/bounds.py) as the manifest keeps it; InputError
+    when it exceeds ``max_cpu_hours`` (None: the default bound), before the first simulation."""
+    from .bounds import MAX_CPU_HOURS, check_cpu_time, estimate_cpu_seconds, input_reversals
+    from .errors import InputError
+
+    bound = MAX_CPU_HOURS if max_cpu_hours is None else max_cpu_hours
+    if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not bound > 0:
+        raise InputError(f"--max-cpu-hours {bound!r} is not allowed: it must be a number of hours > 0 (inf: no bound)",
+                         key="--max-cpu-hours")
+    reversals, rows = {}, {}
+    for c in cases:
+        cyc = c.cycle
+        if cyc.name not in reversals:
+            reversals[cyc.name] = input_reversals({"articulation_cmd": cyc.articulation_cmd,
+                                                   "engine_speed": cyc.engine_speed, "speed": cyc.speed})
+            rows[cyc.name] = cyc.time.size
+    estimate = estimate_cpu_seconds([(getattr(c.arch, "name", ""), c.cycle.duration, reversals[c.cycle.name])
+                                     for c in cases])
+    worst = max(reversals, key=lambda n: reversals[n] / rows[n])
+    longest = max(cases, key=lambda c: c.cycle.duration).cycle
+    how = ""
+    if reversals[worst] > 0.01 * rows[worst]:  # noise: a log (a cycle file has no mapping to filter it in)
+        how = (f"low-pass the inputs (cycle '{worst}' turns back at {reversals[worst]:,} of its {rows[worst]:,} rows, "
+               "sensor noise the steps resolve one by one: filter_hz = 2.0 in a log's mapping file), ")
+    check_cpu_time(estimate, float(bound),
+                   f"{how}run a part of the cycles (a log: start/end in its mapping file; the longest, "
+                   f"'{longest.name}', lasts {longest.duration:.6g} s), or raise the bound with --max-cpu-hours")
+    if estimate > 600:
+        print(f"effcompare: the run is estimated at {estimate / 60:.0f} CPU-minutes (bound {float(bound):g} CPU-hours)",
+              file=sys.stderr)
+    return {"estimated_cpu_s": round(estimate, 1), "max_cpu_hours": float(bound),
+            "input_reversals": reversals}
+
+
 def _report(out_dir: Path) -> None:
     try:
         from .report import build_report
@@ -281,15 +322,17 @@ def simulate(
     cycle: CycleRef,
     overrides: Mapping[str, Any] | None = None,
     options: SolverOptions | Mapping[str, Any] | None = None,
+    max_cpu_hours: float | None = None,
 ) -> Run:
     """One architecture on one cycle (``effcompare simulate``).
 
     ``overrides``: {PATH: value}, a string with a unit (``"14 cm^3/rev"``) or a number in the unit
     ``parameters()`` shows (as ``--set``). ``options``: a SolverOptions or a mapping of ``solver``
-    ("adaptive" | "fixed"), ``rtol``, ``dt`` and other SolverOptions fields.
+    ("adaptive" | "fixed"), ``rtol``, ``dt`` and other SolverOptions fields. ``max_cpu_hours``: the
+    bound on the estimated CPU time (``--max-cpu-hours``; None: 1 hour, ``math.inf``: none).
     """
     argv = ["effcompare.simulate", _ref_label(architecture), _ref_label(cycle)]
-    cmp = run_matrix([architecture], [cycle], overrides, _options(options), argv=argv)
+    cmp = run_matrix([architecture], [cycle], overrides, _options(options), argv=argv, max_cpu_hours=max_cpu_hours)
     ((key, frame),) = cmp.timeseries.items()
     return Run(summary=cmp.summary.iloc[0], timeseries=frame, manifest=cmp.manifest, _comparison=cmp)
 
@@ -303,6 +346,7 @@ def compare(
     options: SolverOptions | Mapping[str, Any] | None = None,
     workers: int | str = 1,
     baseline: str | None = None,
+    max_cpu_hours: float | None = None,
 ) -> Comparison:
     """Every architecture on every cycle (``effcompare compare``); the cycles of one architecture
     run in one batch. ``baseline``: the architecture the savings columns are measured against
@@ -312,7 +356,8 @@ def compare(
     override applies to the architectures that have the parameter. ``weights``: {cycle: share of
     a working hour} (unnamed cycles keep 1/n, then the shares are normalised), giving ``mix``.
     ``workers``: local processes for the batches (1: in this process; "auto": one per core; a
-    script that uses more needs an ``if __name__ == "__main__":`` guard).
+    script that uses more needs an ``if __name__ == "__main__":`` guard). ``max_cpu_hours`` as
+    :func:`simulate`'s.
     """
     from .architectures.registry import names
     from .cases import default_cycles
@@ -321,7 +366,7 @@ def compare(
     cycle_refs = list(cycles) if cycles else default_cycles()
     argv = ["effcompare.compare", *map(_ref_label, archs), *map(_ref_label, cycle_refs)]
     return run_matrix(archs, cycle_refs, overrides, _options(options), _weight_items(weights), workers, argv,
-                      baseline)
+                      baseline, max_cpu_hours)
 
 
 def size(

@@ -20,6 +20,18 @@
   shorten the run. ``estimate_sweep_bytes`` is the same for a sweep (``size``): a base and a
   batch of ``--chunk`` variants per process that runs chunks, plus the result rows of every
   variant on every cycle, which the sweep holds until it writes them.
+- **CPU time.** ``estimate_cpu_seconds`` is the CPU time a recorded run (``simulate``,
+  ``compare``) is expected to take, from its cycles alone (numpy, no JAX): per case, the
+  simulated seconds times the architecture's measured rate on a smooth input
+  (``CPU_S_PER_SIMULATED_S``), plus ``CPU_S_PER_REVERSAL`` for every *reversal* of an input
+  (:func:`input_reversals`: a row where the articulation command, the engine speed or the travel
+  speed turns back after a change of more than ``REVERSAL_STEPS`` each way, the zigzag of
+  sensor noise; a recorded motion turns smoothly, through changes below it). Sensor noise makes
+  every such row a corner that the adaptive steps resolve: on the 100 Hz shift log, 94
+  reversals per simulated second and 1.44 CPU-s per simulated second. ``check_cpu_time``
+  refuses a run over ``max_cpu_hours`` (default ``MAX_CPU_HOURS``) in one sentence with the
+  estimate, the bound and how to shorten the run (a log's ``filter_hz``, ``start``/``end``, or
+  ``--max-cpu-hours``).
 """
 
 from __future__ import annotations
@@ -29,6 +41,8 @@ import math
 import os
 from collections.abc import Iterable
 from typing import TYPE_CHECKING
+
+import numpy as np
 
 from .errors import InputError
 
@@ -60,6 +74,54 @@ IMPORT_BYTES_PER_FILE_BYTE = 32
 BYTES_PER_BATCH_VARIANT = 192 * 1024
 BYTES_PER_SWEEP_ROW = 8 * 1024
 SERIES_SIGNALS = 60  # an upper bound on the signals one case records (the widest architecture on 3-DOF)
+
+
+# CPU time of a recorded run, measured with /usr/bin/time -v on the synthetic 8-hour 100 Hz shift log
+# (scripts/make_shift_log.py, benchmarks/bench_shift_log.py, docs/bounded-work.md) at its 0.2 s
+# recording interval, one process: the user + system CPU seconds over the simulated seconds, the
+# import and the compile included. A smooth input: the log low-passed at 2 Hz (filter_hz = 2.0),
+# its first 120 s; the coefficients are twice the measured rates (the machine's load, other
+# cycles). An architecture not listed takes the largest.
+CPU_S_PER_SIMULATED_S = {"dc_pump": 2 * 0.15, "valve_hydrostatic": 2 * 0.15, "electric": 2 * 0.15}
+# the raw log's first 120 s on dc_pump: 1.44 CPU-s per simulated second with 94 reversals per
+# simulated second (45 of the articulation, 49 of the engine speed), i.e. ~0.015 CPU-s per
+# reversal over the smooth rate; rounded up
+CPU_S_PER_REVERSAL = 0.02
+# a reversal: a change of more than this each way (half the 0.01 deg count of the log's angle
+# sensor; 0.5 rpm; 0.01 km/h), in SI: rad, rad/s, m/s
+REVERSAL_STEPS = {"articulation_cmd": math.radians(0.005), "engine_speed": 0.5 * math.pi / 30.0,
+                  "speed": 0.01 / 3.6}
+MAX_CPU_HOURS = 1.0  # the default bound of simulate and compare (--max-cpu-hours)
+
+
+def input_reversals(columns: dict[str, np.ndarray]) -> int:
+    """The rows where an input (``columns``: name as in :data:`REVERSAL_STEPS`, SI values) changes
+    by more than its step and then by more than it back: the corners of sensor noise."""
+    total = 0
+    for name, step in REVERSAL_STEPS.items():
+        x = columns.get(name)
+        if x is None or np.size(x) < 3:
+            continue
+        d = np.diff(np.asarray(x, dtype=np.float64))
+        big = np.abs(d) > step
+        total += int(np.count_nonzero((d[1:] * d[:-1] < 0) & big[1:] & big[:-1]))
+    return total
+
+
+def estimate_cpu_seconds(cases: Iterable[tuple[str, float, int]]) -> float:
+    """The CPU seconds of a recorded run of ``cases`` ((architecture name, simulated seconds,
+    input reversals) each)."""
+    worst = max(CPU_S_PER_SIMULATED_S.values())
+    return float(sum(CPU_S_PER_SIMULATED_S.get(arch, worst) * duration + CPU_S_PER_REVERSAL * reversals
+                     for arch, duration, reversals in cases))
+
+
+def check_cpu_time(estimate: float, max_cpu_hours: float, how: str) -> None:
+    """InputError when ``estimate`` CPU seconds exceed ``max_cpu_hours`` (``how``: how to shorten the run)."""
+    if estimate > max_cpu_hours * 3600.0:
+        raise InputError(f"the run would take about {estimate / 3600:.2g} CPU-hours (estimated from its cycles, "
+                         f"effcompare/bounds.py), more than the bound of {max_cpu_hours:g} CPU-hours: {how}",
+                         key="--max-cpu-hours")
 
 
 def check_cycle_size(duration: float, rows: int, where: str, *, log: bool = False) -> None:

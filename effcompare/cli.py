@@ -39,6 +39,18 @@ def _whole_number(text: str, key: str) -> int:
     return int(value)
 
 
+def _cpu_hours(text: str) -> float:
+    """``--max-cpu-hours`` ("1", "0.5", "inf"): InputError unless a number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0:
+        raise InputError(f"--max-cpu-hours {text!r} is not allowed: it must be a number of hours > 0 (inf: no bound)",
+                         key="--max-cpu-hours")
+    return value
+
+
 def _solver_settings(args, record: bool = True):
     """The solver options of a command's --solver, --dt, --rtol, --output-interval."""
     from .arguments import solver_settings
@@ -52,10 +64,12 @@ def _run_cases(args, arch_refs, cycle_refs, sets, command, weight_items=None, ba
     from .api import run_matrix
     from .rundir import claimed
     options = _solver_settings(args)
+    max_cpu_hours = _cpu_hours(args.max_cpu_hours)
     n_workers = args.workers if hasattr(args, "workers") else 1
     out_dir = Path(args.output) if args.output else study.new_output_dir(command)
     with claimed(out_dir, overwrite=args.overwrite):  # checked and locked before the first simulation
-        result = run_matrix(arch_refs, cycle_refs, sets, options, weight_items, n_workers, sys.argv, baseline)
+        result = run_matrix(arch_refs, cycle_refs, sets, options, weight_items, n_workers, sys.argv, baseline,
+                            max_cpu_hours)
         result.write(out_dir, overwrite=args.overwrite)
     print(str(out_dir))
     return result._rows
@@ -306,6 +320,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="time-series sample spacing [s] (default 0.01; a cycle longer than 262,144 samples is "
                        "recorded at the coarser interval that fits, stated in the manifest)")
 
+    def cpu_bound(p):
+        p.add_argument("--max-cpu-hours", default="1", metavar="HOURS",
+                       help="refuse a run whose estimated CPU time is longer, before anything runs (default 1; inf: "
+                       "no bound; the estimate: effcompare/bounds.py)")
+
     p = sub.add_parser("simulate", help="one architecture on one cycle")
     p.add_argument("-a", "--architecture", required=True)
     p.add_argument(
@@ -315,6 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="a built-in cycle, a cycle file, or a measured log: MAPPING.toml or LOG.csv::MAPPING.toml",
     )
     common(p)
+    cpu_bound(p)
     p.set_defaults(func=cmd_simulate)
     p = sub.add_parser(
         "compare", help="architecture x cycle matrix (default: every architecture on the default cycles)"
@@ -347,6 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
         "machine_fuel_saving_pct) are measured against (default valve_hydrostatic when compared; none: no savings)",
     )
     common(p)
+    cpu_bound(p)
     p.set_defaults(func=cmd_compare)
     p = sub.add_parser("size", help="design sweep over a grid of parameters")
     p.add_argument("-a", "--architecture", required=True)

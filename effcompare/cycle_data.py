@@ -72,6 +72,7 @@ class Cycle:
             ),
             "source": self.source,
             **({"imported_from": self.header["imported_from"]} if "imported_from" in self.header else {}),
+            **({"filtered": self.header["filtered"]} if "filtered" in self.header else {}),
         }
 
 

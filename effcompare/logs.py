@@ -20,6 +20,7 @@ Mapping file (paths relative to the mapping file; units are any the tool knows, 
     delimiter = ","               # optional: "," (default) or ";" or "\\t"
     start = "2 s"                 # optional: trim, in the log's own time (after scale/offset)
     end = "62 s"
+    filter_hz = 2.0               # optional: low-pass the command and speeds at this cut-off (default: none)
 
     [columns.time_s]              # one table per cycle column (the cycle file's column names)
     column = "t_ms"               # the log's column header
@@ -45,6 +46,21 @@ follows what the machine did. Empty cells are missing samples: each column is in
 (linearly) from its own samples, so signals logged at different rates are fine, and its gaps
 are checked against ``max_gap``. The grid runs from the latest first sample to the earliest last
 sample of all mapped columns, every ``resample_interval``; the cycle's time starts at 0.
+
+``filter_hz`` (a number in Hz, or a frequency such as ``"2 Hz"``; off by default: a log is the
+user's data) low-passes the mapped ``articulation_cmd_deg``, ``speed_kmh`` and
+``engine_speed_rpm`` columns (the columns that drive the simulation's dynamics; the base torque
+and the tire friction stay as logged): a Butterworth filter of order :data:`FILTER_ORDER` run
+forward and backward (``scipy.signal.sosfiltfilt``), so zero-phase: the filtered command is not
+delayed against the columns left as logged, which a causal filter would do (a log is analysed
+after the fact, so the filter may look ahead). It runs on a regular grid at the finer of
+``resample_interval`` and the log's median sample interval, and the result is interpolated onto
+the resample grid; values the filter's ringing takes past a column's bounds are clipped to them.
+The cut-off must lie below half the filter grid's rate. Sensor noise makes every sample a corner
+that the adaptive steps resolve (docs/bounded-work.md: 1.44 CPU-s per simulated second on a
+100 Hz log); a cut-off above the machine's own motion (a loader steers at well under 2 Hz)
+removes that cost and leaves the cycle's energy. The cycle's header (and so the manifest's
+``cycles``) states the filter in ``filtered``.
 
 Every problem is an :class:`~effcompare.errors.InputError` of one sentence naming the file, the
 column and the value: a missing mapping key or log column, a value that is not a number,
@@ -77,6 +93,8 @@ TARGET_UNITS = {
 }
 DEFAULT_INTERVAL = 0.01  # [s]
 DEFAULT_MAX_GAP = 0.1  # [s]
+FILTERED = ("articulation_cmd_deg", "speed_kmh", "engine_speed_rpm")  # the columns filter_hz applies to
+FILTER_ORDER = 2  # Butterworth order of one pass; sosfiltfilt's two passes give 4 (-24 dB/octave) and zero phase
 MAPPING_KEYS = {
     "log",
     "name",
@@ -87,6 +105,7 @@ MAPPING_KEYS = {
     "delimiter",
     "start",
     "end",
+    "filter_hz",
     "columns",
 }
 COLUMN_KEYS = {"column", "unit", "scale", "offset", "constant"}
@@ -219,6 +238,7 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
         raise InputError(
             f"key 'delimiter': value {m['delimiter']!r} is not one character", file=mwhere, key="delimiter"
         )
+    cutoff = _cutoff(m, mwhere)
     cols = m.get("columns")
     if not isinstance(cols, dict):
         raise InputError(
@@ -379,6 +399,9 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
             continue
         s = series[target]
         out[target] = np.full(n, s) if not isinstance(s, tuple) else np.interp(grid, s[0], s[1])
+    filtered = None
+    if cutoff is not None:
+        filtered = _low_pass(out, series, grid, dt, cutoff, float(np.median(np.diff(t_all))), mwhere)
 
     msha = hashlib.sha256(mpath.read_bytes()).hexdigest()
     lsha = hashlib.sha256(raw_log).hexdigest()
@@ -391,9 +414,60 @@ def load_log(mapping: str | Path, log: str | Path | None = None) -> Cycle:
             f"log {lpath.resolve()} (sha256 {lsha}) via mapping {mpath.resolve()} (sha256 {msha}), "
             f"resampled every {dt * 1e3:g} ms from t = {lo:.6g} s to {grid[-1]:.6g} s of the log"
         ),
+        **({"filtered": filtered} if filtered else {}),
     }
     head = {k: " ".join(str(v).splitlines()).strip() for k, v in head.items()}
     return build_cycle(head, out, where=f"{lwhere} (imported through {mwhere})", path=lpath, sha256=lsha)
+
+
+def _cutoff(m: dict, where: str) -> float | None:
+    """The mapping's ``filter_hz`` in Hz (None when absent); InputError unless a finite frequency > 0."""
+    if "filter_hz" not in m:
+        return None
+    raw = m["filter_hz"]
+    if isinstance(raw, bool) or not isinstance(raw, (int, float, str)):
+        raise InputError(f"key 'filter_hz': value {raw!r} is not a frequency such as 2.0 or \"2 Hz\"", file=where,
+                         key="filter_hz")
+    hz = parse_value(raw, "Hz", where=where, key="filter_hz") if isinstance(raw, str) else raw
+    if not (_finite(hz) and float(hz) > 0):
+        raise InputError(f"key 'filter_hz': value {raw!r} is not allowed, it must be a finite frequency > 0 Hz",
+                         file=where, key="filter_hz")
+    return float(hz)
+
+
+def _low_pass(out: dict, series: dict, grid: np.ndarray, dt: float, cutoff: float, log_dt: float,
+              where: str) -> str | None:
+    """Low-pass the :data:`FILTERED` columns of ``out`` (on ``grid``, ``dt`` apart) in place: each
+    column's samples (``series``) on a grid at the finer of ``dt`` and ``log_dt``, filtered there
+    (zero-phase Butterworth, ``sosfiltfilt``) and interpolated onto ``grid``. Returns the sentence
+    the cycle's header keeps, None when no column is filtered (all constants)."""
+    from scipy.signal import butter, sosfiltfilt
+
+    targets = [t for t in FILTERED if isinstance(series.get(t), tuple)]
+    if not targets:
+        return None
+    fine = min(dt, log_dt) if log_dt > 0 else dt
+    steps = max(1, int(math.ceil(dt / fine - 1e-9)))  # the filter grid divides the resample interval
+    fine = dt / steps
+    nyquist = 0.5 / fine
+    if not cutoff < nyquist:
+        raise InputError(f"key 'filter_hz': value {cutoff:g} Hz is not allowed, it must be below {nyquist:g} Hz (half "
+                         f"the rate of the {fine * 1e3:g} ms grid it filters on)", file=where, key="filter_hz")
+    fgrid = grid[0] + np.arange((grid.size - 1) * steps + 1) * fine
+    sos = butter(FILTER_ORDER, cutoff, btype="low", output="sos", fs=1.0 / fine)
+    pad = 3 * (2 * len(sos) + 1)  # sosfiltfilt's default padding: the signal must be longer
+    if fgrid.size <= pad:
+        raise InputError(f"key 'filter_hz': the cycle has {fgrid.size} samples on the {fine * 1e3:g} ms filter grid, "
+                         f"too few to filter (more than {pad} needed): give a longer log or no filter_hz", file=where,
+                         key="filter_hz")
+    for target in targets:
+        t, v = series[target]
+        y = sosfiltfilt(sos, np.interp(fgrid, t, v))
+        lo, hi = BOUNDS[target]
+        out[target] = np.clip(y[::steps] if steps > 1 else y, lo, hi)
+    return (f"{', '.join(targets)} low-pass filtered at {cutoff:g} Hz (Butterworth of order {FILTER_ORDER} forward "
+            f"and backward, scipy.signal.sosfiltfilt: zero phase) on a {fine * 1e3:g} ms grid, clipped to the "
+            "columns' bounds")
 
 
 def _check_bounds(target, value, raw, name, where, rows):
