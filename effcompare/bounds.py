@@ -22,13 +22,14 @@
   variant on every cycle, which the sweep holds until it writes them.
 - **CPU time.** ``estimate_cpu_seconds`` is the CPU time a recorded run (``simulate``,
   ``compare``) is expected to take, from its cycles alone (numpy, no JAX): per case, the
-  simulated seconds times the architecture's measured rate on a smooth input
-  (``CPU_S_PER_SIMULATED_S``), plus ``CPU_S_PER_REVERSAL`` for every *reversal* of an input
-  (:func:`input_reversals`: a row where the articulation command, the engine speed or the travel
-  speed turns back after a change of more than ``REVERSAL_STEPS`` each way, the zigzag of
-  sensor noise; a recorded motion turns smoothly, through changes below it). Sensor noise makes
-  every such row a corner that the adaptive steps resolve: on the 100 Hz shift log, 94
-  reversals per simulated second and 1.44 CPU-s per simulated second. ``check_cpu_time``
+  simulated seconds and the cycle's rows times the architecture's measured rates on a smooth
+  input (``CPU_S_PER_SIMULATED_S``, ``CPU_S_PER_ROW``), plus ``CPU_S_PER_REVERSAL`` for every
+  *reversal* of an input (:func:`input_reversals`: a row where the articulation command, the
+  engine speed or the travel speed turns back after a change of more than ``REVERSAL_STEPS``
+  each way, the zigzag of sensor noise; a recorded motion turns smoothly, through changes below
+  it). Sensor noise makes every such row a corner that the adaptive steps resolve: the first
+  120 s of the 100 Hz shift log turn back at 11,476 of their 12,001 rows and take dc_pump 3 times
+  the CPU time of the same log low-passed at 2 Hz. ``check_cpu_time``
   refuses a run over ``max_cpu_hours`` (default ``MAX_CPU_HOURS``) in one sentence with the
   estimate, the bound and how to shorten the run (a log's ``filter_hz``, ``start``/``end``, or
   ``--max-cpu-hours``).
@@ -77,15 +78,17 @@ SERIES_SIGNALS = 60  # an upper bound on the signals one case records (the wides
 
 
 # CPU time of a recorded run, measured with /usr/bin/time -v on the synthetic 8-hour 100 Hz shift log
-# (scripts/make_shift_log.py, benchmarks/bench_shift_log.py, docs/bounded-work.md) at its 0.2 s
-# recording interval, one process: the user + system CPU seconds over the simulated seconds, the
-# import and the compile included. A smooth input: the log low-passed at 2 Hz (filter_hz = 2.0),
-# its first 120 s; the coefficients are twice the measured rates (the machine's load, other
-# cycles). An architecture not listed takes the largest.
-CPU_S_PER_SIMULATED_S = {"dc_pump": 2 * 0.15, "valve_hydrostatic": 2 * 0.15, "electric": 2 * 0.15}
-# the raw log's first 120 s on dc_pump: 1.44 CPU-s per simulated second with 94 reversals per
-# simulated second (45 of the articulation, 49 of the engine speed), i.e. ~0.015 CPU-s per
-# reversal over the smooth rate; rounded up
+# (scripts/make_shift_log.py, benchmarks/bench_shift_log.py; docs/bounded-work.md has the figures)
+# recorded every 0.2 s, one process: user + system CPU seconds, the import and the compile included.
+# The smooth input is the log low-passed at 2 Hz (filter_hz = 2.0). Per architecture, CPU seconds
+# per simulated second and per cycle row: dc_pump and electric cross the rows under error control
+# (their cost goes with the simulated time), valve_hydrostatic lands on every row (its cost goes
+# with the rows). The coefficients are about twice the measured rates (a loaded machine, other
+# cycles); an architecture not listed takes the largest of each.
+CPU_S_PER_SIMULATED_S = {"dc_pump": 2 * 0.40, "electric": 2 * 0.43, "valve_hydrostatic": 0.0}
+CPU_S_PER_ROW = {"dc_pump": 0.0, "electric": 0.0, "valve_hydrostatic": 2 * 0.0118}
+# dc_pump on the raw log's first 120 s: 144 CPU-s with 11,476 reversals, 48 CPU-s filtered with none:
+# 0.0084 CPU-s per reversal; rounded up from twice that
 CPU_S_PER_REVERSAL = 0.02
 # a reversal: a change of more than this each way (half the 0.01 deg count of the log's angle
 # sensor; 0.5 rpm; 0.01 km/h), in SI: rad, rad/s, m/s
@@ -108,12 +111,12 @@ def input_reversals(columns: dict[str, np.ndarray]) -> int:
     return total
 
 
-def estimate_cpu_seconds(cases: Iterable[tuple[str, float, int]]) -> float:
-    """The CPU seconds of a recorded run of ``cases`` ((architecture name, simulated seconds,
-    input reversals) each)."""
-    worst = max(CPU_S_PER_SIMULATED_S.values())
-    return float(sum(CPU_S_PER_SIMULATED_S.get(arch, worst) * duration + CPU_S_PER_REVERSAL * reversals
-                     for arch, duration, reversals in cases))
+def estimate_cpu_seconds(cases: Iterable[tuple[str, float, int, int]]) -> float:
+    """The CPU seconds of a recorded run of ``cases`` ((architecture name, simulated seconds, cycle
+    rows, input reversals) each)."""
+    per_s, per_row = max(CPU_S_PER_SIMULATED_S.values()), max(CPU_S_PER_ROW.values())
+    return float(sum(CPU_S_PER_SIMULATED_S.get(arch, per_s) * duration + CPU_S_PER_ROW.get(arch, per_row) * rows
+                     + CPU_S_PER_REVERSAL * reversals for arch, duration, rows, reversals in cases))
 
 
 def check_cpu_time(estimate: float, max_cpu_hours: float, how: str) -> None:

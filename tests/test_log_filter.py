@@ -161,14 +161,14 @@ def test_the_estimate_refuses_a_noisy_shift_and_passes_the_built_in_cycles():
     art = np.radians(np.round(rng.normal(0.0, 0.02, n), 2))
     rpm = (1500.0 + np.round(rng.normal(0.0, 2.0, n), 1)) * math.pi / 30
     noisy = input_reversals({"articulation_cmd": art, "engine_speed": rpm})
-    shift = estimate_cpu_seconds([("dc_pump", 8 * 3600.0, noisy)])
-    smooth = estimate_cpu_seconds([("dc_pump", 8 * 3600.0, 0)])
+    shift = estimate_cpu_seconds([("dc_pump", 8 * 3600.0, n, noisy)])
+    smooth = estimate_cpu_seconds([("dc_pump", 8 * 3600.0, n, 0)])
     assert shift > 5 * 3600 and shift > 3 * smooth  # the measured raw rate: 1.44 CPU-s per simulated second
     every = []
     for path in builtin_cycles().values():
         c = load_cycle(path)
         r = input_reversals({"articulation_cmd": c.articulation_cmd, "engine_speed": c.engine_speed, "speed": c.speed})
-        every += [(a, c.duration, r) for a in ("dc_pump", "valve_hydrostatic", "electric", "not_listed")]
+        every += [(a, c.duration, c.time.size, r) for a in ("dc_pump", "valve_hydrostatic", "electric", "not_listed")]
     assert estimate_cpu_seconds(every) < MAX_CPU_HOURS * 3600  # compare on all of them runs
 
 
