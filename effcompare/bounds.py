@@ -78,16 +78,17 @@ SERIES_SIGNALS = 60  # an upper bound on the signals one case records (the wides
 
 
 # CPU time of a recorded run, measured with /usr/bin/time -v on the synthetic 8-hour 100 Hz shift log
-# (scripts/make_shift_log.py, benchmarks/bench_shift_log.py; docs/bounded-work.md has the figures)
-# recorded every 0.2 s, one process: user + system CPU seconds, the import and the compile included.
-# The smooth input is the log low-passed at 2 Hz (filter_hz = 2.0). Per architecture, CPU seconds
-# per simulated second and per cycle row: dc_pump and electric cross the rows under error control
-# (their cost goes with the simulated time), valve_hydrostatic lands on every row (its cost goes
-# with the rows). The coefficients are about twice the measured rates (a loaded machine, other
-# cycles); an architecture not listed takes the largest of each.
-CPU_S_PER_SIMULATED_S = {"dc_pump": 2 * 0.40, "electric": 2 * 0.43, "valve_hydrostatic": 0.0}
-CPU_S_PER_ROW = {"dc_pump": 0.0, "electric": 0.0, "valve_hydrostatic": 2 * 0.0118}
-# dc_pump on the raw log's first 120 s: 144 CPU-s with 11,476 reversals, 48 CPU-s filtered with none:
+# (scripts/make_shift_log.py; docs/bounded-work.md has the figures) recorded every 0.2 s, one
+# process: user + system CPU seconds, the import and the compile included. The smooth input is the
+# log low-passed at 2 Hz (filter_hz = 2.0), its first 120 s: dc_pump 47.6 CPU-s, electric 51.3;
+# valve_hydrostatic lands its steps on every row, so its time goes with the rows: 142 CPU-s on the
+# 12,001 rows at 10 ms, 70.0 on the 2,401 at 50 ms (0.0075 CPU-s per row and 52 CPU-s besides).
+# dc_pump and electric cross the rows under error control: their time goes with the simulated time.
+# The coefficients are twice the measured rates (a loaded machine, other cycles); an architecture
+# not listed takes the largest of each.
+CPU_S_PER_SIMULATED_S = {"dc_pump": 2 * 0.40, "electric": 2 * 0.43, "valve_hydrostatic": 2 * 0.43}
+CPU_S_PER_ROW = {"dc_pump": 0.0, "electric": 0.0, "valve_hydrostatic": 2 * 0.0075}
+# dc_pump on the raw log's first 120 s: 144 CPU-s with 11,476 reversals, 47.6 filtered with none:
 # 0.0084 CPU-s per reversal; rounded up from twice that
 CPU_S_PER_REVERSAL = 0.02
 # a reversal: a change of more than this each way (half the 0.01 deg count of the log's angle
@@ -123,7 +124,8 @@ def check_cpu_time(estimate: float, max_cpu_hours: float, how: str) -> None:
     """InputError when ``estimate`` CPU seconds exceed ``max_cpu_hours`` (``how``: how to shorten the run)."""
     if estimate > max_cpu_hours * 3600.0:
         raise InputError(f"the run would take about {estimate / 3600:.2g} CPU-hours (estimated from its cycles, "
-                         f"effcompare/bounds.py), more than the bound of {max_cpu_hours:g} CPU-hours: {how}",
+                         f"effcompare/bounds.py), more than the bound of {max_cpu_hours:g} "
+                         f"CPU-hour{'' if max_cpu_hours == 1 else 's'}: {how}",
                          key="--max-cpu-hours")
 
 
