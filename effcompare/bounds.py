@@ -80,13 +80,16 @@ SERIES_SIGNALS = 60  # an upper bound on the signals one case records (the wides
 # CPU time of a recorded run, measured with /usr/bin/time -v on the synthetic 8-hour 100 Hz shift log
 # (scripts/make_shift_log.py; docs/bounded-work.md has the figures) recorded every 0.2 s, one
 # process: user + system CPU seconds, the import and the compile included. The smooth input is the
-# log low-passed at 2 Hz (filter_hz = 2.0), its first 120 s: dc_pump 47.6 CPU-s, electric 51.3;
-# valve_hydrostatic lands its steps on every row, so its time goes with the rows: 142 CPU-s on the
-# 12,001 rows at 10 ms, 70.0 on the 2,401 at 50 ms (0.0075 CPU-s per row and 52 CPU-s besides).
-# dc_pump and electric cross the rows under error control: their time goes with the simulated time.
-# The coefficients are twice the measured rates (a loaded machine, other cycles); an architecture
-# not listed takes the largest of each.
-CPU_S_PER_SIMULATED_S = {"dc_pump": 2 * 0.40, "electric": 2 * 0.43, "valve_hydrostatic": 2 * 0.43}
+# log low-passed at 2 Hz (filter_hz = 2.0). dc_pump: 47.6 CPU-s on its first 120 s, 1085 on its
+# first 1800 s (0.62 CPU-s per simulated second beyond the first 120 s: the later cycles cost more
+# than the first). electric: 51.3 CPU-s on the first 120 s. valve_hydrostatic lands its steps on
+# every row, so its time goes with the rows: on the first 120 s, 142 CPU-s on the 12,001 rows at
+# 10 ms, 70.0 on the 2,401 at 50 ms (0.0075 CPU-s per row and 52 CPU-s besides). dc_pump and
+# electric cross the rows under error control: their time goes with the simulated time. electric's
+# and valve_hydrostatic's per-second rates are their 120 s rates times dc_pump's 0.62 / 0.40 (the
+# 1800 s rate over the 120 s one). The coefficients are twice those rates (a loaded machine, other
+# cycles); an architecture not listed takes the largest of each.
+CPU_S_PER_SIMULATED_S = {"dc_pump": 2 * 0.62, "electric": 2 * 0.67, "valve_hydrostatic": 2 * 0.67}
 CPU_S_PER_ROW = {"dc_pump": 0.0, "electric": 0.0, "valve_hydrostatic": 2 * 0.0075}
 # dc_pump on the raw log's first 120 s: 144 CPU-s with 11,476 reversals, 47.6 filtered with none:
 # 0.0084 CPU-s per reversal; rounded up from twice that
