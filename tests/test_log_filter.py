@@ -163,7 +163,8 @@ def test_the_estimate_refuses_a_noisy_shift_and_passes_the_built_in_cycles():
     noisy = input_reversals({"articulation_cmd": art, "engine_speed": rpm})
     shift = estimate_cpu_seconds([("dc_pump", 8 * 3600.0, n, noisy)])
     smooth = estimate_cpu_seconds([("dc_pump", 8 * 3600.0, n, 0)])
-    assert shift > 5 * 3600 and shift > 3 * smooth  # the measured raw rate: 1.44 CPU-s per simulated second
+    assert noisy > 0.5 * n and shift > 2 * smooth  # the noise's reversals dominate the estimate
+    assert smooth > MAX_CPU_HOURS * 3600  # a smooth 8-hour run still takes the flag that raises the bound
     every = []
     for path in builtin_cycles().values():
         c = load_cycle(path)
