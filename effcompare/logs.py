@@ -57,9 +57,11 @@ after the fact, so the filter may look ahead). It runs on a regular grid at the 
 ``resample_interval`` and the log's median sample interval, and the result is interpolated onto
 the resample grid; values the filter's ringing takes past a column's bounds are clipped to them.
 The cut-off must lie below half the filter grid's rate. Sensor noise makes every sample a corner
-that the adaptive steps resolve (docs/bounded-work.md: 1.44 CPU-s per simulated second on a
-100 Hz log); a cut-off above the machine's own motion (a loader steers at well under 2 Hz)
-removes that cost and leaves the cycle's energy. The cycle's header (and so the manifest's
+that the adaptive steps resolve (docs/bounded-work.md: a 100 Hz log takes 3 times the CPU time
+it takes filtered at 2 Hz); a cut-off above the frequencies of the machine's own motion (the
+built-in cycles' steering ramps last a second or more: an assumption to check on a log's
+spectrum) removes that cost and leaves the cycle's energy (measured: within 0.04 % of the
+noise-free log's shaft energy, where the raw log's steering fuel is 26 % off). The cycle's header (and so the manifest's
 ``cycles``) states the filter in ``filtered``.
 
 Every problem is an :class:`~effcompare.errors.InputError` of one sentence naming the file, the
