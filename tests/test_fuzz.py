@@ -162,7 +162,8 @@ def test_fuzz_logs_and_mappings(tmp_path):
         case = tmp_path / f"c{k}"
         case.mkdir()
         which = rng.random()
-        mapping = _mutate_text(rng, MAPPING) if which < 0.6 else MAPPING.encode()
+        base = MAPPING if k % 2 else MAPPING.replace('max_gap = "100 ms"\n', 'max_gap = "100 ms"\nfilter_hz = 2.0\n')
+        mapping = _mutate_text(rng, base) if which < 0.6 else base.encode()
         log = _mutate_text(rng, LOG) if which >= 0.4 else LOG.encode()
         (case / "map.toml").write_bytes(mapping)
         (case / "log.csv").write_bytes(log)
