@@ -20,6 +20,19 @@
   shorten the run. ``estimate_sweep_bytes`` is the same for a sweep (``size``): a base and a
   batch of ``--chunk`` variants per process that runs chunks, plus the result rows of every
   variant on every cycle, which the sweep holds until it writes them.
+- **CPU time.** ``estimate_cpu_seconds`` is the CPU time a recorded run (``simulate``,
+  ``compare``) is expected to take, from its cycles alone (numpy, no JAX): per case, the
+  simulated seconds and the cycle's rows times the architecture's measured rates on a smooth
+  input (``CPU_S_PER_SIMULATED_S``, ``CPU_S_PER_ROW``), plus ``CPU_S_PER_REVERSAL`` for every
+  *reversal* of an input (:func:`input_reversals`: a row where the articulation command, the
+  engine speed or the travel speed turns back after a change of more than ``REVERSAL_STEPS``
+  each way, the zigzag of sensor noise; a recorded motion turns smoothly, through changes below
+  it). Sensor noise makes every such row a corner that the adaptive steps resolve: the first
+  120 s of the 100 Hz shift log turn back at 11,476 of their 12,001 rows and take dc_pump 3 times
+  the CPU time of the same log low-passed at 2 Hz. ``check_cpu_time``
+  refuses a run over ``max_cpu_hours`` (default ``MAX_CPU_HOURS``) in one sentence with the
+  estimate, the bound and how to shorten the run (a log's ``filter_hz``, ``start``/``end``, or
+  ``--max-cpu-hours``).
 """
 
 from __future__ import annotations
@@ -29,6 +42,8 @@ import math
 import os
 from collections.abc import Iterable
 from typing import TYPE_CHECKING
+
+import numpy as np
 
 from .errors import InputError
 
@@ -60,6 +75,61 @@ IMPORT_BYTES_PER_FILE_BYTE = 32
 BYTES_PER_BATCH_VARIANT = 192 * 1024
 BYTES_PER_SWEEP_ROW = 8 * 1024
 SERIES_SIGNALS = 60  # an upper bound on the signals one case records (the widest architecture on 3-DOF)
+
+
+# CPU time of a recorded run, measured with /usr/bin/time -v on the synthetic 8-hour 100 Hz shift log
+# (scripts/make_shift_log.py; docs/bounded-work.md has the figures) recorded every 0.2 s, one
+# process: user + system CPU seconds, the import and the compile included. The smooth input is the
+# log low-passed at 2 Hz (filter_hz = 2.0). dc_pump: 47.6 CPU-s on its first 120 s, 1085 on its
+# first 1800 s (0.62 CPU-s per simulated second beyond the first 120 s: the later cycles cost more
+# than the first). electric: 51.3 CPU-s on the first 120 s. valve_hydrostatic lands its steps on
+# every row, so its time goes with the rows: on the first 120 s, 142 CPU-s on the 12,001 rows at
+# 10 ms, 70.0 on the 2,401 at 50 ms (0.0075 CPU-s per row and 52 CPU-s besides). dc_pump and
+# electric cross the rows under error control: their time goes with the simulated time. electric's
+# and valve_hydrostatic's per-second rates are their 120 s rates times dc_pump's 0.62 / 0.40 (the
+# 1800 s rate over the 120 s one). The coefficients are twice those rates (a loaded machine, other
+# cycles); an architecture not listed takes the largest of each.
+CPU_S_PER_SIMULATED_S = {"dc_pump": 2 * 0.62, "electric": 2 * 0.67, "valve_hydrostatic": 2 * 0.67}
+CPU_S_PER_ROW = {"dc_pump": 0.0, "electric": 0.0, "valve_hydrostatic": 2 * 0.0075}
+# dc_pump on the raw log's first 120 s: 144 CPU-s with 11,476 reversals, 47.6 filtered with none:
+# 0.0084 CPU-s per reversal; rounded up from twice that
+CPU_S_PER_REVERSAL = 0.02
+# a reversal: a change of more than this each way (half the 0.01 deg count of the log's angle
+# sensor; 0.5 rpm; 0.01 km/h), in SI: rad, rad/s, m/s
+REVERSAL_STEPS = {"articulation_cmd": math.radians(0.005), "engine_speed": 0.5 * math.pi / 30.0,
+                  "speed": 0.01 / 3.6}
+MAX_CPU_HOURS = 1.0  # the default bound of simulate and compare (--max-cpu-hours)
+
+
+def input_reversals(columns: dict[str, np.ndarray]) -> int:
+    """The rows where an input (``columns``: name as in :data:`REVERSAL_STEPS`, SI values) changes
+    by more than its step and then by more than it back: the corners of sensor noise."""
+    total = 0
+    for name, step in REVERSAL_STEPS.items():
+        x = columns.get(name)
+        if x is None or np.size(x) < 3:
+            continue
+        d = np.diff(np.asarray(x, dtype=np.float64))
+        big = np.abs(d) > step
+        total += int(np.count_nonzero((d[1:] * d[:-1] < 0) & big[1:] & big[:-1]))
+    return total
+
+
+def estimate_cpu_seconds(cases: Iterable[tuple[str, float, int, int]]) -> float:
+    """The CPU seconds of a recorded run of ``cases`` ((architecture name, simulated seconds, cycle
+    rows, input reversals) each)."""
+    per_s, per_row = max(CPU_S_PER_SIMULATED_S.values()), max(CPU_S_PER_ROW.values())
+    return float(sum(CPU_S_PER_SIMULATED_S.get(arch, per_s) * duration + CPU_S_PER_ROW.get(arch, per_row) * rows
+                     + CPU_S_PER_REVERSAL * reversals for arch, duration, rows, reversals in cases))
+
+
+def check_cpu_time(estimate: float, max_cpu_hours: float, how: str) -> None:
+    """InputError when ``estimate`` CPU seconds exceed ``max_cpu_hours`` (``how``: how to shorten the run)."""
+    if estimate > max_cpu_hours * 3600.0:
+        raise InputError(f"the run would take about {estimate / 3600:.2g} CPU-hours (estimated from its cycles, "
+                         f"effcompare/bounds.py), more than the bound of {max_cpu_hours:g} "
+                         f"CPU-hour{'' if max_cpu_hours == 1 else 's'}: {how}",
+                         key="--max-cpu-hours")
 
 
 def check_cycle_size(duration: float, rows: int, where: str, *, log: bool = False) -> None:
