@@ -107,6 +107,17 @@ def _new_figure(width: float, height: float) -> Figure:
     return fig
 
 
+def _tight_layout(fig: Figure) -> None:
+    """Lay the figure out once (matplotlib's tight layout), then leave it without a layout engine.
+
+    ``Figure.tight_layout`` leaves a placeholder engine behind, and ``savefig`` draws a figure
+    that has an engine once more before rendering it (to lay it out again): a whole extra pass
+    over every text for a layout that is already done. Without the engine the saved PNG is the
+    same, pixel for pixel, at about a third less drawing."""
+    fig.tight_layout()
+    fig.set_layout_engine(None)
+
+
 def _save(fig: Figure, path: Path) -> Path:
     """Render to memory, then write a temp file beside ``path`` and move it into place."""
     buf = io.BytesIO()
@@ -219,7 +230,7 @@ def timeseries_figure(run: RunFiles, row: Row, frame: pd.DataFrame, out_dir: Pat
         mech = info.get("mechanics", "")
         sub = ", ".join(x for x in (mech and f"{mech} mechanics", speed and f"speed {speed}") if x)
         fig.suptitle(f"{arch} on {cycle}{_status_note(row)}" + (f"\n({sub})" if sub else ""), fontsize=11)
-        fig.tight_layout()
+        _tight_layout(fig)
         path = _save(fig, out_dir / f"timeseries__{safe_name(arch)}__{safe_name(cycle)}.png")
     names = [ylabel.split(" [")[0].lower() for ylabel, _ in panels]
     caption = f"{arch} on {cycle}: time histories of " + ", ".join(names) + "."
@@ -307,7 +318,7 @@ def energy_bars_figure(run: RunFiles, rows: dict[tuple[str, str], Row], out_dir:
         if any(str(r.get("status")) != "ok" for r in rows.values()):
             handles.append(Patch(facecolor="#cccccc", hatch="//", edgecolor="white", label="run not ok (see tables)"))
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
-        fig.tight_layout()
+        _tight_layout(fig)
         path = _save(fig, out_dir / "energy_by_loss.png")
     caption = (
         "Energy lost in each category over each cycle (stacked bars, kJ), architectures side by side. "
@@ -385,7 +396,7 @@ def loss_flow_figure(
             ax.grid(axis="y", visible=False)
         axes[-1].set_xlabel("Energy over the cycle [kJ]")
         fig.suptitle(f"Where the shaft energy goes on {cycle}", fontsize=11)
-        fig.tight_layout()
+        _tight_layout(fig)
         path = _save(fig, out_dir / f"loss_flow__{safe_name(cycle)}.png")
     caption = (
         f"Energy flow on {cycle}, one waterfall per architecture: the shaft energy, less each loss category "
@@ -445,7 +456,7 @@ def overlay_figure(
             axes[2].legend(handles=handles, loc="best", frameon=False, ncol=min(len(handles), 5))
         axes[-1].set_xlabel("Time [s]")
         fig.suptitle(f"Architectures compared on {cycle}", fontsize=11)
-        fig.tight_layout()
+        _tight_layout(fig)
         path = _save(fig, out_dir / f"overlay__{safe_name(cycle)}.png")
     caption = f"{cycle}: articulation angle, engine shaft power"
     caption += (" and chamber pressures (solid p_A, dashed p_B, dotted low-pressure side)" if has_p else "")
