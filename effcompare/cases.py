@@ -11,6 +11,7 @@ import json
 import math
 import os
 import platform
+import re
 import subprocess
 import sys
 from collections.abc import Iterable, Mapping
@@ -664,8 +665,38 @@ def simulate_case(case: Case, options: SolverOptions = SolverOptions()) -> CaseR
 
 
 # ---------------------------------------------------------------------------- files
+_PLAIN_NAME = re.compile(r"[A-Za-z0-9_]+")
+
+
+def csv_text(frame: pd.DataFrame) -> str:
+    """``frame.to_csv(index=False, float_format="%.10g")``, the same text, written faster where
+    the frame is all numbers (the time series: about a third of pandas' time).
+
+    The fast path takes a frame of two or more columns with plain names (letters, digits,
+    underscores: nothing the csv format quotes) and numpy float, integer or bool columns: floats
+    as ``"%.10g" % value`` and NaN as an empty cell, as pandas writes them, integers and bools as
+    ``str``. Anything else (text cells, which may need quoting; one column, whose empty cell pandas
+    quotes) goes to pandas."""
+    names = list(frame.columns)
+    if len(names) < 2 or not all(isinstance(c, str) and _PLAIN_NAME.fullmatch(c) for c in names):
+        return frame.to_csv(index=False, float_format="%.10g")
+    cells = []
+    for c in names:
+        col = frame[c]
+        if not isinstance(col.dtype, np.dtype) or col.dtype.kind not in "fiub":
+            return frame.to_csv(index=False, float_format="%.10g")
+        values = col.to_numpy().tolist()
+        if col.dtype.kind == "f":
+            # "%" as pandas applies float_format, so that the text is the same by construction
+            cells.append(["" if v != v else "%.10g" % v for v in values])  # noqa: UP031
+        else:
+            cells.append([str(v) for v in values])
+    lines = [",".join(names), *(",".join(r) for r in zip(*cells, strict=True)), ""]
+    return os.linesep.join(lines)
+
+
 def atomic_write_csv(path: Path, frame: pd.DataFrame) -> None:
-    atomic_write_text(path, frame.to_csv(index=False, float_format="%.10g"))
+    atomic_write_text(path, csv_text(frame))
 
 
 def git_commit() -> str | None:
