@@ -449,6 +449,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .interrupt import install
 
         install()
+        # the report's figures may be drawn by two processes (report/figures.py): a spawned
+        # process re-imports the main module, which the command line's entry points guard
+        os.environ.setdefault("EFFCOMPARE_REPORT_WORKERS", "auto")
     ap = build_parser()
     args = ap.parse_args(argv)
     if args.command not in ("list", "params", "report"):  # those compile nothing: no JAX import

@@ -465,32 +465,27 @@ def overlay_figure(
 
 
 # ------------------------------------------------------------------ all of them
-def draw_all(run: RunFiles, out_dir: Path) -> tuple[list[dict[str, Any]], list[str]]:
-    """Draw every figure the run's files allow.
+# A second process draws a share of the figures where there are at least this many and a core
+# for it: a spawned interpreter costs about 1 CPU-second (matplotlib's and pandas' imports, the
+# run's files read again) before it draws, which the default comparison's 16 figures (about
+# 6 CPU-seconds) repay and one run's 4 figures (about 1) do not.
+PARALLEL_MIN_FIGURES = 8
 
-    Returns ``(figures, problems)``: ``figures`` is a list of dicts (``path``, ``caption``,
-    ``kind``: comparison | loss_flow | overlay | timeseries, ``cycle``, ``architecture``) in
-    report order; ``problems`` lists one sentence for each figure that could not be drawn.
-    """
-    out_dir = Path(out_dir)
+# one figure to draw: (kind, what, function, its arguments before out_dir, cycle, architecture)
+Job = tuple[str, str, Any, tuple, "str | None", "str | None"]
+
+
+def _jobs(run: RunFiles) -> list[Job]:
+    """Every figure the run's files allow, in report order (reads the time series it needs)."""
     rows = run.rows0
-    figures, problems = [], []
-
-    def attempt(kind, what, fn, *args, cycle=None, arch=None):
-        try:
-            path, caption = fn(*args)
-        except Exception as exc:  # a figure that fails must not take the report down with it
-            problems.append(f"The {what} figure could not be drawn ({type(exc).__name__}: {exc}).")
-            return
-        figures.append({"path": Path(path), "caption": caption, "kind": kind, "cycle": cycle, "architecture": arch})
-
+    jobs: list[Job] = []
     if rows:
-        attempt("comparison", "energy-per-loss-category", energy_bars_figure, run, rows, out_dir)
+        jobs.append(("comparison", "energy-per-loss-category", energy_bars_figure, (run, rows), None, None))
     frames = {}
     for cycle in run.cycles:
         cyc_rows = {k: v for k, v in rows.items() if k[1] == cycle}
         if cyc_rows:
-            attempt("loss_flow", f"loss-flow ({cycle})", loss_flow_figure, run, cycle, cyc_rows, out_dir, cycle=cycle)
+            jobs.append(("loss_flow", f"loss-flow ({cycle})", loss_flow_figure, (run, cycle, cyc_rows), cycle, None))
         cyc_frames = {}
         for arch in run.architectures:
             if (arch, cycle) in rows:
@@ -499,10 +494,104 @@ def draw_all(run: RunFiles, out_dir: Path) -> tuple[list[dict[str, Any]], list[s
                     cyc_frames[(arch, cycle)] = f
         frames.update(cyc_frames)
         if cyc_frames:
-            attempt("overlay", f"overlay ({cycle})", overlay_figure, run, cycle, rows, cyc_frames, out_dir, cycle=cycle)
+            jobs.append(("overlay", f"overlay ({cycle})", overlay_figure, (run, cycle, rows, cyc_frames), cycle, None))
     for cycle in run.cycles:
         for arch in run.architectures:
             if (arch, cycle) in frames:
-                attempt("timeseries", f"time-series ({arch} on {cycle})", timeseries_figure, run, rows[(arch, cycle)],
-                        frames[(arch, cycle)], out_dir, cycle=cycle, arch=arch)
+                jobs.append(("timeseries", f"time-series ({arch} on {cycle})", timeseries_figure,
+                             (run, rows[(arch, cycle)], frames[(arch, cycle)]), cycle, arch))
+    return jobs
+
+
+def _draw(job: Job, out_dir: Path) -> dict[str, Any] | str:
+    """One figure: its entry for the report, or the sentence saying why it could not be drawn."""
+    kind, what, fn, args, cycle, arch = job
+    try:
+        path, caption = fn(*args, out_dir)
+    except Exception as exc:  # a figure that fails must not take the report down with it
+        return f"The {what} figure could not be drawn ({type(exc).__name__}: {exc})."
+    return {"path": Path(path), "caption": caption, "kind": kind, "cycle": cycle, "architecture": arch}
+
+
+def _draw_share(run_dir: str, out_dir: str, whats: list[str], share: list[int]) -> list[dict[str, Any] | str] | None:
+    """The second process's part: the run folder read again, its figures ``share`` (indices into
+    the report order) drawn; None where the folder no longer gives the figures ``whats`` that the
+    calling process planned (it draws them itself then)."""
+    from .document import load_run
+
+    jobs = _jobs(load_run(run_dir))
+    if [j[1] for j in jobs] != whats:
+        return None
+    return [_draw(jobs[i], Path(out_dir)) for i in share]
+
+
+def _second_process(run: RunFiles, n_jobs: int) -> Path | None:
+    """The run's folder where a second process should draw a share of its figures, else None."""
+    run_dir = getattr(run, "dir", None)
+    if n_jobs < PARALLEL_MIN_FIGURES or not isinstance(run_dir, Path):
+        return None
+    if os.environ.get("EFFCOMPARE_REPORT_WORKERS", "1").strip().lower() not in ("auto", "2"):
+        return None
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return run_dir if cores >= 2 else None
+
+
+def draw_all(run: RunFiles, out_dir: Path) -> tuple[list[dict[str, Any]], list[str]]:
+    """Draw every figure the run's files allow.
+
+    Returns ``(figures, problems)``: ``figures`` is a list of dicts (``path``, ``caption``,
+    ``kind``: comparison | loss_flow | overlay | timeseries, ``cycle``, ``architecture``) in
+    report order; ``problems`` lists one sentence for each figure that could not be drawn.
+
+    With ``EFFCOMPARE_REPORT_WORKERS`` ``auto`` (the command line's default) or ``2``,
+    :data:`PARALLEL_MIN_FIGURES` figures or more, two cores and a run read from a folder
+    (``report.document.RunData``), a spawned process draws every second figure from the folder's
+    files while this one draws the rest. Unset or ``1``: all in this process (the default for
+    the API, as a spawned process re-imports the caller's main module, which a script may not
+    guard with ``if __name__ == "__main__":``).
+    Each PNG is the same either way: every figure is drawn from the same files by the same code;
+    the report lists them in the same order. Where the second process fails, this one draws its
+    share.
+    """
+    out_dir = Path(out_dir)
+    jobs = _jobs(run)
+    results: dict[int, dict[str, Any] | str] = {}
+    run_dir = _second_process(run, len(jobs))
+    share = list(range(1, len(jobs), 2)) if run_dir is not None else []
+    pool, future = None, None
+    if share:
+        try:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            from ..interrupt import quiet_resource_tracker, start_workers
+
+            quiet_resource_tracker()
+            pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+            start_workers(pool)
+            future = pool.submit(_draw_share, str(run_dir), str(out_dir), [j[1] for j in jobs], share)
+        except Exception:  # no second process: every figure here
+            future = None
+    try:
+        mine = [i for i in range(len(jobs)) if future is None or i not in share]
+        for i in mine:
+            results[i] = _draw(jobs[i], out_dir)
+        if future is not None:
+            try:
+                theirs = future.result()
+            except Exception:
+                theirs = None
+            if theirs is not None and len(theirs) == len(share):
+                results.update(zip(share, theirs, strict=True))
+        for i in range(len(jobs)):  # whatever the second process did not draw
+            if i not in results:
+                results[i] = _draw(jobs[i], out_dir)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    figures = [r for _, r in sorted(results.items()) if isinstance(r, dict)]
+    problems = [r for _, r in sorted(results.items()) if isinstance(r, str)]
     return figures, problems

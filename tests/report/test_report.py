@@ -344,3 +344,30 @@ def test_fmt_small_values():
     assert kj(1.83e-52) == "0.000" and kj(-2.3e-9) == "0.000"  # no "-0.000"
     assert fmt(0.0) == "0.000" and fmt(None) == "–" and fmt(float("nan")) == "–"
     assert fmt(0.0004, decimals=4) == "0.0004"
+
+
+def test_figures_drawn_by_two_processes_are_the_ones_drawn_by_one(tmp_path, monkeypatch):
+    """The command line's report draws every second figure in a spawned process
+    (report/figures.py): the same PNGs, byte for byte, and the same report as in one process."""
+    from effcompare.report import figures
+    from effcompare.report.document import load_run
+
+    one, two = make_run(tmp_path / "one" / "run"), make_run(tmp_path / "two" / "run")  # the same folder name
+    monkeypatch.setenv("EFFCOMPARE_REPORT_WORKERS", "1")
+    out_one = build_report(one)
+    monkeypatch.setenv("EFFCOMPARE_REPORT_WORKERS", "2")
+    run = load_run(two)
+    n_jobs = len(figures._jobs(run))
+    assert n_jobs >= figures.PARALLEL_MIN_FIGURES and figures._second_process(run, n_jobs) == two
+    out_two = build_report(two)
+    assert [p.name for p in out_two["figures"]] == [p.name for p in out_one["figures"]]
+    for a, b in zip(out_one["figures"], out_two["figures"], strict=True):
+        assert a.read_bytes() == b.read_bytes(), a.name
+    assert out_two["report_md"].read_text() == out_one["report_md"].read_text()
+    assert out_two["report_html"].read_text() == out_one["report_html"].read_text()
+    # the second process's part, run here: its share in report order, and nothing where the
+    # folder no longer gives the figures that were planned
+    whats = [j[1] for j in figures._jobs(run)]
+    drawn = figures._draw_share(str(two), str(tmp_path / "share"), whats, [1, 3])
+    assert drawn is not None and [d["path"].name for d in drawn] == [out_one["figures"][i].name for i in (1, 3)]
+    assert figures._draw_share(str(two), str(tmp_path / "share"), whats[:-1], [1]) is None
