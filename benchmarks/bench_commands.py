@@ -60,6 +60,21 @@ _STRIP = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SE
           "XLA_FLAGS", "EFFCOMPARE_THREADS", "EFFCOMPARE_DEVICES")
 
 
+def versions() -> dict:
+    """The installed versions of the packages a command's start-up time depends on (ml_dtypes
+    0.7.0 with numpy 2.4 costs about 1 CPU-second in every process that imports jax: pyproject.toml
+    asks for < 0.7), read from their metadata without importing them."""
+    from importlib import metadata
+
+    out = {}
+    for name in ("jax", "jaxlib", "ml_dtypes", "numpy", "scipy", "pandas", "matplotlib", "pint"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
 def load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
@@ -173,6 +188,7 @@ def main(argv=None) -> int:
     path = out_dir / "benchmark.json"
     bench = json.loads(path.read_text()) if path.is_file() else {}
     started = time.perf_counter()
+    print(f"versions: {versions()}", flush=True)
     print(f"start-up (best of {args.repeat}):", flush=True)
     startup = run_startup(args.repeat)
     results = []
@@ -183,6 +199,7 @@ def main(argv=None) -> int:
         "benchmark": "effcompare commands end to end (benchmarks/bench_commands.py)",
         "date": dt.date.today().isoformat(),
         "machine": machine_info(),
+        "versions": versions(),
         "method": "each run a new process; cold = an empty EFFCOMPARE_CACHE_DIR (no compiled executable, no exported "
                   "program), warm = the same command again with the folder the cold run filled; figures are the "
                   "minimum over the repeats on a shared machine",
