@@ -517,7 +517,7 @@ def _draw_share(run_dir: str, out_dir: str, whats: list[str], share: list[int]) 
     """The second process's part: the run folder read again, its figures ``share`` (indices into
     the report order) drawn; None where the folder no longer gives the figures ``whats`` that the
     calling process planned (it draws them itself then)."""
-    from .document import load_run
+    from .loading import load_run
 
     jobs = _jobs(load_run(run_dir))
     if [j[1] for j in jobs] != whats:
@@ -548,7 +548,7 @@ def draw_all(run: RunFiles, out_dir: Path) -> tuple[list[dict[str, Any]], list[s
 
     With ``EFFCOMPARE_REPORT_WORKERS`` ``auto`` (the command line's default) or ``2``,
     :data:`PARALLEL_MIN_FIGURES` figures or more, two cores and a run read from a folder
-    (``report.document.RunData``), a spawned process draws every second figure from the folder's
+    (``report.loading.RunData``), a spawned process draws every second figure from the folder's
     files while this one draws the rest. Unset or ``1``: all in this process (the default for
     the API, as a spawned process re-imports the caller's main module, which a script may not
     guard with ``if __name__ == "__main__":``).
