@@ -63,6 +63,7 @@ a batch's memory grows with the variant count, not variants x steps.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import jax
@@ -231,9 +232,28 @@ _UNCONTROLLED = ("tracking_sq",)
 
 
 def simulate(
-    arch: Architecture, mech: Mechanics, options: SolverOptions, n_out: int, per: int, p: ParamTree, cyc: CycleArrays
+    arch: Architecture,
+    mech: Mechanics,
+    options: SolverOptions,
+    n_out: int,
+    per: int,
+    p: ParamTree,
+    cyc: CycleArrays,
+    *,
+    step_record: int = 0,
+    replay: Callable[..., jax.Array] | None = None,
 ) -> dict[str, Any]:
-    """Simulate one variant (pure; jit with arch, mech, options, n_out, per static).
+    """Simulate one variant (pure; jit with arch, mech, options, n_out, per, step_record and
+    replay static).
+
+    ``step_record`` (adaptive only; 0: off, the programs of every other run): the capacity of a
+    record of the accepted steps, ``out["step_record"]`` = {"h": each accepted step's length,
+    "t": the time it ends at}, zero past the run's ``solver.steps`` (a run with more steps than
+    the capacity writes only the first ones: the caller compares ``solver.steps`` with it).
+    ``replay``: ``replay(step, z0, m) -> z_end`` in place of the adaptive loop, ``step(z, h)``
+    the scheme's step (new state, error estimate, aux, solves passed), ``z0`` the integrator's
+    initial state, ``m`` the index of time in it; the result is then only {"integrals": ...}
+    (effcompare/adjoint.py: the recorded steps again, differentiated in reverse mode).
 
     The integrator's state is ``z = [x / scale, t, Q]``: the scaled model state (architecture,
     mechanics and, with the governed engine, the engine's speed: ``model_initial_state``), time
@@ -347,6 +367,10 @@ def simulate(
     adaptive_steps = {"rodas3": stiffly_accurate(rodas3_step), "rodas4": stiffly_accurate(rodas4_step), "ros2": ros2}
     rstep = adaptive_steps[options.scheme] if options.method == "adaptive" else ros2
 
+    if replay is not None:
+        z_end = replay(rstep, z0, m)
+        return {"integrals": {k: z_end[m + 1 + i] for i, k in enumerate(rkeys)}}
+
     _, (_, aux_start) = g(z0)
     ext0 = {k: jnp.full_like(v, -jnp.inf) for k, v in _extrema(aux_start["signals"]).items()}
     ekeys = list(ext0)
@@ -424,6 +448,9 @@ def simulate(
             h_next = jax.lax.stop_gradient(jnp.maximum(h_next, options.dt_min))
             t_new = jnp.where(hh >= t_stop - t, t_stop, t + hh)
             z = jnp.where(accept, z_new.at[m].set(t_new), z)
+            if step_record:  # the accepted step at its index; a rejected one's index is out of range: no write
+                at = jnp.where(accept, st["steps"], step_record)
+                recorded = {k: st[k].at[at].set(v, mode="drop") for k, v in (("record_h", hh), ("record_t", t_new))}
             st = {
                 "steps": st["steps"] + accept.astype(st["steps"].dtype),
                 "rejected": st["rejected"] + (~accept).astype(st["rejected"].dtype),
@@ -431,6 +458,7 @@ def simulate(
                 "max_step": jnp.where(accept, jnp.maximum(st["max_step"], hh), st["max_step"]),
                 "stalled_at": st["stalled_at"],
                 "lu_rejections": st["lu_rejections"] + lu_reject.astype(st["steps"].dtype),
+                **(recorded if step_record else {}),
             }
             iters = iters + 1
             within = iters < options.max_steps_per_sample
@@ -476,6 +504,7 @@ def simulate(
             "max_step": jnp.asarray(0.0),
             "stalled_at": jnp.asarray(jnp.nan),
             "lu_rejections": jnp.asarray(0),
+            **({"record_h": jnp.zeros(step_record), "record_t": jnp.zeros(step_record)} if step_record else {}),
         }
         h0 = jnp.asarray(float(options.dt))
         carry0 = (z0, jnp.stack([ext0[k] for k in ekeys]), h0, jnp.asarray(True), st0)
@@ -485,6 +514,7 @@ def simulate(
             z_end, ext, _, alive, stats = whole(carry0)
         h = duration / jnp.maximum(stats["steps"], 1)
         stats["stalled"] = jnp.isfinite(stats["stalled_at"])
+        record = {"h": stats.pop("record_h"), "t": stats.pop("record_t")} if step_record else None
 
     integrals = {k: z_end[m + 1 + i] for i, k in enumerate(rkeys)}
     _, (_, aux_end) = g(z_end)
@@ -505,6 +535,8 @@ def simulate(
         out["engine_kinetic_start"] = aux_start["signals"]["engine_kinetic_energy_J"]
         out["engine_kinetic_end"] = aux_end["signals"]["engine_kinetic_energy_J"]
         out["engine_speed_end"] = z_end[m - 1] * scale[m - 1]
+    if step_record and options.method != "fixed":
+        out["step_record"] = record
     if options.record:
         last = jax.tree_util.tree_map(lambda a: a[None], aux_end["signals"])
         out["series"] = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), series, last)

@@ -21,12 +21,16 @@ against a baseline, with the saving's uncertainty band and its sensitivity to th
    architecture runs them at its sized design in vmapped batches of ``batch`` variants (one
    compiled program per architecture serves the sizing grid and the samples), and the saving of
    each sample against the baseline's same sample gives the 5-95 % band.
-3. Sensitivity. The saving's derivative with respect to each uncertain parameter is forward-mode
-   (``jax.jvp``, one tangent per parameter, vmapped) through the adaptive RODAS4 run at the sized
-   design, the step sequence held fixed (``solver.simulate``: the derivative of the discrete
-   run along its own steps, as a fixed-step solver's is; measured against ``jax.jacfwd`` through
-   the fixed 0.5 ms ROS2 run of ``size --refine``: within 1.5 % on dc_pump short_loading, at a
-   twelfth of its run time). A parameter the architecture reads when it is built (structural, a
+3. Sensitivity. The saving's derivative with respect to every uncertain parameter at once is
+   reverse mode (``jax.value_and_grad``) through the adaptive RODAS4 run at the sized design,
+   its step sequence held fixed (effcompare/adjoint.py: the run records its accepted steps, a
+   ``lax.scan`` replays them, each step checkpointed, and one backward pass per cycle gives the
+   derivative with respect to the whole parameter tree): the derivative of the discrete run
+   along its own steps, as a fixed-step solver's is, the one ``jax.jvp`` through
+   ``solver.simulate`` gives (equal to rounding along the same steps: tests/test_adjoint.py).
+   Forward mode through the adaptive run was measured against ``jax.jacfwd`` through the fixed
+   0.5 ms ROS2 run of ``size --refine``: within 1.5 % on dc_pump short_loading. A parameter the
+   architecture reads when it is built (structural, a
    constant of its program) is differentiated by central difference at +-5 % instead; the
    ``method`` column says which. ``elasticity`` = d(saving)/d(parameter) x parameter / saving;
    ``saving_at_low_pct`` and ``saving_at_high_pct`` are simulated with that parameter at each end
@@ -58,7 +62,7 @@ WORKING_CYCLES = ("short_loading", "load_and_carry")  # the working cycles: a lo
 DEFAULT_SAMPLES = 16
 DEFAULT_BATCH = 32
 # the parameters of each architecture whose range ends are simulated: the ones of largest
-# linearised effect on its fuel over their range (jvp x range); the others' ends are the
+# linearised effect on its fuel over their range (derivative x range); the others' ends are the
 # linear estimate from the same derivative (sensitivity.csv's ``ends`` says which)
 DEFAULT_ENDS = 12
 DEFAULT_SEED = 20260422
@@ -209,68 +213,41 @@ def _row(res, i):
     return jax.tree_util.tree_map(lambda x: np.asarray(x)[i] if np.ndim(x) else x, res)
 
 
-_JVP_PROGRAMS: dict = {}
-
-
-def _jvp_program(arch, mech, options, n_out: int = 1, per: int = 1):
-    """The machine fuel of a run and its forward-mode derivative along each of a batch of
-    tangents: the primal run is not batched (one run, its step sequence and Jacobian
-    factorisations shared), only the tangents are vmapped, so a tangent costs a fraction of a
-    run. One compiled program per architecture, mechanics, options and tangent count."""
-    import jax
-    import jax.numpy as jnp
-
-    from .solver import _traced, jit
-
-    key = (arch, mech, options, n_out, per)
-    fn = _JVP_PROGRAMS.get(key)
-    if fn is None:
-
-        def one(p, dp, cyc):
-            def fuel(q):
-                return _traced(arch, mech, options, n_out, per, q, cyc)["integrals"]["fuel_machine"]
-
-            value, tangent = jax.jvp(fuel, (p,), (dp,))
-            return value, tangent, jnp.isfinite(value) & jnp.isfinite(tangent)
-
-        fn = _JVP_PROGRAMS[key] = jit(jax.vmap(one, in_axes=(None, 0, None)))
-    return fn
-
-
 def _derivatives(a: _Arch, cycles, arrays, paths: list[str], weights, options) -> tuple[float, dict[str, float]]:
     """The machine fuel per working hour of the mix [L/h] at the sized design and its derivative
-    with respect to the log of each traced parameter in ``paths`` [L/h per unit relative change]."""
-    import jax
+    with respect to the log of each traced parameter in ``paths`` [L/h per unit relative change]:
+    reverse mode along each cycle's recorded steps (effcompare/adjoint.py), one backward pass per
+    cycle for every parameter at once."""
     import jax.numpy as jnp
 
+    from . import adjoint
+    from .errors import RunError
     from .mechanics import MODELS
     from .params import ParamTree
-    from .solver import SolverOptions, program_grid
 
     if not paths:
         return float("nan"), {}
     ps = a.design_ps
-    base = ps.tree()
-    k = len(paths)
-    flat = {key: jnp.asarray(v, dtype=jnp.float64) for key, v in base.flat().items()}
-    tang = {key: np.zeros((k,)) for key in flat}
-    for j, path in enumerate(paths):  # tangent j: d(param_j) = param_j, i.e. d ln(param_j) = 1
-        tang[path][j] = float(ps.value(path))
-    # one primal run: the linear solver of a single variant
-    opts = SolverOptions(**{**dataclasses.asdict(options), "record": False}).for_batch(1)
+    p = ParamTree({key: jnp.asarray(v, dtype=jnp.float64) for key, v in ps.tree().flat().items()})
     density = ps.value("engine.fuel_density")
-    total, grads = 0.0, np.zeros(k)
+    records = {}
     for cycle in cycles:
-        fn = _jvp_program(a.arch, MODELS[cycle.mechanics], opts, *program_grid(opts, float(cycle.duration)))
-        res = fn(ParamTree(flat), ParamTree({key: jnp.asarray(v) for key, v in tang.items()}), arrays[cycle.name])
-        value, tangent, finite = jax.tree_util.tree_map(np.asarray, res)
-        if not np.all(finite):
-            from .errors import RunError
-
-            raise RunError(f"{a.label} on {cycle.name}: the run at the sized design diverged in the derivative pass")
+        rec = adjoint.record_steps(a.arch, MODELS[cycle.mechanics], options, p, arrays[cycle.name])
+        if not rec["ok"]:
+            raise RunError(f"{a.label} on {cycle.name}: the run at the sized design failed in the derivative pass")
+        records[cycle.name] = rec
+    # one replay length for the architecture's cycles: one compiled replay where they share mechanics
+    length = max(adjoint.replay_length(r["steps"]) for r in records.values())
+    total, grads = 0.0, np.zeros(len(paths))
+    for cycle in cycles:
+        value, grad = adjoint.fuel_gradient(a.arch, MODELS[cycle.mechanics], options, p, arrays[cycle.name],
+                                            records[cycle.name], length)
+        g = np.array([float(grad[k]) * float(ps.value(k)) for k in paths])  # d fuel / d ln(param)
+        if not (math.isfinite(value) and np.all(np.isfinite(g))):
+            raise RunError(f"{a.label} on {cycle.name}: the derivative at the sized design is not finite")
         per_h = weights[cycle.name] * 3600.0 / float(cycle.duration) / density * 1e3  # kg per cycle -> L/h
-        total += float(np.ravel(value)[0]) * per_h
-        grads += tangent * per_h
+        total += value * per_h
+        grads += g * per_h
     return total, dict(zip(paths, map(float, grads), strict=True))
 
 
@@ -487,14 +464,14 @@ def study(
     # derivatives first: a traced parameter whose derivative is exactly 0 has no effect on that
     # architecture (a part another configuration uses), so its end points need no run
     deriv: dict[str, dict[str, float]] = {}
-    fuel_nominal_jvp: dict[str, float] = {}
+    fuel_nominal_grad: dict[str, float] = {}
     structural: dict[str, list[str]] = {}
     for a in live:
         t1 = time.time()
         static = {k[1] for k in a.arch.paramset.static_reads() if k[0] == "parameter"}
         structural[a.label] = [k for k in a.uncertain if k in static]
         traced = [k for k in a.uncertain if k not in static]
-        fuel_nominal_jvp[a.label], deriv[a.label] = _derivatives(a, cycs, arrays, traced, w, opts)
+        fuel_nominal_grad[a.label], deriv[a.label] = _derivatives(a, cycs, arrays, traced, w, opts)
         timings[f"derivatives_{a.label}_s"] = time.time() - t1
         say(f"{a.label}: derivatives of the machine fuel by {len(traced)} parameters")
 
@@ -626,8 +603,8 @@ def study(
             continue
         # sensitivity of this architecture's saving: its own uncertain parameters and the baseline's
         s_nom = saving(ma, mb)
-        fa, fb = fuel_nominal_jvp.get(a.label, math.nan), fuel_nominal_jvp.get(base, math.nan)
-        s_jvp = saving(fa, fb) if math.isfinite(fa + fb) else s_nom
+        fa, fb = fuel_nominal_grad.get(a.label, math.nan), fuel_nominal_grad.get(base, math.nan)
+        s_grad = saving(fa, fb) if math.isfinite(fa + fb) else s_nom
         b = next(x for x in live if x.label == base)
         for k in dict.fromkeys(a.uncertain + b.uncertain):
             own = a.design_ps.params.get(k) if k in a.uncertain else None
@@ -647,9 +624,10 @@ def study(
                 dma = deriv[a.label].get(k, 0.0) if own is not None else 0.0
                 dmb = deriv[base].get(k, 0.0) if pb is not None else 0.0
                 d = -100.0 * (dma * fb - fa * dmb) / fb**2
-                method = ("jvp (forward mode through the adaptive run, its steps held fixed)"
-                          if opts.method == "adaptive" else f"jvp (forward mode through the fixed {opts.dt:g} s step)")
-                s_ref = s_jvp
+                method = ("reverse mode (jax.grad along the adaptive run's recorded steps, held fixed)"
+                          if opts.method == "adaptive" else
+                          f"reverse mode (jax.grad through the fixed {opts.dt:g} s step)")
+                s_ref = s_grad
             from .units import from_si
 
             lin = [x for x, q in ((a.label, own), (base, pb)) if q is not None and k in results[x]["linear"]]
@@ -667,7 +645,7 @@ def study(
                 "range_source": p.range_source,
                 "dsaving_dlnparam_pct": d,
                 "swing_pct": abs(hi_s - lo_s),
-                "ends": "linear (jvp) for " + ", ".join(lin) if lin else "simulated",
+                "ends": "linear (derivative) for " + ", ".join(lin) if lin else "simulated",
             })
     sens_frame = pd.DataFrame(sens, columns=list(SENSITIVITY_COLUMNS + SENSITIVITY_EXTRA))
     if not sens_frame.empty:
@@ -711,7 +689,8 @@ def study(
                 "assumptions_without_range": {a.label: unranged_assumptions(a.design_ps) for a in live},
                 "band": "5th and 95th percentiles of the saving over the samples at which the architecture and the "
                 "baseline are both feasible (status ok); samples_infeasible counts the others",
-                "sensitivity": "jvp through the adaptive run with its steps held fixed (traced parameters); central "
+                "sensitivity": "reverse mode (jax.grad) along the adaptive run's recorded steps, held fixed "
+                "(traced parameters: effcompare/adjoint.py); central "
                 f"difference at +-{CENTRAL_STEP:.0%} (structural); elasticity = d saving / d parameter x "
                 "parameter / saving",
                 "batch": batch,

@@ -71,14 +71,15 @@ def test_study_files_and_columns(result):
     # parameters of largest effect, linear in the derivative for the rest
     assert {"pump.loss_scale", "charge_pump.hm_efficiency", "priority_valve.spring_pressure",
             "tires.friction_standstill", "engine.bsfc_scale"} <= set(sens.parameter)
-    assert set(sens.ends) <= {"simulated", "linear (jvp) for dc_pump", "linear (jvp) for valve_hydrostatic",
-                              "linear (jvp) for dc_pump, valve_hydrostatic"}
+    assert set(sens.ends) <= {"simulated", "linear (derivative) for dc_pump",
+                              "linear (derivative) for valve_hydrostatic",
+                              "linear (derivative) for dc_pump, valve_hydrostatic"}
     assert (sens.ends == "simulated").any() and (sens.ends != "simulated").any()
     assert sens.saving_at_low_pct.map(lambda x: math.isfinite(float(x))).all()
     assert {"samples_ok", "samples_infeasible"} <= set(table.columns)
     assert table.samples_ok.astype(int).add(table.samples_infeasible.astype(int)).le(4).all()
     assert sens.elasticity.map(lambda x: math.isfinite(float(x))).all()
-    assert sens["method"].str.startswith("jvp").all()
+    assert sens["method"].str.startswith("reverse mode").all()
     moved = sens[sens.parameter == "charge_pump.hm_efficiency"].iloc[0]
     assert moved["saving_at_high_pct"] > moved["saving_at_low_pct"]  # a better charge pump saves more
     for name in ("summary.csv", "mix.csv", "samples.csv", "standby.csv", "manifest.json",
