@@ -413,7 +413,7 @@ def study(
     from .cases import LIMITATIONS
     from .cycles import as_cycle
 
-    started, t0 = cases.now_utc(), time.time()
+    started, t0, c0 = cases.now_utc(), time.time(), time.process_time()
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 0:
         raise InputError(f"--samples {samples!r} is not allowed: it must be a whole number >= 0", key="--samples")
     if ends is not None and (isinstance(ends, bool) or not isinstance(ends, (int, np.integer)) or ends < 0):
@@ -444,9 +444,10 @@ def study(
 
     say(f"study of {', '.join(x.label for x in archs)} against {base} on {', '.join(c.name for c in cycs)}")
     for a in archs:
-        t1 = time.time()
+        t1, c1 = time.time(), time.process_time()
         _size(a, cycs, arrays, w, grids.get(a.label), opts, batch, min_margin)
         timings[f"sizing_{a.label}_s"] = time.time() - t1
+        timings[f"sizing_{a.label}_cpu_s"] = time.process_time() - c1  # every thread of the process
         say(f"{a.label}: sized {a.design_text} ({a.status}{': ' + a.reason if a.reason else ''})")
 
     live = [a for a in archs if a.design_ps is not None]
@@ -467,19 +468,20 @@ def study(
     fuel_nominal_grad: dict[str, float] = {}
     structural: dict[str, list[str]] = {}
     for a in live:
-        t1 = time.time()
+        t1, c1 = time.time(), time.process_time()
         static = {k[1] for k in a.arch.paramset.static_reads() if k[0] == "parameter"}
         structural[a.label] = [k for k in a.uncertain if k in static]
         traced = [k for k in a.uncertain if k not in static]
         fuel_nominal_grad[a.label], deriv[a.label] = _derivatives(a, cycs, arrays, traced, w, opts)
         timings[f"derivatives_{a.label}_s"] = time.time() - t1
+        timings[f"derivatives_{a.label}_cpu_s"] = time.process_time() - c1  # every thread of the process
         say(f"{a.label}: derivatives of the machine fuel by {len(traced)} parameters")
 
     # one batch per architecture: nominal, each effective parameter at its range ends (and +-5 % for
     # the structural ones), then the joint samples
     results: dict[str, dict] = {}
     for a in live:
-        t1 = time.time()
+        t1, c1 = time.time(), time.process_time()
         ps = a.design_ps
         layout: list[tuple[str, str]] = [("nominal", "")]
         values: list[dict[str, float]] = [{}]
@@ -528,6 +530,7 @@ def study(
         results[a.label] = {"layout": layout, "mix": mixes, "per_cycle": per_cycle, "effective": effective,
                             "linear": linear}
         timings[f"samples_{a.label}_s"] = time.time() - t1
+        timings[f"samples_{a.label}_cpu_s"] = time.process_time() - c1  # every thread of the process
         say(f"{a.label}: {len(values)} runs at the sized design (nominal, the range ends of {len(simulated)} of "
             f"{len(effective)} effective parameters, {len(quantiles)} samples)")
 
@@ -662,6 +665,7 @@ def study(
             if sb["architecture"] == row["architecture"]:
                 row["standby_W"] = sb["shaft_power_W"]
     timings["total_s"] = time.time() - t0
+    timings["total_cpu_s"] = time.process_time() - c0
     case_list = [cases.Case(a.label, a.arch, a.design_ps, c) for a in live for c in cycs]
     manifest = cases.manifest(
         list(sys.argv if argv is None else argv),
