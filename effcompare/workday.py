@@ -213,11 +213,12 @@ def _row(res, i):
     return jax.tree_util.tree_map(lambda x: np.asarray(x)[i] if np.ndim(x) else x, res)
 
 
-def _derivatives(a: _Arch, cycles, arrays, paths: list[str], weights, options) -> tuple[float, dict[str, float]]:
+def _derivatives(a: _Arch, cycles, arrays, paths: list[str], weights, options,
+                 steps: dict | None = None) -> tuple[float, dict[str, float]]:
     """The machine fuel per working hour of the mix [L/h] at the sized design and its derivative
     with respect to the log of each traced parameter in ``paths`` [L/h per unit relative change]:
     reverse mode along each cycle's recorded steps (effcompare/adjoint.py), one backward pass per
-    cycle for every parameter at once."""
+    cycle for every parameter at once. ``steps``: filled with each cycle's accepted steps."""
     import jax.numpy as jnp
 
     from . import adjoint
@@ -236,6 +237,8 @@ def _derivatives(a: _Arch, cycles, arrays, paths: list[str], weights, options) -
         if not rec["ok"]:
             raise RunError(f"{a.label} on {cycle.name}: the run at the sized design failed in the derivative pass")
         records[cycle.name] = rec
+        if steps is not None:
+            steps[cycle.name] = rec["steps"]
     # one replay length for the architecture's cycles: one compiled replay where they share mechanics
     length = max(adjoint.replay_length(r["steps"]) for r in records.values())
     total, grads = 0.0, np.zeros(len(paths))
@@ -466,16 +469,20 @@ def study(
     # architecture (a part another configuration uses), so its end points need no run
     deriv: dict[str, dict[str, float]] = {}
     fuel_nominal_grad: dict[str, float] = {}
+    deriv_steps: dict[str, dict[str, int]] = {}  # the accepted steps each derivative pass replayed
     structural: dict[str, list[str]] = {}
     for a in live:
         t1, c1 = time.time(), time.process_time()
         static = {k[1] for k in a.arch.paramset.static_reads() if k[0] == "parameter"}
         structural[a.label] = [k for k in a.uncertain if k in static]
         traced = [k for k in a.uncertain if k not in static]
-        fuel_nominal_grad[a.label], deriv[a.label] = _derivatives(a, cycs, arrays, traced, w, opts)
+        deriv_steps[a.label] = {}
+        fuel_nominal_grad[a.label], deriv[a.label] = _derivatives(a, cycs, arrays, traced, w, opts,
+                                                                  deriv_steps[a.label])
         timings[f"derivatives_{a.label}_s"] = time.time() - t1
         timings[f"derivatives_{a.label}_cpu_s"] = time.process_time() - c1  # every thread of the process
-        say(f"{a.label}: derivatives of the machine fuel by {len(traced)} parameters")
+        say(f"{a.label}: derivatives of the machine fuel by {len(traced)} parameters, reverse mode along "
+            f"{', '.join(f'{n} steps of {c}' for c, n in deriv_steps[a.label].items())}")
 
     # one batch per architecture: nominal, each effective parameter at its range ends (and +-5 % for
     # the structural ones), then the joint samples
@@ -697,6 +704,7 @@ def study(
                 "(traced parameters: effcompare/adjoint.py); central "
                 f"difference at +-{CENTRAL_STEP:.0%} (structural); elasticity = d saving / d parameter x "
                 "parameter / saving",
+                "derivative_steps": deriv_steps,
                 "batch": batch,
                 "ends": "simulated for all effective parameters" if ends is None else
                 f"simulated for the {ends} parameters of largest |d fuel / d ln p| x range / p per architecture, "
