@@ -291,7 +291,7 @@ def _check_cpu(cases: Sequence[Any], max_cpu_hours: float | None) -> dict[str, A
             reversals[cyc.name] = input_reversals({"articulation_cmd": cyc.articulation_cmd,
                                                    "engine_speed": cyc.engine_speed, "speed": cyc.speed})
             rows[cyc.name] = cyc.time.size
-    estimate = estimate_cpu_seconds([(getattr(c.arch, "name", ""), c.cycle.duration, c.cycle.time.size,
+    estimate = estimate_cpu_seconds([(c.arch.name, c.cycle.duration, c.cycle.time.size,
                                       reversals[c.cycle.name]) for c in cases])
     worst = max(reversals, key=lambda n: reversals[n] / rows[n])
     longest = max(cases, key=lambda c: c.cycle.duration).cycle

@@ -50,7 +50,7 @@ def _top(sd: StudyData, arch: str, n: int = 3) -> pd.DataFrame:
 
 def tornado_figure(sd: StudyData, arch: str, out_dir: Path, n: int = 10) -> Path | None:
     """Saving at each uncertain parameter's range ends (bars from the nominal), largest swing on top."""
-    from .figures import _new_figure, _save, safe_name
+    from .figures import _new_figure, _save, _tight_layout, safe_name
 
     s = _top(sd, arch, n)
     if s.empty:
@@ -70,7 +70,7 @@ def tornado_figure(sd: StudyData, arch: str, out_dir: Path, n: int = 10) -> Path
     ax.axvline(nominal, color="k", lw=0.8)
     ax.set_xlabel(f"machine fuel saving against {sd.manifest.get('study', {}).get('baseline', 'the baseline')} [%]")
     ax.set_title(f"{arch}: blue = range low, red = range high, line = nominal {nominal:.2f} %", loc="right")
-    fig.tight_layout()
+    _tight_layout(fig)
     return _save(fig, out_dir / f"tornado_{safe_name(arch)}.png")
 
 

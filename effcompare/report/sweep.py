@@ -25,9 +25,14 @@ def _fig():
 
 
 def _save(fig, path: Path):
+    """Lay the figure out once (figures._tight_layout: no second draw, as ``bbox_inches="tight"``
+    would make), write it beside ``path`` and move it into place."""
+    from .figures import _tight_layout
+
+    _tight_layout(fig)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, bbox_inches="tight")
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.png")
+    fig.savefig(tmp)
     os.replace(tmp, path)
     return path
 
