@@ -8,6 +8,7 @@ from it; ``build_sweep_report`` does both.
 from __future__ import annotations
 
 import base64
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,25 @@ def _save(fig, path: Path):
     fig.savefig(tmp)
     os.replace(tmp, path)
     return path
+
+
+def _display(info: dict, axis: str) -> tuple[float, str]:
+    """(factor, unit): an axis's sweep.csv values times the factor are in the unit of its parameter
+    file (the manifest's ``sweep.axes[axis].unit``, e.g. cm^3/rev); (1, "SI") where none is given.
+    sweep.csv holds SI values with displacements per revolution (``sizing.contract_si``)."""
+    entry = info.get("axes", {}).get(axis)
+    unit = entry.get("unit") if isinstance(entry, dict) else None
+    if not unit:
+        return 1.0, "SI"
+    from ..units import _si_magnitude
+
+    try:
+        factor = 1.0 / _si_magnitude(unit)
+    except Exception:  # a unit this pint cannot read: the SI values as they are
+        return 1.0, "SI"
+    if "/rev" in unit.replace(" ", ""):
+        factor /= 2.0 * math.pi
+    return factor, unit
 
 
 def pareto_front(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -72,6 +92,7 @@ def write_sweep_report(sd: SweepData) -> dict[str, Any]:
                 v = sweep[k].iloc[(sweep[k] - v).abs().argmin()]
                 sub = sub[sub[k] == v]
         xs, ys = np.unique(sub[a]), np.unique(sub[b])
+        (fa, ua), (fb, ub) = _display(info, a), _display(info, b)
         if len(xs) > 1 and len(ys) > 1:
             for col, label in (("shaft_energy_J", "shaft energy [kJ]"), ("fuel_g", "fuel due to steering [g]")):
                 fig = _fig()
@@ -79,22 +100,25 @@ def write_sweep_report(sd: SweepData) -> dict[str, Any]:
                 piv = sub.pivot_table(index=b, columns=a, values=col)
                 feas = sub.assign(f=(sub.status == "ok").astype(float)).pivot_table(index=b, columns=a, values="f")
                 scale = 1e-3 if col.endswith("_J") else 1.0
-                cs = ax.contourf(piv.columns, piv.index, piv.values * scale, levels=12, cmap="viridis")
+                cs = ax.contourf(piv.columns * fa, piv.index * fb, piv.values * scale, levels=12, cmap="viridis")
                 fig.colorbar(cs, ax=ax, label=label)
                 if 0 < np.nanmin(feas.values) or np.nanmax(feas.values) > 0:
                     try:
-                        ax.contour(feas.columns, feas.index, feas.values, levels=[0.5], colors="red", linewidths=2)
+                        ax.contour(feas.columns * fa, feas.index * fb, feas.values, levels=[0.5], colors="red",
+                                   linewidths=2)
                     except Exception:
                         pass
                 m = sub.status != "ok"
-                ax.scatter(sub[a][m], sub[b][m], marker="x", color="red", s=18, label="infeasible / failed")
-                ax.scatter(sub[a][~m], sub[b][~m], marker="o", facecolor="none", edgecolor="white", s=18, label="ok")
+                ax.scatter(sub[a][m] * fa, sub[b][m] * fb, marker="x", color="red", s=18, label="infeasible / failed")
+                ax.scatter(sub[a][~m] * fa, sub[b][~m] * fb, marker="o", facecolor="none", edgecolor="white", s=18,
+                           label="ok")
                 rec = info.get("recommended")
                 if rec:
-                    ax.scatter([rec["parameters_si"][a]], [rec["parameters_si"][b]], marker="*", s=200, color="gold",
+                    ax.scatter([rec["parameters_si"][a] * fa], [rec["parameters_si"][b] * fb], marker="*", s=200,
+                               color="gold",
                                edgecolor="black", label="recommended", zorder=5)
-                ax.set_xlabel(f"{a} [SI]")
-                ax.set_ylabel(f"{b} [SI]")
+                ax.set_xlabel(f"{a} [{ua}]")
+                ax.set_ylabel(f"{b} [{ub}]")
                 ax.set_title(f"{label} over the grid; red line: feasibility boundary")
                 ax.legend(loc="best", fontsize=8)
                 figs.append(_save(fig, run_dir / "figures" / f"sweep_{col}.png"))
