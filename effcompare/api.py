@@ -296,7 +296,10 @@ def _check_cpu(cases: Sequence[Any], max_cpu_hours: float | None) -> dict[str, A
     worst = max(reversals, key=lambda n: reversals[n] / rows[n])
     longest = max(cases, key=lambda c: c.cycle.duration).cycle
     how = ""
-    if reversals[worst] > 0.01 * rows[worst]:  # noise: a log (a cycle file has no mapping to filter it in)
+    # noise: a log (a cycle file has no mapping to filter it in). A clean manoeuvre turns back a
+    # few times per cycle of it (a 20 s slalom in rows 1 s apart: 10 % of its rows); the raw shift
+    # log at 100 Hz turns back at 68 % of its rows
+    if reversals[worst] > 0.2 * rows[worst]:
         how = (f"low-pass the inputs (cycle '{worst}' turns back at {reversals[worst]:,} of its {rows[worst]:,} rows, "
                "sensor noise the steps resolve one by one: filter_hz = 2.0 in a log's mapping file), ")
     check_cpu_time(estimate, float(bound),

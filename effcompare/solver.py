@@ -159,6 +159,15 @@ def _program(arch, mech, options, n_out, per, batched, over_cycles=False, device
     return Program(fn, ", ".join(programs.describe(w) for w in what), devices if batched else 1)
 
 
+def clear_programs() -> None:
+    """Forget every program and executable of this process (the next run traces and compiles
+    again, e.g. after a module constant that programs bake in has been changed)."""
+    _compiled.cache_clear()
+    _program.cache_clear()
+    with _EXECUTABLES_LOCK:
+        _EXECUTABLES.clear()
+
+
 def _drop_tol(fn, p, cyc, tol):
     return fn(p, cyc)
 

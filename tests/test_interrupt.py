@@ -97,8 +97,9 @@ def test_ctrl_c_at_the_terminal_ends_the_worker_processes_too(tmp_path):
     runs: the workers (which ignore it) are ended by the parent, none is left, no traceback."""
     cyc = _long_cycle(tmp_path / "long.csv")
     before = _tree(tmp_path)
+    # two architectures on the 2000 s cycle are estimated over the default CPU-time bound: lifted
     rc, err, left = _interrupt(["compare", "-a", "dc_pump", "-a", "electric", "-c", str(cyc), "--workers", "2",
-                                "-o", "out/cmp"], tmp_path, b" runs (", group=True)
+                                "--max-cpu-hours", "inf", "-o", "out/cmp"], tmp_path, b" runs (", group=True)
     assert rc == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     assert [ln for ln in err.strip().splitlines() if "interrupted" in ln] == [

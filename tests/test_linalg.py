@@ -106,12 +106,12 @@ def test_failed_solves_reject_and_shrink_the_step(dc_pump, lapack_run, monkeypat
     cyc, ref = lapack_run
     mech = MODELS[cyc.mechanics]
     monkeypatch.setattr(linalg, "BACKWARD_ERROR_TOL", -1.0)
-    solver._compiled.cache_clear()
+    solver.clear_programs()
     try:
         opts = SolverOptions(record=False, linear_solver="lanes", dt_min=2e-4)
         out = run(arch, mech, _batch(ps), cyc, opts, batched=True)
     finally:
-        solver._compiled.cache_clear()
+        solver.clear_programs()
     st = out["solver"]
     assert np.all(out["finite"])
     assert np.all(st["lu_rejections"] > 0)

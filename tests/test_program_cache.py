@@ -140,7 +140,8 @@ def test_tolerances_are_arguments_of_the_program(run_case, traces):
     """Adaptive tolerances and step limits are traced arguments (``SolverOptions.program_options``):
     a run at tighter tolerances, a shorter longest step and a smaller first step runs the default
     run's program, and the values take effect (more steps: the recorded run lands on its 100 Hz samples either way)."""
-    default, _, raw = run_case("dc_pump", "lane_change_20kmh")
+    # run (not the fixture's cached result): the program is in the in-process cache right now
+    default, _, raw = study.simulate_case(study.resolve_case("dc_pump", "lane_change_20kmh"))
     before = traces["n"]
     opts = SolverOptions(rtol=1e-5, atol=1e-5, max_step=0.004, dt=1e-5)  # shorter than a sample
     assert opts.program_options() == SolverOptions().program_options()
