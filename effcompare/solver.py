@@ -205,7 +205,8 @@ class Bound:
         return self.program.lower(*args, self.tol)
 
     def compile(self, *args: Any) -> Callable[..., Any]:
-        """A callable of ``args`` running the program's executable with the bound tolerances."""
+        """A callable of ``args`` running the program's executable (``executable``'s, one per
+        program and shapes whatever the bound values) with the bound tolerances."""
         ex = executable(self.program, *args, self.tol)
         tol = self.tol
 
@@ -291,7 +292,7 @@ def jit(fn: Callable[..., Any], **kw: Any) -> jax.stages.Wrapped:
 
 
 _EXECUTABLES: collections.OrderedDict = collections.OrderedDict()
-_EXECUTABLES_LOCK = threading.RLock()  # reentrant: a Bound compiles through its Program
+_EXECUTABLES_LOCK = threading.Lock()
 _EXECUTABLES_KEEP = 8
 
 
@@ -323,12 +324,14 @@ def executable(jitted: Program | Bound | jax.stages.Wrapped, *args: Any) -> Call
     Ahead-of-time, so that the compile is done once before threads call it (and can be timed
     apart: ``benchmarks/``).
     """
+    if isinstance(jitted, Bound):  # the program's own entry: bound values take no room of their own
+        return jitted.compile(*args)
     leaves, tree = jax.tree_util.tree_flatten(args)
     key = (jitted, tree, tuple((np.shape(x), str(getattr(x, "dtype", None) or np.result_type(x))) for x in leaves))
     with _EXECUTABLES_LOCK:
         ex = _EXECUTABLES.get(key)
         if ex is None:
-            ex = _EXECUTABLES[key] = (jitted.compile(*args) if isinstance(jitted, (Program, Bound))
+            ex = _EXECUTABLES[key] = (jitted.compile(*args) if isinstance(jitted, Program)
                                       else jitted.lower(*args).compile())
             while len(_EXECUTABLES) > _EXECUTABLES_KEEP:  # the oldest go: their code is unmapped
                 _EXECUTABLES.popitem(last=False)
