@@ -113,14 +113,20 @@ def trim_series(series: dict, options: SolverOptions, duration: float, axis: int
     return {k: np.take(v, take, axis=axis) for k, v in series.items()}
 
 
-@functools.lru_cache(maxsize=64)
 def _compiled(arch, mech, options, n_out, per, batched, over_cycles=False, devices=1):
     """The simulation for these static arguments as a function of (params, cycle arrays): the
     program of ``_program`` for the options' static part (``SolverOptions.program_options``)
     with their tolerances and step limits bound as its traced argument, so that runs differing
-    only in those share one compiled program (``Bound``)."""
+    only in those share one compiled program (``Bound``). The program is looked up on every call
+    (not kept beside the bound values), so that ``_program``'s cache sees every use of it: a
+    program still in use is never dropped from it and made again under another object."""
     program = _program(arch, mech, options.program_options(), n_out, per, batched, over_cycles, devices)
-    return Bound(program, options.traced_values())  # a fixed step's: unused (the step is static)
+    return _bound(program, tuple(options.traced_values().tolist()))  # a fixed step's: unused (static)
+
+
+@functools.lru_cache(maxsize=64)
+def _bound(program, tol: tuple[float, ...]):
+    return Bound(program, np.asarray(tol, dtype=np.float64))
 
 
 @functools.lru_cache(maxsize=16)  # each compiled program maps ~1,000 memory regions (vm.max_map_count)
@@ -162,7 +168,7 @@ def _program(arch, mech, options, n_out, per, batched, over_cycles=False, device
 def clear_programs() -> None:
     """Forget every program and executable of this process (the next run traces and compiles
     again, e.g. after a module constant that programs bake in has been changed)."""
-    _compiled.cache_clear()
+    _bound.cache_clear()
     _program.cache_clear()
     with _EXECUTABLES_LOCK:
         _EXECUTABLES.clear()

@@ -114,9 +114,9 @@ def test_overrides_share_one_program_with_the_results_of_their_own(run_case, tra
     # run (not the fixture's cached result): the program is in the in-process cache right now, even
     # when the tests before this one compiled more programs than the cache holds
     study.simulate_case(study.resolve_case("dc_pump", "lane_change_20kmh"))
-    before, misses = traces["n"], solver._compiled.cache_info().misses
+    before, misses = traces["n"], solver._program.cache_info().misses
     row, ts, out = run_case("dc_pump", "lane_change_20kmh", pump__displacement="20 cm^3/rev")
-    assert traces["n"] == before and solver._compiled.cache_info().misses == misses
+    assert traces["n"] == before and solver._program.cache_info().misses == misses
     assert row["status"] == "ok"
     # the identity-keyed path: a program jitted for this case's own architecture object, on the
     # cycle's own rows and output samples
@@ -176,3 +176,19 @@ def test_cycles_of_one_shape_share_a_program():
     assert program_grid(rec, lane.duration) == program_grid(rec, static.duration)
     assert jax.tree_util.tree_map(np.shape, CycleArrays.for_program(lane)) == jax.tree_util.tree_map(
         np.shape, CycleArrays.for_program(static))
+
+
+def test_a_program_in_use_keeps_its_object_while_others_come_and_go():
+    """A program used again and again (``_compiled``) stays the same object while more programs
+    than ``_program``'s cache holds are made in between, so a run at other tolerances finds its
+    compiled executable instead of tracing it again under a new object. No tracing here: making
+    a program only wraps the function."""
+    arch, _ = resolve_architecture("dc_pump")
+    mech = MODELS["one_dof"]
+    opts = SolverOptions().for_batch(1)
+    first = solver._compiled(arch, mech, opts, 2048, 1, False).program
+    for i in range(2 * solver._program.cache_info().maxsize):
+        solver._program(arch, mech, opts.program_options(), 4096 + i, 1, False)  # others come and go
+        assert solver._compiled(arch, mech, opts, 2048, 1, False).program is first
+    tight = SolverOptions(rtol=1e-5, atol=1e-5).for_batch(1)
+    assert solver._compiled(arch, mech, tight, 2048, 1, False).program is first
