@@ -23,6 +23,7 @@ Also here: ``truncate_cycle`` (the first part of a cycle, as a Cycle both solver
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 import warnings
@@ -130,6 +131,40 @@ def _default_integral_scales(keys, rates0: Mapping[str, float], duration: float)
     return out
 
 
+def _functions(arch, mech, n: int, params, cyc: CycleArrays):
+    """(rhs, jac, signals, keys): the jitted right-hand side of the state and its energy
+    integrals, its Jacobian, and the rates and stored energy at a state, as functions of (state,
+    t, params, cycle arrays); one set per (architecture, mechanics, state size) in a process
+    (``_jitted``), so that the solves of one model compile once. ``t`` is passed as a float64
+    scalar every time (scipy hands over Python and numpy floats: two argument types, two
+    compiles)."""
+    keys = tuple(jax.eval_shape(lambda y, t: _system(arch, mech, params, cyc)(y, t),
+                                jnp.zeros(n), jnp.asarray(0.0))[1]["rates"])
+    return (*_jitted(arch, mech, n, keys), keys)
+
+
+@functools.lru_cache(maxsize=8)
+def _jitted(arch, mech, n: int, keys: tuple[str, ...]):
+    m = len(keys)
+
+    def full(y, t, p, cyc_):
+        return _system(arch, mech, p, cyc_)(y, t)
+
+    def rhs(z, t, p, cyc_):
+        dy, aux = full(z[:n], t, p, cyc_)
+        return jnp.concatenate([dy, jnp.stack([aux["rates"][k] for k in keys])])
+
+    def jac(z, t, p, cyc_):
+        jy = jax.jacfwd(lambda y: rhs(jnp.concatenate([y, z[n:]]), t, p, cyc_))(z[:n])  # (n+m, n)
+        return jnp.concatenate([jy, jnp.zeros((n + m, m), jy.dtype)], axis=1)
+
+    def signals(y, t, p, cyc_):
+        _, aux = full(y, t, p, cyc_)
+        return aux["rates"], aux["signals"]["stored_energy_J"]
+
+    return jit(rhs), jit(jac), jit(signals)
+
+
 def reference_solve(
     arch,
     mech,
@@ -170,29 +205,10 @@ def reference_solve(
     y0 = np.asarray(model_initial_state(arch, mech, params, inp0), dtype=float)
     n = y0.shape[0]
 
-    def full(y, t, cyc_):
-        return _system(arch, mech, params, cyc_)(y, t)
-
-    aux0 = jax.eval_shape(full, jnp.asarray(y0), jnp.asarray(0.0), cyc)[1]
-    keys = tuple(aux0["rates"])
+    rhs_j, jac_j, signals, keys = _functions(arch, mech, n, params, cyc)
     m = len(keys)
 
-    def rhs(z, t, cyc_):
-        dy, aux = full(z[:n], t, cyc_)
-        return jnp.concatenate([dy, jnp.stack([aux["rates"][k] for k in keys])])
-
-    def jac(z, t, cyc_):
-        jy = jax.jacfwd(lambda y: rhs(jnp.concatenate([y, z[n:]]), t, cyc_))(z[:n])  # (n+m, n)
-        return jnp.concatenate([jy, jnp.zeros((n + m, m), jy.dtype)], axis=1)
-
-    rhs_j, jac_j = jit(rhs), jit(jac)
-
-    @jit
-    def signals(y, t, cyc_):
-        _, aux = full(y, t, cyc_)
-        return aux["rates"], aux["signals"]["stored_energy_J"]
-
-    rates0, stored_start = signals(jnp.asarray(y0), jnp.asarray(0.0), cyc)
+    rates0, stored_start = signals(y0, np.float64(0.0), params, cyc)
     scales = _default_integral_scales(keys, {k: float(v) for k, v in rates0.items()}, duration)
     if integral_scale:
         scales.update(integral_scale)
@@ -216,10 +232,10 @@ def reference_solve(
     for j, (ta, tb, k) in enumerate(split):
         if k != seg:
             pc, seg = _piece(cyc, k), k
-        fun = lambda t, zz, pc=pc: np.asarray(rhs_j(zz, t, pc))  # noqa: E731
+        fun = lambda t, zz, pc=pc: np.asarray(rhs_j(zz, np.float64(t), params, pc))  # noqa: E731
         kw = {}
         if implicit:
-            kw["jac"] = lambda t, zz, pc=pc: np.asarray(jac_j(zz, t, pc))
+            kw["jac"] = lambda t, zz, pc=pc: np.asarray(jac_j(zz, np.float64(t), params, pc))
         if first_step is not None:
             kw["first_step"] = min(first_step, tb - ta)
         idx = np.nonzero(owner == j)[0]
@@ -240,7 +256,7 @@ def reference_solve(
         nlu += sol.nlu
 
     y_end = z[:n]
-    _, stored_end = signals(jnp.asarray(y_end), jnp.asarray(duration), cyc)
+    _, stored_end = signals(y_end, np.float64(duration), params, cyc)
     return {
         "integrals": {k: float(z[n + i]) for i, k in enumerate(keys)},
         "stored_start": float(stored_start),
