@@ -584,11 +584,15 @@ def timeseries_frame(case: Case, out: Mapping) -> pd.DataFrame:
 
 def _run_group(cases: list[Case], options: SolverOptions):
     """The cycles of one architecture (same parameters) in one vmapped call: one compiled program,
-    on a ``Union`` of the mechanics models when the cycles' mechanics differ."""
+    on a ``Union`` of the mechanics models when the cycles' mechanics differ. One cycle: the
+    program of ``simulate_case`` (``solver.run``), so that ``simulate`` and a run of one case in
+    the same process share one compiled program instead of two (a vmap over one cycle is another)."""
     from .mechanics import UNION
-    from .solver import run_cycles
+    from .solver import run, run_cycles
 
     first = cases[0]
+    if len(cases) == 1:
+        return [run(first.arch, first.mechanics, first.paramset.tree(), first.cycle, options)]
     mechs = {c.cycle.mechanics for c in cases}
     mech = first.mechanics if len(mechs) == 1 else UNION
     return run_cycles(first.arch, mech, first.paramset.tree(), [c.cycle for c in cases], options)
