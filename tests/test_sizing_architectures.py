@@ -167,7 +167,10 @@ def test_plugin_declares_its_own_limit(tmp_path, slow_ramp, monkeypatch):
     monkeypatch.setattr(registry, "_ENTRY_POINTS_LOADED", False)
     monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
     monkeypatch.setattr(registry, "_DEFAULT_FILES", dict(registry._DEFAULT_FILES))
-    _, sweep, man = _size(tmp_path, "capped_drive", slow_ramp, ["limits.shaft_power=0.5:50:2"])
+    # six thresholds: the batch of test_electric_motor_and_screw's 3 x 2 grid, whose compiled
+    # program this one is (the plug-in's dynamics are Electric's, its own parameter unused in
+    # the run, so jit's program and JAX's compilation cache entry are the same)
+    _, sweep, man = _size(tmp_path, "capped_drive", slow_ramp, ["limits.shaft_power=0.5:50:6"])
     _check(sweep, man, [
         ({"limits.shaft_power": 500.0}, "infeasible", "the belt drive's rating 0.50 kW (limits.shaft_power)"),
         ({"limits.shaft_power": 50e3}, "ok", ""),
