@@ -3,10 +3,10 @@
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from effcompare import solver
 from effcompare.cycles import resolve_cycle
 from effcompare.mechanics import MODELS
 from effcompare.params import broadcast_batch
@@ -129,16 +129,20 @@ def test_grad_of_shaft_energy_wrt_displacement_is_finite(dc_pump):
     cyc_arrays = CycleArrays.from_cycle(cyc)
     p0 = ps.tree()
 
-    def shaft_energy(disp):
-        p = p0.replace_paths({"pump.displacement": disp})
-        return simulate(arch, mech, opts, n_out, per, p, cyc_arrays)["integrals"]["shaft"]
+    def shaft_energy(disp, p, c):
+        return simulate(arch, mech, opts, n_out, per, p.replace_paths({"pump.displacement": disp}), c)["integrals"][
+            "shaft"]
 
-    d0 = jnp.asarray(ps.value("pump.displacement"))
-    g = jax.jit(jax.grad(shaft_energy))(d0)
+    # one program for the gradient and the central difference's two values (value_and_grad's value
+    # is the forward run), compiled with the simulation programs' options (solver.jit)
+    value_and_grad = solver.jit(jax.value_and_grad(shaft_energy))
+    d0 = float(ps.value("pump.displacement"))  # a Python float at every call: one argument type
+    _, g = value_and_grad(d0, p0, cyc_arrays)
     assert np.isfinite(float(g))
     # sign and size against a central difference (the integrand is smooth: rounded kinks)
-    h = 1e-3 * float(d0)
-    fd = (float(jax.jit(shaft_energy)(d0 + h)) - float(jax.jit(shaft_energy)(d0 - h))) / (2 * h)
+    h = 1e-3 * d0
+    up, down = (float(value_and_grad(d0 + s * h, p0, cyc_arrays)[0]) for s in (1.0, -1.0))
+    fd = (up - down) / (2 * h)
     assert float(g) == pytest.approx(fd, rel=2e-2)
 
 
@@ -154,7 +158,10 @@ def test_a_batch_split_over_devices_equals_the_batch_on_one(dc_pump):
     arch, ps = dc_pump
     cyc = _short_static(1.0)
     mech = MODELS[cyc.mechanics]
-    disp = np.array([14.0, 17.0, 20.0, 23.0, 26.0]) * 1e-6 / (2 * np.pi)
+    # three variants: an odd batch, padded to four over two devices (the program and shape of
+    # test_vmap_equals_loop's batch of three); the one-device call on them is the whole-batch call
+    # of the chunking test below (one program for both)
+    disp = np.array([14.0, 20.0, 26.0]) * 1e-6 / (2 * np.pi)
     batch, n = broadcast_batch(ps.tree(), {"pump.displacement": disp})
     opts = SolverOptions(record=False, land_on_samples=True)
     assert sim.batch_devices(n) == min(len(jax.devices()), n) and sim.batch_devices(1) == 1
@@ -168,7 +175,7 @@ def test_a_batch_split_over_devices_equals_the_batch_on_one(dc_pump):
     for k, v in one["integrals"].items():
         np.testing.assert_allclose(split["integrals"][k], v, rtol=1e-9, atol=1e-9 * _scale(one["integrals"], k),
                                    err_msg=k)
-    assert np.all(np.diff(split["integrals"]["shaft"]) != 0.0)  # five different variants, not one repeated
+    assert np.all(np.diff(split["integrals"]["shaft"]) != 0.0)  # three different variants, not one repeated
 
 
 def test_a_large_batch_runs_in_equal_chunks_with_the_results_of_one_call(dc_pump, monkeypatch):
@@ -180,7 +187,9 @@ def test_a_large_batch_runs_in_equal_chunks_with_the_results_of_one_call(dc_pump
     arch, ps = dc_pump
     cyc = _short_static(1.0)
     mech = MODELS[cyc.mechanics]
-    disp = np.linspace(14.0, 26.0, 7) * 1e-6 / (2 * np.pi)
+    # three variants in chunks of two: two chunks, the last padded (the whole batch in one call is
+    # the one-device program of test_a_batch_split_over_devices_equals_the_batch_on_one)
+    disp = np.array([14.0, 20.0, 26.0]) * 1e-6 / (2 * np.pi)
     batch, n = broadcast_batch(ps.tree(), {"pump.displacement": disp})
     opts = SolverOptions(record=False, land_on_samples=True)
     n_out, per, _ = opts.grid(cyc.duration)
@@ -188,8 +197,13 @@ def test_a_large_batch_runs_in_equal_chunks_with_the_results_of_one_call(dc_pump
                              CycleArrays.from_cycle(cyc), threads=1)
     monkeypatch.setattr(sim, "MAX_LANES_PER_DEVICE", 2)
     chunks, m = sim.chunk_batch(batch, 1)
-    assert m == n and len(chunks) == 4 and {int(np.shape(c["pump.displacement"])[0]) for c in chunks} == {2}
+    assert m == n and len(chunks) == 2 and {int(np.shape(c["pump.displacement"])[0]) for c in chunks} == {2}
     assert sim.lanes_per_device(n, 1) == 2 and sim.lanes_per_device(4, 2) == 2
+    seven, _ = broadcast_batch(ps.tree(), {"pump.displacement": np.linspace(14.0, 26.0, 7) * 1e-6 / (2 * np.pi)})
+    chunks7, m7 = sim.chunk_batch(seven, 1)  # seven variants: four chunks of two (not run: the split alone)
+    assert m7 == 7 and len(chunks7) == 4 and {int(np.shape(c["pump.displacement"])[0]) for c in chunks7} == {2}
+    last = np.asarray(seven["pump.displacement"])[[6, 6]]  # the last chunk: the last variant and its repeat
+    np.testing.assert_array_equal(np.asarray(chunks7[-1]["pump.displacement"]), last)
     chunked = sim.call_batched(sim._compiled(arch, mech, opts.for_batch(2), n_out, per, True), batch,
                                CycleArrays.from_cycle(cyc), threads=1)
     for k in ("steps", "rejected"):
