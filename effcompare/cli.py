@@ -264,7 +264,7 @@ def cmd_study(args: argparse.Namespace) -> int:
         result = study(args.architecture or None, args.cycle or None, list(args.weight or []) or None,
                        args.baseline, _parse_sets(args.set), samples, grids=grids or None,
                        options={"solver": args.solver, "rtol": args.rtol, "dt": args.dt}, seed=args.seed,
-                       argv=sys.argv, ends=ends)
+                       argv=sys.argv, ends=ends, workers=args.workers)
         result.write(out_dir, overwrite=args.overwrite)
     print(str(out_dir))
     return 1 if (result.table.status == "failed").all() else 0
@@ -423,6 +423,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ends", default=None, metavar="N",
                    help="parameters per architecture whose range ends are simulated for sensitivity.csv, those of "
                    "largest linearised effect (default 12; 'all'); the others' ends are linear estimates")
+    p.add_argument("--workers", default="auto", metavar="N|auto",
+                   help="local worker processes that run the architectures side by side, each with cores / N CPU "
+                   "devices (default auto: one per available core, at most one per architecture; 1 runs in this "
+                   "process)")
     common(p)
     p.set_defaults(func=cmd_study)
     p = sub.add_parser("tune", help="tune an architecture's controller gains on cycles by gradients through the "

@@ -43,6 +43,7 @@ saves.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -329,6 +330,200 @@ def standby(a: _Arch, rpm: float = STANDBY_RPM) -> dict:
     return row
 
 
+# ---------------------------------------------------------------------------- one architecture's stages
+def _say(t0: float, text: str) -> None:
+    """A progress line on stderr, with the seconds since the study began (``t0``, wall clock: the
+    same in a worker process)."""
+    print(f"effcompare: {text} ({time.time() - t0:.0f} s)", file=sys.stderr, flush=True)
+
+
+def _size_and_differentiate(a: _Arch, cycles, arrays, weights, grid, options, batch: int, min_margin: float,
+                            t0: float) -> dict:
+    """The first stage of one architecture: its sizing, then (for a sized design) the reverse-mode
+    derivatives of its machine fuel by its traced uncertain parameters. Fills ``a``'s sizing
+    fields; returns {"timings", "structural", "deriv", "fuel", "steps"} (the last four absent
+    where no variant could be sized)."""
+    timings: dict[str, float] = {}
+    t1, c1 = time.time(), time.process_time()
+    _size(a, cycles, arrays, weights, grid, options, batch, min_margin)
+    timings[f"sizing_{a.label}_s"] = time.time() - t1
+    timings[f"sizing_{a.label}_cpu_s"] = time.process_time() - c1  # every thread of the process
+    _say(t0, f"{a.label}: sized {a.design_text} ({a.status}{': ' + a.reason if a.reason else ''})")
+    if a.design_ps is None:
+        return {"timings": timings}
+    a.uncertain = uncertain_paths(a.design_ps)
+    loose = unranged_assumptions(a.design_ps)
+    if loose:
+        _say(t0, f"{a.label}: {len(loose)} assumptions have neither a range nor a 'fixed: <reason>' marker and are "
+             f"held at their values: {', '.join(loose[:5])}{' ...' if len(loose) > 5 else ''}")
+    # a traced parameter whose derivative is exactly 0 has no effect on that architecture (a part
+    # another configuration uses), so its end points need no run
+    t1, c1 = time.time(), time.process_time()
+    static = {k[1] for k in a.arch.paramset.static_reads() if k[0] == "parameter"}
+    structural = [k for k in a.uncertain if k in static]
+    traced = [k for k in a.uncertain if k not in static]
+    steps: dict[str, int] = {}
+    fuel, deriv = _derivatives(a, cycles, arrays, traced, weights, options, steps)
+    timings[f"derivatives_{a.label}_s"] = time.time() - t1
+    timings[f"derivatives_{a.label}_cpu_s"] = time.process_time() - c1  # every thread of the process
+    _say(t0, f"{a.label}: derivatives of the machine fuel by {len(traced)} parameters, reverse mode along "
+         f"{', '.join(f'{n} steps of {c}' for c, n in steps.items())}")
+    return {"timings": timings, "structural": structural, "deriv": deriv, "fuel": fuel, "steps": steps}
+
+
+def _runs_at_design(a: _Arch, cycles, arrays, weights, options, batch: int, union: list[str],
+                    quantiles: np.ndarray, structural: list[str], deriv: dict[str, float], ends: int | None,
+                    t0: float) -> dict:
+    """The second stage of one sized architecture: one batch of runs at its sized design (nominal,
+    each effective parameter at its range ends, the joint samples ``quantiles`` of the ``union``
+    of uncertain paths), then the structural parameters' builds (range ends and +-5 %).
+    Returns {"result": the batch's layout, mix rows and per-cycle rows, "timings"}."""
+    from . import cases
+    from .architectures.registry import build
+
+    t1, c1 = time.time(), time.process_time()
+    ps = a.design_ps
+    layout: list[tuple[str, str]] = [("nominal", "")]
+    values: list[dict[str, float]] = [{}]
+    effective = [k for k in a.uncertain if k not in structural and deriv.get(k, 0.0) != 0.0]
+    # linearised change of the fuel over the range [L/h]: |dF/dln p| x (high - low) / p
+    reach = {k: abs(deriv[k]) * (ps.params[k].range_si[1] - ps.params[k].range_si[0]) / abs(ps.value(k))
+             for k in effective}
+    ranked = sorted(effective, key=reach.__getitem__, reverse=True)
+    simulated = ranked if ends is None else ranked[:ends]
+    for k in simulated:
+        lo, hi = ps.params[k].range_si
+        layout += [("low", k), ("high", k)]
+        values += [{k: lo}, {k: hi}]
+    cols = [union.index(k) for k in a.uncertain]
+    for s in range(len(quantiles)):
+        drawn = {}
+        for k, j in zip(a.uncertain, cols, strict=True):
+            lo, hi = ps.params[k].range_si
+            drawn[k] = lo + quantiles[s, j] * (hi - lo)
+        layout.append(("sample", str(s)))
+        values.append(drawn)
+    paths = list(a.uncertain) or list(a.design)
+    points = {k: np.array([v.get(k, ps.value(k)) for v in values]) for k in paths}
+    per_cycle = _run_points(a, ps, cycles, arrays, points, options, batch)
+    mixes = [cases.weighted_mix_row({c.name: per_cycle[c.name][i] for c in cycles}, weights)
+             for i in range(len(values))]
+    # a structural parameter is a constant of the program: each of its values is a build of its own
+    for k in structural:
+        v = ps.value(k)
+        lo, hi = ps.params[k].range_si
+        points_k = (("low", lo), ("high", hi), ("minus", v * (1 - CENTRAL_STEP)), ("plus", v * (1 + CENTRAL_STEP)))
+        for kind, x in points_k:
+            ps_k = ps.with_overrides({k: x}, where="si")
+            b_k = _Arch(a.label, build(ps_k), ps_k)
+            rows_k = _run_points(b_k, ps_k, cycles, arrays, {k: np.array([x])}, options, batch)
+            layout.append((kind, k))
+            mixes.append(cases.weighted_mix_row({c.name: rows_k[c.name][0] for c in cycles}, weights))
+    # the other effective parameters' ends: first order in the derivative about the nominal run
+    f0 = float(mixes[0]["machine_fuel_L_per_h"])
+    linear = {}
+    for k in ranked[len(simulated):]:
+        v = ps.value(k)
+        linear[k] = {end: f0 + deriv[k] * (x / v - 1.0)
+                     for end, x in zip(("low", "high"), ps.params[k].range_si, strict=True)}
+    timings = {f"samples_{a.label}_s": time.time() - t1,
+               f"samples_{a.label}_cpu_s": time.process_time() - c1}  # every thread of the process
+    _say(t0, f"{a.label}: {len(values)} runs at the sized design (nominal, the range ends of {len(simulated)} of "
+         f"{len(effective)} effective parameters, {len(quantiles)} samples)")
+    return {"result": {"layout": layout, "mix": mixes, "per_cycle": per_cycle, "effective": effective,
+                       "linear": linear},
+            "timings": timings}
+
+
+# ---------------------------------------------------------------------------- worker processes
+_SIZED_FIELDS = ("design", "status", "reason", "sweep", "sweep_cycles", "design_text")
+
+
+def _sized(a: _Arch) -> dict:
+    """What the sizing found (``_SIZED_FIELDS``), to send back to the study's process."""
+    return {k: getattr(a, k) for k in _SIZED_FIELDS} | {"sized": a.design_ps is not None}
+
+
+def _apply_sized(a: _Arch, fields: Mapping[str, Any]) -> None:
+    """A worker's sizing on the study's own copy of the architecture: the sized design's
+    parameters are rebuilt from the design values, as ``_size`` builds them."""
+    for k in _SIZED_FIELDS:
+        setattr(a, k, fields[k])
+    a.design_ps = a.ps.with_overrides(a.design, where="si") if fields["sized"] else None
+    if a.design_ps is not None:
+        a.uncertain = uncertain_paths(a.design_ps)
+
+
+def _receive(payload: bytes) -> _Arch:
+    """The architecture a worker was sent (``pickle``: an architecture class is sent by its
+    module and name, so a plug-in's module must import in the worker)."""
+    import pickle
+
+    label, arch, ps = pickle.loads(payload)
+    return _Arch(label, arch, ps)
+
+
+def _stage1_task(payload: bytes, cycles, weights, grid, options, batch: int, min_margin: float, t0: float) -> dict:
+    """``_size_and_differentiate`` in a worker process; {"unsent": why} where the architecture
+    does not unpickle there (its module does not import), for the study's process to run it."""
+    try:
+        a = _receive(payload)
+    except Exception as exc:
+        return {"unsent": f"{type(exc).__name__}: {exc}"}
+    out = _size_and_differentiate(a, cycles, _cycle_arrays(cycles), weights, grid, options, batch, min_margin, t0)
+    out["sized"] = _sized(a)
+    return out
+
+
+def _stage2_task(payload: bytes, design: dict, cycles, weights, options, batch: int, union: list[str],
+                 quantiles: np.ndarray, structural: list[str], deriv: dict[str, float], ends: int | None,
+                 t0: float) -> dict:
+    """``_runs_at_design`` in a worker process, the sized design rebuilt from its values."""
+    try:
+        a = _receive(payload)
+    except Exception as exc:
+        return {"unsent": f"{type(exc).__name__}: {exc}"}
+    a.design = design
+    a.design_ps = a.ps.with_overrides(design, where="si")
+    a.uncertain = uncertain_paths(a.design_ps)
+    return _runs_at_design(a, cycles, _cycle_arrays(cycles), weights, options, batch, union, quantiles, structural,
+                           deriv, ends, t0)
+
+
+def _children_cpu() -> float:
+    """User + system CPU seconds of this process's ended and waited-for child processes."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _cost(a: _Arch) -> tuple[float, int]:
+    """Order of an architecture's work, largest first: its solver's tolerance factor (a tighter
+    one takes more steps: valve_hydrostatic's 0.1 makes its derivative pass the longest), then
+    its count of uncertain parameters."""
+    return (float(getattr(a.arch, "tolerance_factor", 1.0)) ** -0.5, len(uncertain_paths(a.ps)))
+
+
+def _on_pool(pool, jobs: Sequence[tuple[str, Any, tuple]]) -> dict[str, Any]:
+    """Each job (label, task, arguments) on the pool, in the order given; {label: its result}.
+    A job that raises ends the pool's processes (the others' work is of no use then) and its
+    exception is raised here, as the same stage raises it in this process."""
+    from concurrent.futures import as_completed
+
+    from .workers import end_pool
+
+    futures = {pool.submit(task, *args): label for label, task, args in jobs}
+    out: dict[str, Any] = {}
+    try:
+        for fut in as_completed(futures):
+            out[futures[fut]] = fut.result()
+    except BaseException:
+        end_pool(pool)
+        raise
+    return out
+
+
 # ---------------------------------------------------------------------------- the study
 def _resolve(refs, baseline, sets):
     from .architectures.registry import as_architecture, build
@@ -393,6 +588,7 @@ def study(
     min_margin: float = 0.0,
     argv: Sequence[str] | None = None,
     ends: int | None = DEFAULT_ENDS,
+    workers: int | str | None = 1,
 ) -> Study:
     """The working-day study (module docstring): size, compare, sample, differentiate.
 
@@ -407,7 +603,12 @@ def study(
     ``seed``: of the sample (in the manifest); ``batch``: variants per vmapped call (one compiled
     program per architecture); ``min_margin``: the margin a sized design must keep; ``ends``: the
     parameters per architecture whose range ends are simulated (those of largest linearised effect
-    on its fuel; None: all), the others' ends estimated linearly from their derivative."""
+    on its fuel; None: all), the others' ends estimated linearly from their derivative;
+    ``workers``: local processes that run the architectures side by side, as ``--workers``
+    takes it (a count, or "auto": one per core; at most one per architecture; 1: in this
+    process), each with cores / workers CPU devices (``workers.spawn_pool``)."""
+    from concurrent.futures.process import BrokenProcessPool
+
     from scipy.stats import qmc
 
     from . import cases
@@ -415,6 +616,8 @@ def study(
     from .arguments import _options, _ref_label, _weight_items
     from .cases import LIMITATIONS
     from .cycles import as_cycle
+    from .workers import available_cores, spawn_pool
+    from .workers import workers as count_workers
 
     started, t0, c0 = cases.now_utc(), time.time(), time.process_time()
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 0:
@@ -443,103 +646,104 @@ def study(
     timings: dict[str, float] = {}
 
     def say(text):
-        print(f"effcompare: {text} ({time.time() - t0:.0f} s)", file=sys.stderr, flush=True)
+        _say(t0, text)
 
     say(f"study of {', '.join(x.label for x in archs)} against {base} on {', '.join(c.name for c in cycs)}")
-    for a in archs:
-        t1, c1 = time.time(), time.process_time()
-        _size(a, cycs, arrays, w, grids.get(a.label), opts, batch, min_margin)
-        timings[f"sizing_{a.label}_s"] = time.time() - t1
-        timings[f"sizing_{a.label}_cpu_s"] = time.process_time() - c1  # every thread of the process
-        say(f"{a.label}: sized {a.design_text} ({a.status}{': ' + a.reason if a.reason else ''})")
+    # the stages of each architecture: in this process one after another, or (workers > 1) on
+    # spawned worker processes side by side, the longest first; the quantiles of the joint
+    # samples need the union of every sized architecture's uncertain paths, so the stages are
+    # two rounds with that union taken in this process between them
+    n_workers = count_workers(workers, len(archs))
+    in_here: dict[str, str] = {}  # architectures run in this process although workers were asked for, and why
+    payloads: dict[str, bytes] = {}
+    if n_workers > 1:
+        import pickle
 
-    live = [a for a in archs if a.design_ps is not None]
+        for a in archs:
+            try:
+                payloads[a.label] = pickle.dumps((a.label, a.arch, a.ps))
+            except Exception as exc:  # a class defined in a function, a lambda among its attributes
+                in_here[a.label] = f"cannot be sent to a worker process ({type(exc).__name__}: {exc})"
+        if len(payloads) < 2:
+            for label in payloads:
+                in_here[label] = "the only architecture left for the workers"
+            payloads, n_workers = {}, 1
+        for label, why in in_here.items():
+            say(f"{label} runs in this process: {why}")
+    devices = max(1, available_cores() // n_workers) if n_workers > 1 else None
+    children_cpu0 = _children_cpu()
+    stage1: dict[str, dict] = {}
+    stage2: dict[str, dict] = {}
+    with contextlib.ExitStack() as stack:
+        pool = stack.enter_context(spawn_pool(n_workers)) if n_workers > 1 else None
+
+        def on_workers(jobs):
+            """{label: result} of the jobs sent to the workers; what a broken pool (a worker that
+            could not start) or a worker without the architecture's module left undone is
+            absent, for this process to run."""
+            nonlocal pool
+            if pool is None or not jobs:
+                return {}
+            try:
+                got = _on_pool(pool, jobs)
+            except BrokenProcessPool as exc:
+                say(f"the worker processes stopped ({exc}); the rest of the study runs in this process")
+                for label, *_ in jobs:
+                    in_here.setdefault(label, "the worker processes stopped")
+                pool = None
+                return {}
+            for label, out in list(got.items()):
+                if "unsent" in out:
+                    in_here[label] = f"cannot be received by a worker process ({out['unsent']})"
+                    say(f"{label} runs in this process: {in_here[label]}")
+                    del got[label]
+            return got
+
+        t1 = time.time()
+        jobs: list[tuple[str, Any, tuple]] = [
+            (a.label, _stage1_task, (payloads[a.label], cycs, w, grids.get(a.label), opts, batch, min_margin, t0))
+            for a in sorted(archs, key=_cost, reverse=True) if a.label in payloads]
+        got = on_workers(jobs)
+        for a in archs:
+            if a.label in got:
+                _apply_sized(a, got[a.label]["sized"])
+                stage1[a.label] = got[a.label]
+            else:
+                stage1[a.label] = _size_and_differentiate(a, cycs, arrays, w, grids.get(a.label), opts, batch,
+                                                          min_margin, t0)
+        timings["sizing_and_derivatives_s"] = time.time() - t1
+
+        live = [a for a in archs if a.design_ps is not None]
+        union = list(dict.fromkeys(k for a in live for k in a.uncertain))
+        quantiles = (
+            qmc.LatinHypercube(d=len(union), seed=seed).random(samples) if samples and union
+            else np.zeros((0, len(union)))
+        )
+        deriv = {a.label: stage1[a.label]["deriv"] for a in live}
+        fuel_nominal_grad = {a.label: stage1[a.label]["fuel"] for a in live}
+        deriv_steps = {a.label: stage1[a.label]["steps"] for a in live}  # the steps each derivative pass replayed
+        structural = {a.label: stage1[a.label]["structural"] for a in live}
+
+        # one batch per architecture: nominal, each effective parameter at its range ends (and +-5 %
+        # for the structural ones), then the joint samples
+        t1 = time.time()
+        jobs = [(a.label, _stage2_task, (payloads[a.label], a.design, cycs, w, opts, batch, union, quantiles,
+                                         structural[a.label], deriv[a.label], ends, t0))
+                for a in sorted(live, key=_cost, reverse=True) if a.label in payloads and a.label not in in_here]
+        got = on_workers(jobs)
+        for a in live:
+            stage2[a.label] = got.get(a.label) or _runs_at_design(
+                a, cycs, arrays, w, opts, batch, union, quantiles, structural[a.label], deriv[a.label], ends, t0)
+        timings["runs_at_design_s"] = time.time() - t1
+    workers_cpu = _children_cpu() - children_cpu0  # the workers' whole processes, start-up included
+    for stage in ("sizing", "derivatives"):
+        for a in archs:
+            for k, v in stage1[a.label]["timings"].items():
+                if k.startswith(stage + "_"):
+                    timings[k] = v
     for a in live:
-        a.uncertain = uncertain_paths(a.design_ps)
-        loose = unranged_assumptions(a.design_ps)
-        if loose:
-            say(f"{a.label}: {len(loose)} assumptions have neither a range nor a 'fixed: <reason>' marker and are "
-                f"held at their values: {', '.join(loose[:5])}{' ...' if len(loose) > 5 else ''}")
-    union = list(dict.fromkeys(k for a in live for k in a.uncertain))
-    quantiles = (
-        qmc.LatinHypercube(d=len(union), seed=seed).random(samples) if samples and union else np.zeros((0, len(union)))
-    )
-
-    # derivatives first: a traced parameter whose derivative is exactly 0 has no effect on that
-    # architecture (a part another configuration uses), so its end points need no run
-    deriv: dict[str, dict[str, float]] = {}
-    fuel_nominal_grad: dict[str, float] = {}
-    deriv_steps: dict[str, dict[str, int]] = {}  # the accepted steps each derivative pass replayed
-    structural: dict[str, list[str]] = {}
-    for a in live:
-        t1, c1 = time.time(), time.process_time()
-        static = {k[1] for k in a.arch.paramset.static_reads() if k[0] == "parameter"}
-        structural[a.label] = [k for k in a.uncertain if k in static]
-        traced = [k for k in a.uncertain if k not in static]
-        deriv_steps[a.label] = {}
-        fuel_nominal_grad[a.label], deriv[a.label] = _derivatives(a, cycs, arrays, traced, w, opts,
-                                                                  deriv_steps[a.label])
-        timings[f"derivatives_{a.label}_s"] = time.time() - t1
-        timings[f"derivatives_{a.label}_cpu_s"] = time.process_time() - c1  # every thread of the process
-        say(f"{a.label}: derivatives of the machine fuel by {len(traced)} parameters, reverse mode along "
-            f"{', '.join(f'{n} steps of {c}' for c, n in deriv_steps[a.label].items())}")
-
-    # one batch per architecture: nominal, each effective parameter at its range ends (and +-5 % for
-    # the structural ones), then the joint samples
-    results: dict[str, dict] = {}
-    for a in live:
-        t1, c1 = time.time(), time.process_time()
-        ps = a.design_ps
-        layout: list[tuple[str, str]] = [("nominal", "")]
-        values: list[dict[str, float]] = [{}]
-        effective = [k for k in a.uncertain if k not in structural[a.label] and deriv[a.label].get(k, 0.0) != 0.0]
-        # linearised change of the fuel over the range [L/h]: |dF/dln p| x (high - low) / p
-        reach = {k: abs(deriv[a.label][k]) * (ps.params[k].range_si[1] - ps.params[k].range_si[0]) / abs(ps.value(k))
-                 for k in effective}
-        ranked = sorted(effective, key=reach.__getitem__, reverse=True)
-        simulated = ranked if ends is None else ranked[:ends]
-        for k in simulated:
-            lo, hi = ps.params[k].range_si
-            layout += [("low", k), ("high", k)]
-            values += [{k: lo}, {k: hi}]
-        cols = [union.index(k) for k in a.uncertain]
-        for s in range(len(quantiles)):
-            drawn = {}
-            for k, j in zip(a.uncertain, cols, strict=True):
-                lo, hi = ps.params[k].range_si
-                drawn[k] = lo + quantiles[s, j] * (hi - lo)
-            layout.append(("sample", str(s)))
-            values.append(drawn)
-        paths = list(a.uncertain) or list(a.design)
-        points = {k: np.array([v.get(k, ps.value(k)) for v in values]) for k in paths}
-        per_cycle = _run_points(a, ps, cycs, arrays, points, opts, batch)
-        mixes = [cases.weighted_mix_row({c.name: per_cycle[c.name][i] for c in cycs}, w) for i in range(len(values))]
-        # a structural parameter is a constant of the program: each of its values is a build of its own
-        from .architectures.registry import build
-
-        for k in structural[a.label]:
-            v = ps.value(k)
-            lo, hi = ps.params[k].range_si
-            points_k = (("low", lo), ("high", hi), ("minus", v * (1 - CENTRAL_STEP)), ("plus", v * (1 + CENTRAL_STEP)))
-            for kind, x in points_k:
-                ps_k = ps.with_overrides({k: x}, where="si")
-                b_k = _Arch(a.label, build(ps_k), ps_k)
-                rows_k = _run_points(b_k, ps_k, cycs, arrays, {k: np.array([x])}, opts, batch)
-                layout.append((kind, k))
-                mixes.append(cases.weighted_mix_row({c.name: rows_k[c.name][0] for c in cycs}, w))
-        # the other effective parameters' ends: first order in the derivative about the nominal run
-        f0 = float(mixes[0]["machine_fuel_L_per_h"])
-        linear = {}
-        for k in ranked[len(simulated):]:
-            v = ps.value(k)
-            linear[k] = {end: f0 + deriv[a.label][k] * (x / v - 1.0)
-                         for end, x in zip(("low", "high"), ps.params[k].range_si, strict=True)}
-        results[a.label] = {"layout": layout, "mix": mixes, "per_cycle": per_cycle, "effective": effective,
-                            "linear": linear}
-        timings[f"samples_{a.label}_s"] = time.time() - t1
-        timings[f"samples_{a.label}_cpu_s"] = time.process_time() - c1  # every thread of the process
-        say(f"{a.label}: {len(values)} runs at the sized design (nominal, the range ends of {len(simulated)} of "
-            f"{len(effective)} effective parameters, {len(quantiles)} samples)")
+        timings.update(stage2[a.label]["timings"])
+    results = {a.label: stage2[a.label]["result"] for a in live}
 
     def fuel(label: str, kind: str, key: str) -> float:
         """Machine fuel [L/h] of an architecture at a row of its batch; a range end that was not
@@ -672,7 +876,9 @@ def study(
             if sb["architecture"] == row["architecture"]:
                 row["standby_W"] = sb["shaft_power_W"]
     timings["total_s"] = time.time() - t0
-    timings["total_cpu_s"] = time.process_time() - c0
+    timings["parent_cpu_s"] = time.process_time() - c0
+    timings["workers_cpu_s"] = workers_cpu
+    timings["total_cpu_s"] = timings["parent_cpu_s"] + workers_cpu
     case_list = [cases.Case(a.label, a.arch, a.design_ps, c) for a in live for c in cycs]
     manifest = cases.manifest(
         list(sys.argv if argv is None else argv),
@@ -711,6 +917,11 @@ def study(
                 "the others first order in their derivative",
                 "standby_engine_speed_rpm": STANDBY_RPM,
                 "timings_s": timings,
+                "workers": {"processes": n_workers, "devices_per_process": devices,
+                            "in_this_process": in_here,
+                            "how": "each architecture's sizing and derivatives, then its runs at the sized design, "
+                            "on one of the processes, the longest first (workday._cost); the quantiles of the "
+                            "joint samples in the study's process between the two"},
                 "architectures": [_ref_label(r) for r in refs],
             },
         },

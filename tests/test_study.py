@@ -144,6 +144,44 @@ def test_elasticity_agrees_with_a_central_difference(result, ramp):
     assert top["elasticity"] == pytest.approx(fd, rel=0.05)
 
 
+@pytest.mark.slow
+def test_workers_give_the_same_study(result, ramp):
+    """The same study on 2 worker processes (one CPU device each, the architectures side by side)
+    as in this process (the batches split over its devices): every file's numbers bit for bit."""
+    import effcompare as ec
+
+    st, _ = result
+    par = ec.study(["dc_pump", "valve_hydrostatic"], [str(ramp)], grids=GRIDS, workers=2, **KW)
+    assert par.manifest["study"]["workers"]["processes"] == 2
+    assert par.manifest["study"]["workers"]["in_this_process"] == {}
+    for name in ("table", "sensitivity", "samples", "summary", "mix", "standby"):
+        pd.testing.assert_frame_equal(getattr(par, name), getattr(st, name), check_exact=True, obj=name)
+    for arch in st.sweeps:
+        pd.testing.assert_frame_equal(par.sweeps[arch], st.sweeps[arch], check_exact=True, obj=arch)
+        pd.testing.assert_frame_equal(par.sweep_cycles[arch], st.sweep_cycles[arch], check_exact=True, obj=arch)
+    assert par.manifest["study"]["derivative_steps"] == st.manifest["study"]["derivative_steps"]
+    timings = par.manifest["study"]["timings_s"]
+    for arch in st.sweeps:  # each stage's time, measured in the worker that ran it
+        assert timings[f"derivatives_{arch}_cpu_s"] > 0 and timings[f"samples_{arch}_s"] > 0
+    assert timings["workers_cpu_s"] > 0
+    assert timings["total_cpu_s"] == pytest.approx(timings["parent_cpu_s"] + timings["workers_cpu_s"])
+
+
+def test_a_worker_error_is_the_same_error(ramp):
+    """Bad input found in a worker process (a grid of an architecture, read where it is sized)
+    is the same InputError, with the same sentence, as in this process; the other worker's
+    work is ended, not waited for."""
+    import effcompare as ec
+
+    bad = {"dc_pump": {"pump.displacment": [f"6 {CC}"]}}
+    raised = []
+    for n in (1, 2):
+        with pytest.raises(InputError) as err:
+            ec.study(["dc_pump", "valve_hydrostatic"], [str(ramp)], grids=bad, workers=n, **KW)
+        raised.append((str(err.value), err.value.key))
+    assert raised[0] == raised[1] and "pump.displacment" in raised[0][0]
+
+
 def test_bad_input_is_one_sentence(capsys):
     assert main(["study", "--samples", "-3"]) == 2
     assert "--samples" in capsys.readouterr().err
