@@ -606,9 +606,11 @@ def study(
     on its fuel; None: all), the others' ends estimated linearly from their derivative;
     ``workers``: local processes that run the architectures side by side, as ``--workers``
     takes it (a count, or "auto": one per core; at most one per architecture; 1: in this
-    process), each with cores / workers CPU devices (``workers.spawn_pool``)."""
+    process), each splitting a batch over as many CPU devices as this process (the same numbers
+    bit for bit)."""
     from concurrent.futures.process import BrokenProcessPool
 
+    import jax
     from scipy.stats import qmc
 
     from . import cases
@@ -616,7 +618,7 @@ def study(
     from .arguments import _options, _ref_label, _weight_items
     from .cases import LIMITATIONS
     from .cycles import as_cycle
-    from .workers import available_cores, spawn_pool
+    from .workers import spawn_pool
     from .workers import workers as count_workers
 
     started, t0, c0 = cases.now_utc(), time.time(), time.process_time()
@@ -670,12 +672,17 @@ def study(
             payloads, n_workers = {}, 1
         for label, why in in_here.items():
             say(f"{label} runs in this process: {why}")
-    devices = max(1, available_cores() // n_workers) if n_workers > 1 else None
+    # each worker splits a batch over as many CPU devices as this process does: a variant's
+    # arithmetic depends on the layout of the program its batch runs in (the same batch on one
+    # device differs from its halves on two at the error control's level, valve_hydrostatic's
+    # shaft energy by up to 5e-6 relative), so the workers' numbers are this process's bit for
+    # bit; their device threads share the cores
+    devices = len(jax.devices()) if n_workers > 1 else None
     children_cpu0 = _children_cpu()
     stage1: dict[str, dict] = {}
     stage2: dict[str, dict] = {}
     with contextlib.ExitStack() as stack:
-        pool = stack.enter_context(spawn_pool(n_workers)) if n_workers > 1 else None
+        pool = stack.enter_context(spawn_pool(n_workers, devices)) if n_workers > 1 else None
 
         def on_workers(jobs):
             """{label: result} of the jobs sent to the workers; what a broken pool (a worker that

@@ -92,16 +92,18 @@ def _worker_init(devices: int = 1):
     enable_compilation_cache()
 
 
-def spawn_pool(n_workers: int) -> ProcessPoolExecutor:
+def spawn_pool(n_workers: int, devices: int | None = None) -> ProcessPoolExecutor:
     """A pool of ``n_workers`` spawned local processes (JAX does not survive fork), each set up
-    by ``_worker_init``: what ``size --workers`` and ``compare --workers`` run on."""
+    by ``_worker_init`` with ``devices`` CPU devices (default: the cores shared out among them):
+    what ``size --workers``, ``compare --workers`` and ``study --workers`` run on."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     from .interrupt import quiet_resource_tracker, start_workers
 
     quiet_resource_tracker()
-    devices = max(1, available_cores() // max(1, n_workers))
+    if devices is None:
+        devices = max(1, available_cores() // max(1, n_workers))
     pool = ProcessPoolExecutor(
         n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init, initargs=(devices,)
     )

@@ -106,3 +106,18 @@ def test_ctrl_c_at_the_terminal_ends_the_worker_processes_too(tmp_path):
         "effcompare: interrupted by SIGINT: nothing was written to out/cmp"]
     assert left == []
     assert _tree(tmp_path) == before
+
+
+def test_ctrl_c_ends_the_study_workers(tmp_path):
+    """The same for ``study --workers 2``: SIGINT to the group while the two architectures are
+    sized side by side on their workers; exit 130, one line, no worker left, no folder."""
+    cyc = _long_cycle(tmp_path / "long.csv")
+    before = _tree(tmp_path)
+    rc, err, left = _interrupt(["study", "-a", "dc_pump", "-c", str(cyc), "--workers", "2", "--samples", "0",
+                                "-o", "out/st"], tmp_path, b"study of", group=True)
+    assert rc == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert [ln for ln in err.strip().splitlines() if "interrupted" in ln] == [
+        "effcompare: interrupted by SIGINT: nothing was written to out/st"]
+    assert left == []
+    assert _tree(tmp_path) == before

@@ -146,14 +146,18 @@ def test_elasticity_agrees_with_a_central_difference(result, ramp):
 
 @pytest.mark.slow
 def test_workers_give_the_same_study(result, ramp):
-    """The same study on 2 worker processes (one CPU device each, the architectures side by side)
-    as in this process (the batches split over its devices): every file's numbers bit for bit."""
+    """The same study on 2 worker processes (the architectures side by side, each worker splitting
+    its batches over as many CPU devices as this process) as in this process: every file's
+    numbers bit for bit."""
+    import jax
+
     import effcompare as ec
 
     st, _ = result
     par = ec.study(["dc_pump", "valve_hydrostatic"], [str(ramp)], grids=GRIDS, workers=2, **KW)
     assert par.manifest["study"]["workers"]["processes"] == 2
     assert par.manifest["study"]["workers"]["in_this_process"] == {}
+    assert par.manifest["study"]["workers"]["devices_per_process"] == len(jax.devices())
     for name in ("table", "sensitivity", "samples", "summary", "mix", "standby"):
         pd.testing.assert_frame_equal(getattr(par, name), getattr(st, name), check_exact=True, obj=name)
     for arch in st.sweeps:
