@@ -490,6 +490,29 @@ def _stage2_task(payload: bytes, design: dict, cycles, weights, options, batch: 
                            deriv, ends, t0)
 
 
+def _payloads(archs: Sequence[_Arch], n_workers: int) -> tuple[dict[str, bytes], dict[str, str], int]:
+    """What goes to the workers: ({label: the pickled architecture and parameters}, {label: why it
+    runs in this process instead}, the workers to start). An architecture that does not pickle (a
+    class defined inside a function, a lambda among its attributes) stays here; with fewer than
+    two left to send, everything does (no pool)."""
+    import pickle
+
+    payloads: dict[str, bytes] = {}
+    in_here: dict[str, str] = {}
+    if n_workers <= 1:
+        return payloads, in_here, 1
+    for a in archs:
+        try:
+            payloads[a.label] = pickle.dumps((a.label, a.arch, a.ps))
+        except Exception as exc:
+            in_here[a.label] = f"cannot be sent to a worker process ({type(exc).__name__}: {exc})"
+    if len(payloads) < 2:
+        for label in payloads:
+            in_here[label] = "the only architecture left for the workers"
+        return {}, in_here, 1
+    return payloads, in_here, min(n_workers, len(payloads))
+
+
 def _children_cpu() -> float:
     """User + system CPU seconds of this process's ended and waited-for child processes."""
     import resource
@@ -656,22 +679,10 @@ def study(
     # samples need the union of every sized architecture's uncertain paths, so the stages are
     # two rounds with that union taken in this process between them
     n_workers = count_workers(workers, len(archs))
-    in_here: dict[str, str] = {}  # architectures run in this process although workers were asked for, and why
-    payloads: dict[str, bytes] = {}
-    if n_workers > 1:
-        import pickle
-
-        for a in archs:
-            try:
-                payloads[a.label] = pickle.dumps((a.label, a.arch, a.ps))
-            except Exception as exc:  # a class defined in a function, a lambda among its attributes
-                in_here[a.label] = f"cannot be sent to a worker process ({type(exc).__name__}: {exc})"
-        if len(payloads) < 2:
-            for label in payloads:
-                in_here[label] = "the only architecture left for the workers"
-            payloads, n_workers = {}, 1
-        for label, why in in_here.items():
-            say(f"{label} runs in this process: {why}")
+    # architectures run in this process although workers were asked for, and why
+    payloads, in_here, n_workers = _payloads(archs, n_workers)
+    for label, why in in_here.items():
+        say(f"{label} runs in this process: {why}")
     # each worker splits a batch over as many CPU devices as this process does: a variant's
     # arithmetic depends on the layout of the program its batch runs in (the same batch on one
     # device differs from its halves on two at the error control's level, valve_hydrostatic's

@@ -186,6 +186,24 @@ def test_a_worker_error_is_the_same_error(ramp):
     assert raised[0] == raised[1] and "pump.displacment" in raised[0][0]
 
 
+def test_an_architecture_that_does_not_pickle_runs_in_this_process():
+    """An architecture object of a class defined in a function cannot go to a worker: it runs in
+    the study's process, and the manifest's ``study.workers.in_this_process`` says why; with one
+    architecture left to send, nothing goes to workers."""
+    from effcompare.architectures.registry import as_architecture
+    from effcompare.workday import _Arch, _payloads
+
+    arch, ps = as_architecture("dc_pump")
+    local = type("LocalDCPump", (type(arch),), {})(ps)
+    archs = [_Arch(n, *as_architecture(n)) for n in ("valve_hydrostatic", "electric")]
+    payloads, in_here, n = _payloads([*archs, _Arch("dc_pump", local, ps)], 2)
+    assert sorted(payloads) == ["electric", "valve_hydrostatic"] and n == 2
+    assert list(in_here) == ["dc_pump"] and "cannot be sent to a worker process" in in_here["dc_pump"]
+    payloads, in_here, n = _payloads([archs[0], _Arch("dc_pump", local, ps)], 2)
+    assert payloads == {} and n == 1 and set(in_here) == {"dc_pump", "valve_hydrostatic"}
+    assert _payloads(archs, 1) == ({}, {}, 1)
+
+
 def test_bad_input_is_one_sentence(capsys):
     assert main(["study", "--samples", "-3"]) == 2
     assert "--samples" in capsys.readouterr().err
