@@ -211,6 +211,8 @@ def test_bad_input_is_one_sentence(capsys):
     assert "pump.displacment" in capsys.readouterr().err
     assert main(["study", "-a", "dc_pump", "--set", "pump.loss_scale=2"]) == 2  # outside its range
     assert "range" in capsys.readouterr().err
+    assert main(["study", "-a", "dc_pump", "--workers", "0"]) == 2
+    assert "--workers '0' is not allowed" in capsys.readouterr().err
 
 
 def test_parameter_file_range(tmp_path):
