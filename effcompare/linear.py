@@ -483,15 +483,24 @@ def mechanics_jacobian(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(A, b): the mechanics alone linearised at state ``x0`` and joint torque ``torque0``:
     dx/dt = A dx + b dT."""
-
-    def f(x, t):
-        return mech.derivatives(x, t, inp, p)[0]
-
     x0 = jnp.asarray(x0, dtype=float)
     t0 = jnp.asarray(float(torque0))
-    a = jax.jacfwd(f, argnums=0)(x0, t0)
-    b = jax.jacfwd(f, argnums=1)(x0, t0)
+    a, b = _mechanics_jacobians(mech)(x0, t0, inp, p)
     return np.asarray(a), np.asarray(b)
+
+
+@functools.lru_cache(maxsize=8)
+def _mechanics_jacobians(mech: Mechanics) -> jax.stages.Wrapped:
+    """Jitted ``(x, torque, inputs, p) -> (A, b)`` of ``mech`` (one compile per mechanics model and
+    argument types: the operating point and parameters are arguments)."""
+
+    def f(x, t, inp, p):
+        return mech.derivatives(x, t, inp, p)[0]
+
+    def both(x, t, inp, p):
+        return jax.jacfwd(f, argnums=0)(x, t, inp, p), jax.jacfwd(f, argnums=1)(x, t, inp, p)
+
+    return jax.jit(both)
 
 
 def lock_joint(a: np.ndarray, b: np.ndarray, phi: int = 0, phi_dot: int = 1) -> np.ndarray:

@@ -7,6 +7,7 @@ which is continuous across the rows, where the table's slope jumps.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -26,8 +27,16 @@ def _ramp_table():
                        jnp.asarray(z), jnp.asarray(z + np.nan), jnp.asarray(2.5))
 
 
+# jitted once (as the simulation runs it: inside a program, the window traced); called point by point
+_windowed_rate = jax.jit(command_rate)
+_table_rate = jax.jit(lambda cyc, t: command_rate(cyc, t, None))
+
+
 def _rate(cyc, t, w):
-    return np.degrees(np.asarray([command_rate(cyc, jnp.asarray(x), w) for x in np.atleast_1d(t)]))
+    if w is None:
+        return np.degrees(np.asarray([_table_rate(cyc, jnp.asarray(float(x))) for x in np.atleast_1d(t)]))
+    w = jnp.asarray(float(w))
+    return np.degrees(np.asarray([_windowed_rate(cyc, jnp.asarray(float(x)), w) for x in np.atleast_1d(t)]))
 
 
 def test_window_rate_is_the_slope_on_straight_stretches_and_continuous_across_rows():

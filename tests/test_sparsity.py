@@ -23,6 +23,7 @@ from effcompare.solver import (
     model_state_scale,
     run,
 )
+from effcompare.solver import jit as solver_jit
 
 
 def _pattern_str(p):
@@ -109,15 +110,23 @@ def test_model_pattern_holds_every_entry_and_the_compressed_jacobian_is_the_full
     spread = rng.choice([0.01, 0.1, 1.0, 3.0], size=(600, 1))
     zs = np.concatenate([np.asarray(z0[:-1]) + rng.normal(size=(600, n)) * spread,
                          rng.uniform(0.0, float(cyc.duration), (600, 1))], axis=1)
-    g = lambda z: (rhs(z, p, ca), None)  # noqa: E731
-    full = np.asarray(jax.jit(jax.vmap(lambda z: jax.jacfwd(g, has_aux=True)(z)[0]))(jnp.asarray(zs)))
-    jac = sparsity.jacfwd(g, pattern)
-    compressed = np.asarray(jax.jit(jax.vmap(lambda z: jac(z)[0]))(jnp.asarray(zs)))
+    colours = []  # the colour count of the compressed Jacobian (``jac.colours``)
+
+    def both(zs, p, ca):
+        """The full and the compressed Jacobian at every point, in one program compiled as the
+        solver compiles its own (``solver.jit``), the parameters and cycle as its arguments."""
+        g = lambda z: (rhs(z, p, ca), None)  # noqa: E731
+        jac = sparsity.jacfwd(g, pattern)
+        colours.append(jac.colours)
+        full = jax.vmap(lambda z: jax.jacfwd(g, has_aux=True)(z)[0])(zs)
+        return full, jax.vmap(lambda z: jac(z)[0])(zs)
+
+    full, compressed = (np.asarray(a) for a in solver_jit(both)(jnp.asarray(zs), p, ca))
     seen = np.any(full != 0.0, axis=0)
     assert not np.any(seen & ~pattern), "an entry of the Jacobian is outside the structural pattern"
-    assert jac.colours <= pattern.shape[1]
+    assert colours[0] <= pattern.shape[1]
     if arch_name != "electric":  # (electric on the switching mechanics: 8 colours of 8 columns)
-        assert jac.colours < pattern.shape[1]  # fewer tangents than columns: the point of it
+        assert colours[0] < pattern.shape[1]  # fewer tangents than columns: the point of it
     # the same Jacobian: each entry to rounding of its row's largest entry (shared tangents
     # reorder the sums of the forward-mode products, nothing more)
     rowmax = np.max(np.abs(full), axis=2, keepdims=True)
