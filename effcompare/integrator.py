@@ -256,9 +256,9 @@ def simulate(
     initial state, ``m`` the index of time in it; the result is then only {"integrals": ...}
     (effcompare/adjoint.py: the recorded steps again, differentiated in reverse mode).
 
-    ``tol``: the adaptive run's tolerances and step limits as a traced array, in the order of
-    ``options.TRACED`` (``SolverOptions.traced_values``), in place of ``options``' own: compiled
-    programs take them so (``solver._compiled``), and runs that differ only in them share one.
+    ``tol``: the adaptive run's tolerances, step limits and row landing as a traced array, in the
+    order of ``options.TRACED`` (``SolverOptions.traced_values``), in place of ``options``' own:
+    compiled programs take them so (``solver._compiled``), and runs that differ only in them share one.
 
     The integrator's state is ``z = [x / scale, t, Q]``: the scaled model state (architecture,
     mechanics and, with the governed engine, the engine's speed: ``model_initial_state``), time
@@ -407,9 +407,11 @@ def simulate(
     else:
         factor = float(arch.tolerance_factor)  # declared by the contract (architectures/base.py)
         if tol is None:
-            rtol0, atol0, dt0, dt_min, max_step, max_iters = (getattr(options, k) for k in TRACED)
+            rtol0, atol0, dt0, dt_min, max_step, max_iters, _ = (getattr(options, k) for k in TRACED)
+            land_rows = options.lands_on_rows(p)
         else:
-            rtol0, atol0, dt0, dt_min, max_step, max_iters = (tol[i] for i in range(len(TRACED)))
+            rtol0, atol0, dt0, dt_min, max_step, max_iters, land_mode = (tol[i] for i in range(len(TRACED)))
+            land_rows = options.lands_on_rows(p, land_mode)
         rtol, atol = rtol0 * factor * float(arch.rtol_factor), atol0 * factor
         # this cycle's own samples (a batch of cycles shares the longest one's count n_out; a
         # shorter cycle keeps its own output_interval and holds its end state for the rest)
@@ -417,7 +419,6 @@ def simulate(
         interval = duration / n_own
         tgrid = cyc.time
         land = options.record or options.land_on_samples  # time series: steps land on every sample
-        land_rows = options.lands_on_rows(p)
         energy_error = _energy_error(rkeys, rtol, atol)
 
         def attempt(c, t_target):

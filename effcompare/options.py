@@ -1,9 +1,9 @@
 """Solver settings: the integrator, its tolerances and what a run records.
 
 ``SolverOptions`` is a static argument of the compiled simulation (``solver._compiled``), less
-the adaptive tolerances and step limits (``TRACED``), which the program takes as an argument: two
-runs whose options differ only in those share a program. The integrator they configure: effcompare/integrator.py
-and docs/solver.md.
+the adaptive tolerances, step limits and row landing (``TRACED``), which the program takes as an
+argument: two runs whose options differ only in those share a program. The integrator they
+configure: effcompare/integrator.py and docs/solver.md.
 """
 
 from __future__ import annotations
@@ -25,8 +25,10 @@ LANES_MIN_BATCH = 128  # linear_solver="auto": the batch-vectorised elimination 
 
 
 # the adaptive settings a compiled program takes as a traced argument, not as a constant
-# (``SolverOptions.program_options``): tolerances and step limits change no shape of the program
-TRACED = ("rtol", "atol", "dt", "dt_min", "max_step", "max_steps_per_sample")
+# (``SolverOptions.program_options``): tolerances, step limits and the row landing change no shape
+# of the program (``land_on_rows`` as a number: -1 automatic, 1 on the rows, 0 across them; the
+# automatic choice is traced anyway where the architecture has a ``control.rate_window``)
+TRACED = ("rtol", "atol", "dt", "dt_min", "max_step", "max_steps_per_sample", "land_on_rows")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,12 +97,17 @@ class SolverOptions:
         if not self.max_step > 0.0:
             raise ValueError(f"solver max_step must be positive, not {self.max_step!r}")
 
-    def lands_on_rows(self, params: ParamTree) -> bool | jax.Array:
+    def lands_on_rows(self, params: ParamTree, mode: jax.Array | None = None) -> bool | jax.Array:
         """Whether adaptive steps land on the cycle rows for these parameters (``land_on_rows``).
 
         Automatic (None): where the command rate is the table's staircase slope, i.e. without a
         ``control.rate_window`` or with a window of 0. A bool, except for a traced window (inside
-        a jitted run), where it is that variant's traced boolean."""
+        a jitted run), where it is that variant's traced boolean. ``mode``: the setting as a
+        compiled program takes it (``traced_values``: negative automatic, else on the rows where
+        > 0.5) in place of ``land_on_rows``: a traced boolean."""
+        if mode is not None:
+            return jnp.where(mode < 0.0, dataclasses.replace(self, land_on_rows=None).lands_on_rows(params),
+                             mode > 0.5)
         if self.land_on_rows is not None:
             return bool(self.land_on_rows)
         if "control.rate_window" not in params:
@@ -112,16 +119,22 @@ class SolverOptions:
 
     def program_options(self) -> SolverOptions:
         """These options as the static key of a compiled program: an adaptive run takes its
-        tolerances and step limits (``TRACED``) as an argument of the program (``traced_values``),
-        so runs that differ only in them share one program; a fixed-step run's step sets the
-        program's step count and stays static."""
+        tolerances, step limits and row landing (``TRACED``) as an argument of the program
+        (``traced_values``), so runs that differ only in them share one program; a fixed-step
+        run's step sets the program's step count and stays static."""
         if self.method != "adaptive":
             return self
-        return dataclasses.replace(self, rtol=1.0, atol=1.0, dt=1.0, dt_min=1.0, max_step=1.0, max_steps_per_sample=1)
+        return dataclasses.replace(self, rtol=1.0, atol=1.0, dt=1.0, dt_min=1.0, max_step=1.0, max_steps_per_sample=1,
+                                   land_on_rows=None)
 
     def traced_values(self) -> np.ndarray:
-        """The values of ``TRACED`` as the program's argument (float64, in that order)."""
-        return np.array([float(getattr(self, k)) for k in TRACED], dtype=np.float64)
+        """The values of ``TRACED`` as the program's argument (float64, in that order;
+        ``land_on_rows``: -1 for None, else 1 or 0)."""
+
+        def value(v):
+            return -1.0 if v is None else float(v)
+
+        return np.array([value(getattr(self, k)) for k in TRACED], dtype=np.float64)
 
     def for_batch(self, n: int) -> SolverOptions:
         """These options with ``linear_solver="auto"`` resolved for a batch of ``n`` variants."""
