@@ -162,9 +162,15 @@ def test_hydraulic_mode_matches_hand_formula():
     assert abs(abs(got) - omega) / omega < 0.05
 
 
+# the engine at the held speed, as the step response's and the settled run's simulations hold it
+# (the linear model takes the engine speed as an input either way): one architecture, so the
+# linearisations of this file share one compiled Jacobian
+PRESCRIBED = {"engine.governor": "prescribed", **HAND_SET}
+
+
 @pytest.fixture(scope="module")
 def travelling():
-    return ec.linearize("dc_pump", speed_kmh=20.0, overrides=HAND_SET)
+    return ec.linearize("dc_pump", speed_kmh=20.0, overrides=PRESCRIBED)
 
 
 def test_step_response_matches_simulation(travelling):
@@ -197,7 +203,7 @@ def test_step_response_matches_simulation(travelling):
 
     (hold, _), (step, t_rows) = cycle(0.0), cycle(amp)
     # the engine at the cycle's speed, as the linear model holds it (engine speed is its input)
-    case = cases.resolve_case("dc_pump", step, {"engine.governor": "prescribed", **HAND_SET})
+    case = cases.resolve_case("dc_pump", step, PRESCRIBED)
     p = case.paramset.tree()
     outs = solver.run_cycles(case.arch, case.mechanics, p, [hold, step], solver.SolverOptions(rtol=1e-5, atol=1e-5))
     ts = np.asarray(outs[1]["series"]["time_s"])
@@ -264,7 +270,7 @@ def test_state_of_a_settled_run_is_the_held_equilibrium(travelling):
     frame.attrs.update(name="hold_20kmh", source="test: a held command")
     # the cycle's speed as given: a governed engine droops a little under the standby load, and the
     # model at the run's state is then that of the drooped speed, not the held 1500 rpm
-    lin = ec.linearize("dc_pump", cycle=frame, at=5.0, overrides={"engine.governor": "prescribed", **HAND_SET})
+    lin = ec.linearize("dc_pump", cycle=frame, at=5.0, overrides=PRESCRIBED)
     assert lin.operating_point["mechanics"] == "three_dof"
     np.testing.assert_allclose(lin.u0, travelling.u0)
     from effcompare.architectures.registry import as_architecture

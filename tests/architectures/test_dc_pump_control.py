@@ -2,6 +2,7 @@
 hand-set choice, and the damping of the oil-column mode (a linearisation at a state mid-ramp)."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -79,6 +80,15 @@ def test_flow_gain_does_not_change_with_engine_speed(dc_pump):
     assert beta_f == pytest.approx(-float(pf.control.max_swash) * np.tanh(float(pf.control.gain) * err), rel=1e-9)
 
 
+@functools.cache
+def _system_jacobian(arch, mech):
+    """Jitted ``(y, t, p, cycle arrays) -> d(dy/dt)/dy`` of the simulation's right-hand side (one
+    compile per architecture and mechanics, the state and parameters as arguments)."""
+    from effcompare import solver
+
+    return jax.jit(lambda y, t, p, ca: jax.jacfwd(lambda yy: solver._system(arch, mech, p, ca)(yy, t)[0])(y))
+
+
 def _mode(arch, ps, cycle, t_end):
     """Oil-column mode (w_n, zeta) of the frozen-time linearisation at t_end of ``cycle``."""
     from effcompare import solver
@@ -96,8 +106,8 @@ def _mode(arch, ps, cycle, t_end):
     p = ps.tree()
     out = solver.run(arch, mech, p, short)
     y = jnp.asarray(out["final_state"])
-    f = solver._system(arch, mech, p, solver.CycleArrays.for_program(short))
-    jac = np.asarray(jax.jacfwd(lambda yy: f(yy, jnp.asarray(float(short.time[-1])))[0])(y))
+    jac = np.asarray(_system_jacobian(arch, mech)(y, jnp.asarray(float(short.time[-1])), p,
+                                                  solver.CycleArrays.for_program(short)))
     scale = np.asarray(tuple(arch.state_scale) + tuple(mech.state_scale))
     ev = np.linalg.eigvals(jac * scale[None, :] / scale[:, None])
     osc = ev[(ev.imag > 1.0) & (np.abs(ev) < 200.0)]

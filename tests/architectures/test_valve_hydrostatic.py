@@ -7,6 +7,7 @@ the standby power a hand calculation from the parameters gives, static_loading c
 balance within 0.5 % and tracks within the requirement.
 """
 
+import functools
 import math
 
 import jax
@@ -78,6 +79,13 @@ def test_power_closes_exactly_and_losses_nonnegative(model, variant):
         assert np.all(np.asarray(losses) >= -1e-9 * float(scale))
 
 
+@functools.cache
+def _evaluate(arch):
+    """Jitted ``arch.evaluate`` (one compile per architecture: state, inputs and parameters are
+    arguments, shared by the tests of one model)."""
+    return jax.jit(arch.evaluate)
+
+
 def _line_resistance(length, diameter, p):
     # Hagen-Poiseuille, written out here rather than taken from the model
     mu = p.fluid.kinematic_viscosity * p.fluid.density
@@ -88,14 +96,14 @@ def test_throttling_is_sum_of_flow_times_pressure_drop(model):
     """Throttling, line and relief losses rebuilt from the exposed flows and the node pressures."""
     arch, ps = model
     p = ps.tree()
-    ev_fn = jax.jit(lambda x, phi, phid, inp: arch.evaluate(x, phi, phid, inp, p))
+    ev_fn = _evaluate(arch)
     ln = p.lines
     r_sup = _line_resistance(ln.supply_length, ln.supply_diameter, p)
     r_cyl = _line_resistance(ln.length, ln.diameter, p)
     r_ret = r_cyl + _line_resistance(ln.return_length, ln.return_diameter, p)
     p_byp = float(p.excess_flow.bypass_pressure)
     for x, phi, phid, inp in _states(arch, 20, seed=11):
-        ev = ev_fn(x, phi, phid, inp)
+        ev = ev_fn(x, phi, phid, inp, p)
         q = {k[2:-5]: float(v) for k, v in ev.signals.items() if k.startswith("q_") and k.endswith("_m3_s")}
         pP, pCF, pM, pLS, pA, pB = (float(v) for v in x[:6])
         # (flow, pressure drop across the orifice alone): hoses take R*Q of the drop
@@ -146,7 +154,7 @@ def test_metering_flows_follow_the_orifice_law(model):
     x = [160 * BAR, 150 * BAR, 140 * BAR, 139 * BAR, 5 * BAR, 135 * BAR, theta, 0.2]
     if arch.pump_type == "load_sensing":
         x.append(0.8)
-    ev = arch.evaluate(jnp.asarray(x), jnp.asarray(0.1), jnp.asarray(0.2), _inputs(np.random.default_rng(0)), p)
+    ev = _evaluate(arch)(jnp.asarray(x), jnp.asarray(0.1), jnp.asarray(0.2), _inputs(np.random.default_rng(0)), p)
     q = float(ev.signals["q_inlet_m3_s"])
     area = float(su.inlet_area) * (theta - float(su.inlet_open)) / (float(su.inlet_full) - float(su.inlet_open))
     cd, rho = float(su.discharge_coefficient), float(p.fluid.density)
