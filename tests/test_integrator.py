@@ -9,6 +9,8 @@ h lam up to -1e5): L-stability and stiff accuracy keep the error at the level of
 solution's, where a method without them would carry the stiff mode's error along.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
@@ -32,13 +34,19 @@ def _factorize(jac, gh):
     return lambda r: (jsl.lu_solve(lu, r), jnp.asarray(True))
 
 
+@functools.cache
+def _stepper(method):
+    """The jitted step ``(z, h, lam) -> method's outputs`` (one compile per method: the step and
+    the problem's stiffness are arguments)."""
+    return jax.jit(lambda z, h, lam: method(_problem(lam), _factorize, z, h))
+
+
 def _integrate(lam, h, t_end=1.0, method=rodas3_step):
-    g = _problem(lam)
-    step = jax.jit(lambda z: method(g, _factorize, z, h))
+    step = _stepper(method)
     z = jnp.asarray([0.0, 0.0])
     est = []
     for _ in range(int(round(t_end / h))):
-        z, err, _, ok, _, _ = step(z)
+        z, err, _, ok, _, _ = step(z, np.float64(h), np.float64(lam))
         assert bool(ok)
         est.append(abs(float(err[0])))
     return float(z[0]) - np.sin(float(z[1])), max(est)
