@@ -280,3 +280,24 @@ def test_state_of_a_settled_run_is_the_held_equilibrium(travelling):
     print("state difference / scale:", np.abs(lin.x0 - travelling.x0) / scale, "residual", lin.residual)
     assert np.all(np.abs(lin.x0 - travelling.x0) / scale < 1e-5)  # measured below 2e-8
     np.testing.assert_allclose(np.sort_complex(lin.eigenvalues), np.sort_complex(travelling.eigenvalues), rtol=1e-4)
+
+
+def test_the_governed_engine_gives_the_prescribed_linear_model(travelling):
+    """The linear model takes the engine speed as an input, so a governed engine (the default)
+    and a prescribed one linearise to the same model at the same held point (the tolerances of
+    the settled-run test above: the operating points are each found to the Newton tolerance)."""
+    from effcompare.architectures.registry import as_architecture
+    from effcompare.mechanics import MODELS
+
+    governed = ec.linearize("dc_pump", speed_kmh=20.0, overrides=HAND_SET)
+    assert governed.state_names == travelling.state_names and governed.input_names == travelling.input_names
+    np.testing.assert_allclose(governed.u0, travelling.u0)
+    scale = np.array([*as_architecture("dc_pump")[0].state_scale, *MODELS["three_dof"].state_scale])
+    print("state difference / scale:", np.abs(governed.x0 - travelling.x0) / scale)
+    for name in ("A", "B"):  # equal to rounding (measured: equal)
+        ref = getattr(travelling, name)
+        np.testing.assert_allclose(getattr(governed, name), ref, rtol=1e-9, atol=1e-9 * np.max(np.abs(ref)),
+                                   err_msg=name)
+    assert np.all(np.abs(governed.x0 - travelling.x0) / scale < 1e-5)
+    np.testing.assert_allclose(np.sort_complex(governed.eigenvalues), np.sort_complex(travelling.eigenvalues),
+                               rtol=1e-4)
