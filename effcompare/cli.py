@@ -424,9 +424,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="parameters per architecture whose range ends are simulated for sensitivity.csv, those of "
                    "largest linearised effect (default 12; 'all'); the others' ends are linear estimates")
     p.add_argument("--workers", default="auto", metavar="N|auto",
-                   help="local worker processes that run the architectures side by side, each with cores / N CPU "
-                   "devices (default auto: one per available core, at most one per architecture; 1 runs in this "
-                   "process)")
+                   help="local worker processes that run the architectures side by side, each splitting its batches "
+                   "over as many CPU devices as this process, so the files are those of --workers 1 (default "
+                   "auto: one per available core, at most one per architecture; 1 runs in this process)")
     common(p)
     p.set_defaults(func=cmd_study)
     p = sub.add_parser("tune", help="tune an architecture's controller gains on cycles by gradients through the "
