@@ -628,7 +628,7 @@ def simulate_cases(
         groups.values(),
         key=lambda idx: (
             -sum(cases[i].cycle.duration for i in idx)
-            / float(getattr(cases[idx[0]].arch, "tolerance_factor", 1.0)) ** 0.5
+            / float(cases[idx[0]].arch.tolerance_factor) ** 0.5
         ),
     )
     n = max(1, min(int(workers), len(jobs)))
@@ -808,7 +808,7 @@ def manifest(
             **(
                 {
                     "tolerance_factor_by_architecture": {
-                        c.arch_label: float(getattr(c.arch, "tolerance_factor", 1.0))
+                        c.arch_label: float(c.arch.tolerance_factor)
                         for c in cases
                         if c.arch is not None
                     }

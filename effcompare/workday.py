@@ -525,7 +525,7 @@ def _cost(a: _Arch) -> tuple[float, int]:
     """Order of an architecture's work, largest first: its solver's tolerance factor (a tighter
     one takes more steps: valve_hydrostatic's 0.1 makes its derivative pass the longest), then
     its count of uncertain parameters."""
-    return (float(getattr(a.arch, "tolerance_factor", 1.0)) ** -0.5, len(uncertain_paths(a.ps)))
+    return (float(a.arch.tolerance_factor) ** -0.5, len(uncertain_paths(a.ps)))
 
 
 def _on_pool(pool, jobs: Sequence[tuple[str, Any, tuple]]) -> dict[str, Any]:
