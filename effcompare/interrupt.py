@@ -31,22 +31,26 @@ if TYPE_CHECKING:
 _INSTALLED = False
 
 
-def _terminate_children() -> None:
-    import multiprocessing
-
-    children = multiprocessing.active_children()
-    for p in children:
+def terminate(processes) -> None:
+    """Terminate ``processes`` (multiprocessing processes), then kill any still alive after 1 s."""
+    for p in processes:
         try:
             p.terminate()
         except Exception:  # already gone
             pass
-    for p in children:
+    for p in processes:
         p.join(timeout=1.0)
         if p.is_alive():
             try:
                 p.kill()
             except Exception:
                 pass
+
+
+def _terminate_children() -> None:
+    import multiprocessing
+
+    terminate(multiprocessing.active_children())
 
 
 def stop(signum: int) -> None:

@@ -114,17 +114,8 @@ def spawn_pool(n_workers: int, devices: int | None = None) -> ProcessPoolExecuto
 def end_pool(pool: ProcessPoolExecutor) -> None:
     """Stop a pool now: its queued work cancelled, its processes terminated (a running task is
     not waited for), so that leaving its ``with`` block does not wait for them."""
+    from .interrupt import terminate
+
     processes = list((getattr(pool, "_processes", None) or {}).values())
     pool.shutdown(wait=False, cancel_futures=True)
-    for p in processes:
-        try:
-            p.terminate()
-        except Exception:  # already gone
-            pass
-    for p in processes:
-        p.join(timeout=1.0)
-        if p.is_alive():
-            try:
-                p.kill()
-            except Exception:
-                pass
+    terminate(processes)
