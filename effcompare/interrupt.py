@@ -26,12 +26,14 @@ import threading
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    import multiprocessing.process
+    from collections.abc import Iterable
     from concurrent.futures import ProcessPoolExecutor
 
 _INSTALLED = False
 
 
-def terminate(processes) -> None:
+def terminate(processes: Iterable[multiprocessing.process.BaseProcess]) -> None:
     """Terminate ``processes`` (multiprocessing processes), then kill any still alive after 1 s."""
     for p in processes:
         try:
