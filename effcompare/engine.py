@@ -432,7 +432,8 @@ class Engine:
     ) -> tuple[jax.Array, jax.Array]:
         """(speed [rad/s], brake torque [N m]) of the same engine without the steering load: the
         steady speed under the base load alone (the set point with the ``base_load`` reference)
-        and the base torque plus the torque that follows the set point's slope, J d(omega_s)/dt."""
+        and the base torque plus the torque that follows the set point's rate, J d(omega_s)/dt
+        (``set_rate``: lookup.table_rate of the cycle's engine speed)."""
         return self.initial_speed(omega_set, base_torque, p), base_torque + p.engine.inertia * set_rate
 
     def governed_fuel_rates(

@@ -73,7 +73,7 @@ import numpy as np
 
 from . import linalg, sparsity
 from .engine import engine_model
-from .lookup import CycleArrays, _interp_index, _slope_at, inputs_at, row_index
+from .lookup import CycleArrays, inputs_at, row_index, table_rate
 from .mechanics import Inputs, Mechanics
 from .options import TRACED, SolverOptions
 from .rosenbrock import GAMMA, rodas3_step, rodas4_step
@@ -138,7 +138,7 @@ def _system(arch, mech: Mechanics, p, cyc: CycleArrays):
         engine_signals: dict = {}
         if governed:
             domega, brake, steer = engine.speed_derivative(omega, omega_set, inp.base_torque, ev.shaft_power, p)
-            set_rate = _slope_at(_interp_index(cyc, t), cyc.time, cyc.engine_speed)  # d(omega_s)/dt
+            set_rate = table_rate(cyc, cyc.engine_speed, t)  # d(omega_s)/dt
             omega_free, torque_free = engine.free_operating_point(omega_set, set_rate, inp.base_torque, p)
             fuel_steer, fuel_machine = engine.governed_fuel_rates(omega, brake, omega_free, torque_free, p)
             droop = (omega_set - omega) / omega_set

@@ -218,6 +218,29 @@ def _slope_at(i, tgrid, values):
     return (values[i] - values[i - 1]) / (tgrid[i] - tgrid[i - 1])
 
 
+# [s] the window of the rates the model takes of the cycle's speed and engine-speed columns (the
+# vehicle's acceleration, the governor set point's rate): the cycles' row spacing and the
+# controllers' command-rate window (``control.rate_window``, 20 ms)
+TABLE_RATE_WINDOW = 0.02
+
+
+def table_rate(cyc: CycleArrays, values: jax.Array, t: jax.Array, i: jax.Array | None = None,
+               window: Real = TABLE_RATE_WINDOW) -> jax.Array:
+    """The rate of a cycle column (``values``, one per row) at ``t``: its change over the last
+    ``window`` seconds, (v(t) - v(t - window)) / window (before the first row the column is
+    that row's). On a straight stretch of the table it is the slope; across a row it ramps from
+    one segment's slope to the next within ``window`` (continuous, piecewise linear). The slope of
+    the linear interpolation itself is a staircase that jumps at every row: taken as the
+    vehicle's acceleration and the set point's rate it made the right-hand side jump at every row
+    of a speed or engine-speed change, and the adaptive steps fell to ``dt_min`` at each
+    (short_loading, dc_pump: 6,200 accepted steps, 2,000 of them at 1e-7 s; 2,000 with the
+    window, none below 0.2 ms). It lags the slope by ``window`` / 2 across a corner.
+    ``i``: t's row index (``_interp_index``), when the caller has it."""
+    i = _interp_index(cyc, t) if i is None else i
+    back = t - window
+    return (_interp_at(i, t, cyc.time, values) - _interp_at(_interp_index(cyc, back), back, cyc.time, values)) / window
+
+
 def command_rate(cyc: CycleArrays, t: jax.Array, window: Real | None, i: jax.Array | None = None) -> jax.Array:
     """The articulation command's rate as the controller sees it [rad/s].
 
@@ -236,10 +259,7 @@ def command_rate(cyc: CycleArrays, t: jax.Array, window: Real | None, i: jax.Arr
     slope = _slope_at(i, cyc.time, cyc.cmd)
     if window is None:
         return slope
-    w = jnp.where(window > 0.0, window, 1.0)
-    windowed = (
-        _interp_at(i, t, cyc.time, cyc.cmd) - _interp_at(_interp_index(cyc, t - w), t - w, cyc.time, cyc.cmd)
-    ) / w
+    windowed = table_rate(cyc, cyc.cmd, t, i, jnp.where(window > 0.0, window, 1.0))
     return jnp.where(window > 0.0, windowed, slope)  # 0: the table's slope
 
 
@@ -257,7 +277,7 @@ def inputs_at(cyc: CycleArrays, t: jax.Array, p: ParamTree, mechanics: Mechanics
         articulation_cmd=interp(cyc.cmd),
         articulation_cmd_rate=command_rate(cyc, t, window, i),
         speed=interp(cyc.speed),
-        acceleration=_slope_at(i, tg, cyc.speed),
+        acceleration=table_rate(cyc, cyc.speed, t, i),
         engine_speed=interp(cyc.engine_speed),
         base_torque=interp(cyc.base_torque),
         tire_friction=mu,

@@ -40,6 +40,7 @@ from .lookup import (  # noqa: F401
     PROGRAM_ROWS_MIN,
     ROW_LOOKUP_CORRECTIONS,
     ROW_LOOKUP_MAX_BINS,
+    TABLE_RATE_WINDOW,
     CycleArrays,
     _bucket,
     command_rate,
@@ -47,6 +48,7 @@ from .lookup import (  # noqa: F401
     program_rows,
     row_index,
     row_lookup,
+    table_rate,
 )
 from .options import LANES_MIN_BATCH, SolverOptions  # noqa: F401
 from .params import tracing

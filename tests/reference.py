@@ -7,12 +7,13 @@ tolerance, so the fixed-step ROS2 result can be checked against it. Differences 
 * adaptive, error-controlled steps (Radau by default, with the exact ``jax.jacfwd`` Jacobian);
 * every entry of ``aux["rates"]`` is a quadrature state of the ODE, so the energy integrals come
   out of the solver under the same error control as the state (no trapezoid on a fixed grid);
-* the cycle's kinks are honoured: the interval is split at every cycle row (``cycle.time``) and,
-  where the architecture differentiates its command over ``control.rate_window`` w
-  (``solver.command_rate``), at every row + w as well (the command rate's kinks), and the
-  solver restarts at each (``pieces``). Inside a piece that lies in segment k the right-hand side
-  sees the cycle with its rows after k+1 moved onto segment k's lines, so the piecewise-constant
-  rates (``acceleration``; the command rate without a window) keep segment k's value up to and
+* the cycle's kinks are honoured: the interval is split at every cycle row (``cycle.time``), at
+  every row + 20 ms (``solver.TABLE_RATE_WINDOW``: the kinks of the acceleration and the set
+  point's rate, ``solver.table_rate``) and, where the architecture differentiates its command
+  over ``control.rate_window`` w (``solver.command_rate``), at every row + w as well (the command
+  rate's kinks), and the solver restarts at each (``pieces``). Inside a piece that lies in
+  segment k the right-hand side sees the cycle with its rows after k+1 moved onto segment k's
+  lines, so the piecewise-constant rate (the command rate without a window) keeps segment k's value up to and
   including the right end of the piece (the full cycle would switch to segment k+1 exactly at
   t_{k+1}, where Radau's last stage sits). Up to the piece's end every input is the full cycle's
   (the command rate looks back, never ahead), so the problem is identical, piece by piece.
@@ -34,7 +35,15 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from effcompare.solver import CycleArrays, _system, inputs_at, jit, model_initial_state, model_state_scale
+from effcompare.solver import (
+    TABLE_RATE_WINDOW,
+    CycleArrays,
+    _system,
+    inputs_at,
+    jit,
+    model_initial_state,
+    model_state_scale,
+)
 
 _COLUMNS = ("articulation_cmd", "speed", "engine_speed", "base_torque", "tire_friction")
 
@@ -93,13 +102,15 @@ def rate_window(params) -> float | None:
 
 
 def pieces(cyc: CycleArrays, window: float | None = None, merge: float = 1e-9) -> list[tuple[float, float, int]]:
-    """(start, end, segment) of every piece between the inputs' kinks: the cycle rows and, with a
-    command-rate ``window``, every row + ``window`` (a point within ``merge`` of a row is the row)."""
+    """(start, end, segment) of every piece between the inputs' kinks: the cycle rows, every row +
+    ``TABLE_RATE_WINDOW`` and, with a command-rate ``window``, every row + ``window`` (a point
+    within ``merge`` of a row, or of another kink, is that point)."""
     t = np.asarray(cyc.time, dtype=float)
     duration = float(cyc.duration)
-    pts = t[t <= duration + merge]
-    if window:
-        extra = pts + window
+    rows = t[t <= duration + merge]
+    pts = rows
+    for w in sorted({TABLE_RATE_WINDOW, *([window] if window else [])}):
+        extra = rows + w
         extra = extra[(extra < duration - merge)]
         extra = extra[np.min(np.abs(extra[:, None] - pts[None, :]), axis=1) > merge] if extra.size else extra
         pts = np.unique(np.concatenate([pts, extra]))

@@ -14,7 +14,7 @@ import pytest
 
 from effcompare.architectures.registry import resolve_architecture
 from effcompare.cycles import resolve_cycle
-from effcompare.solver import CycleArrays, SolverOptions, command_rate
+from effcompare.solver import TABLE_RATE_WINDOW, CycleArrays, SolverOptions, command_rate, table_rate
 from tests.reference import _piece, pieces, rate_window
 
 
@@ -58,6 +58,37 @@ def test_window_rate_is_the_slope_on_straight_stretches_and_continuous_across_ro
     assert r.min() >= -1e-9 and r.max() <= 20.0 + 1e-9
 
 
+_column_rate = jax.jit(lambda cyc, values, t: table_rate(cyc, values, t))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_table_rate_of_a_random_table_is_continuous_and_the_slope_on_straight_stretches(seed):
+    """The vehicle's acceleration and the set point's rate (solver.table_rate): on a random
+    piecewise-linear column, the slope wherever the last 20 ms lie in one segment, the mean
+    slope over the last 20 ms everywhere, and continuous at every row where the slope jumps."""
+    rng = np.random.default_rng(seed)
+    print("seed", seed)
+    t = np.concatenate([[0.0], np.cumsum(rng.uniform(0.005, 0.2, 40))])
+    v = np.cumsum(rng.normal(0.0, 1.0, t.size))
+    z = np.zeros_like(t)
+    cyc = CycleArrays(jnp.asarray(t), jnp.asarray(z), jnp.asarray(v), jnp.asarray(z + 150.0),
+                      jnp.asarray(z), jnp.asarray(z + np.nan), jnp.asarray(t[-1]))
+    values, w = jnp.asarray(v), TABLE_RATE_WINDOW
+
+    def rate(x):
+        return float(_column_rate(cyc, values, jnp.asarray(float(x))))
+
+    x = rng.uniform(w, t[-1], 200)
+    mean_slope = (np.interp(x, t, v) - np.interp(x - w, t, v)) / w
+    np.testing.assert_allclose([rate(xi) for xi in x], mean_slope, rtol=1e-9, atol=1e-9)
+    slopes = np.diff(v) / np.diff(t)
+    for k in range(1, t.size - 1):
+        if t[k] - t[k - 1] > w:  # the last 20 ms before row k in segment k - 1: its slope
+            assert rate(t[k] - 1e-6) == pytest.approx(slopes[k - 1], rel=1e-6, abs=1e-6)
+        jump = abs(rate(t[k] + 1e-9) - rate(t[k] - 1e-9))
+        assert jump < 1e-6 * (1.0 + np.max(np.abs(slopes))), (t[k], jump)
+
+
 def test_window_zero_is_the_tables_slope():
     cyc = _ramp_table()
     t = np.linspace(0.0, 2.5, 251)
@@ -75,20 +106,23 @@ def test_architectures_with_a_rate_window_cross_the_rows_the_others_land():
         assert SolverOptions(land_on_rows=False).lands_on_rows(p) is False
 
 
-def test_reference_pieces_split_at_rows_and_rows_plus_window():
+@pytest.mark.parametrize("window", [0.02, 0.005, None])
+def test_reference_pieces_split_at_rows_and_rows_plus_window(window):
     cyc = CycleArrays.from_cycle(resolve_cycle("static_loading"))
     t = np.asarray(cyc.time)
-    split = pieces(cyc, 0.02)
+    split = pieces(cyc, window)
     starts = np.array([a for a, _, _ in split] + [split[-1][1]])
     assert np.all(np.diff(starts) > 0) and starts[0] == 0.0 and starts[-1] == pytest.approx(float(cyc.duration))
-    # every row and every row + w inside the cycle is a break (within the merge distance)
-    for x in np.concatenate([t, t[t + 0.02 < float(cyc.duration)] + 0.02]):
+    # every row, every row + the table rates' window (solver.table_rate) and every row + the
+    # command rate's window inside the cycle is a break (within the merge distance), and no other
+    kinks = [t] + [t[t + w < float(cyc.duration)] + w for w in {TABLE_RATE_WINDOW, window} if w]
+    for x in np.concatenate(kinks):
         assert np.min(np.abs(starts - x)) <= 1e-9, x
+    expected = np.unique(np.round(np.concatenate(kinks), 9))
+    assert starts.size == expected[expected <= float(cyc.duration) + 1e-9].size
     # each piece's segment holds the piece
     for a, b, k in split:
         assert t[k] - 1e-9 <= a and b <= t[k + 1] + 1e-9
-    # rows only without a window
-    assert len(pieces(cyc, None)) == t.size - 1
 
 
 def test_reference_piece_is_the_cycle_up_to_its_segment_end_and_continues_its_line():

@@ -19,7 +19,7 @@ class Inputs(NamedTuple):
     articulation_cmd: jnp.ndarray  # [rad]
     articulation_cmd_rate: jnp.ndarray  # [rad/s]
     speed: jnp.ndarray  # [m/s]
-    acceleration: jnp.ndarray  # [m/s^2]
+    acceleration: jnp.ndarray  # [m/s^2] the speed's rate over the last 20 ms (lookup.table_rate)
     engine_speed: jnp.ndarray  # [rad/s]
     base_torque: jnp.ndarray  # [N m]
     tire_friction: jnp.ndarray  # [-]
