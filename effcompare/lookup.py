@@ -229,12 +229,12 @@ def table_rate(cyc: CycleArrays, values: jax.Array, t: jax.Array, i: jax.Array |
     """The rate of a cycle column (``values``, one per row) at ``t``: its change over the last
     ``window`` seconds, (v(t) - v(t - window)) / window (before the first row the column is
     that row's). On a straight stretch of the table it is the slope; across a row it ramps from
-    one segment's slope to the next within ``window`` (continuous, piecewise linear). The slope of
-    the linear interpolation itself is a staircase that jumps at every row: taken as the
-    vehicle's acceleration and the set point's rate it made the right-hand side jump at every row
-    of a speed or engine-speed change, and the adaptive steps fell to ``dt_min`` at each
-    (short_loading, dc_pump: 6,200 accepted steps, 2,000 of them at 1e-7 s; 2,000 with the
-    window, none below 0.2 ms). It lags the slope by ``window`` / 2 across a corner.
+    one segment's slope to the next within ``window`` (continuous, piecewise linear), and lags
+    the slope by ``window`` / 2 across a corner. The slope of the linear interpolation itself is
+    a staircase that jumps at every row: as the vehicle's acceleration and the set point's rate
+    it would make the right-hand side jump at every row of a speed or engine-speed change, and
+    the adaptive steps fall to ``dt_min`` at each (short_loading, dc_pump, no time series: 6,200
+    accepted steps, 2,000 of them at 1e-7 s, against 2,033 with the window, none below 0.2 ms).
     ``i``: t's row index (``_interp_index``), when the caller has it."""
     i = _interp_index(cyc, t) if i is None else i
     back = t - window

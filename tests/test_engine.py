@@ -308,9 +308,9 @@ def test_governed_run_closes_the_engine_energy_balance(dc_pump, native):
 
 def test_prescribed_speed_reproduces_the_model_without_an_engine_state(native):
     """engine.governor = prescribed is the speed-given model: no engine state, the cycle's speed,
-    and the same numbers as that model gives on this cycle (computed by it, to the last digit, with
-    the code before the engine state existed). electric: its controller is the one of that code
-    (dc_pump's default controller has changed since)."""
+    and that model's numbers on this cycle to the last digit (recorded with the vehicle's
+    acceleration as the speed's 20 ms rate, solver.table_rate). electric: its controller is the
+    one the numbers were first recorded with (dc_pump's default controller has changed since)."""
     from effcompare import cases as study
     from effcompare.solver import SolverOptions
 
@@ -319,16 +319,16 @@ def test_prescribed_speed_reproduces_the_model_without_an_engine_state(native):
     assert "engine_brake" not in out["integrals"] and "engine_speed_end" not in out
     assert math.isnan(row["engine_droop_max_pct"]) and row["engine_speed_min_rpm"] == pytest.approx(1500.0)
     reference = {
-        "shaft_energy_J": 796.5152966187748,
-        "actuator_work_J": 3.3673790115796187,
-        "loss_electric_J": 783.0700230921539,
-        "fuel_g": 0.0411607781008381,
-        "machine_fuel_g": 2.9029623919977614,
-        "tracking_max_deg": 0.06076319138075746,
+        "shaft_energy_J": 796.5300990005682,
+        "actuator_work_J": 3.3675203628781074,
+        "loss_electric_J": 783.0863304953093,
+        "fuel_g": 0.04116153729570358,
+        "machine_fuel_g": 2.902962854120279,
+        "tracking_max_deg": 0.05979487931676798,
     }
     for k, v in reference.items():
         assert row[k] == pytest.approx(v, rel=1e-12), k
-    assert row["solver_steps"] == 519
+    assert row["solver_steps"] == 517
 
 
 def test_savings_against_the_baseline():

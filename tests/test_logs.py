@@ -201,7 +201,12 @@ def test_log_errors(pair, edit_log, edit_map, where, fragment):
 
 @pytest.mark.slow
 def test_log_simulates_like_native(pair, dc_pump):
-    """dc_pump on the native cycle and on the same cycle imported as a log: the same summary."""
+    """dc_pump on the native cycle and on the same cycle imported as a log: the same summary,
+    within the adaptive solver's error control. The log's columns are the native ones to 1e-11
+    (test_log_equals_native), not bit for bit (its units are converted), and a rounding
+    difference can flip one accept decision and send the rest of the run along other steps
+    (docs/solver.md): measured 2.2e-6 of the shaft energy on the largest energy difference, 9.5e-4
+    relative on the other figures (extrema and margins are taken at the steps)."""
     from effcompare import cases as study
     from effcompare.solver import SolverOptions
 
@@ -214,7 +219,13 @@ def test_log_simulates_like_native(pair, dc_pump):
     ]
     a, b = rows
     assert a["status"] == b["status"] == "ok", (a["reason"], b["reason"])
+    shaft = a["shaft_energy_J"]
+    assert shaft > 10.0  # it did steer
     for k, v in a.items():
-        if isinstance(v, float) and k != "balance_residual_J" and np.isfinite(v):
-            assert b[k] == pytest.approx(v, rel=1e-8, abs=1e-9), k
-    assert a["shaft_energy_J"] > 10.0  # it did steer
+        if not isinstance(v, float) or not np.isfinite(v) or k.startswith("solver_") or "residual" in k:
+            continue  # the steps themselves, and the balances' rounding
+        if k.endswith("_J"):  # every energy within the error control of the steering's shaft energy
+            assert abs(b[k] - v) <= 1e-5 * shaft, k
+        else:
+            assert b[k] == pytest.approx(v, rel=2e-3, abs=1e-9), k
+    assert abs(a["balance_residual_rel"]) < 1e-6 and abs(b["balance_residual_rel"]) < 1e-6
