@@ -234,7 +234,7 @@ def table_rate(cyc: CycleArrays, values: jax.Array, t: jax.Array, i: jax.Array |
     a staircase that jumps at every row: as the vehicle's acceleration and the set point's rate
     it would make the right-hand side jump at every row of a speed or engine-speed change, and
     the adaptive steps fall to ``dt_min`` at each (short_loading, dc_pump, no time series: 6,200
-    accepted steps, 2,000 of them at 1e-7 s, against 2,033 with the window, none below 0.2 ms).
+    accepted steps, 2,166 of them under 10 us, against 2,033 with the window, none below 0.2 ms).
     ``i``: t's row index (``_interp_index``), when the caller has it."""
     i = _interp_index(cyc, t) if i is None else i
     back = t - window
