@@ -256,9 +256,10 @@ def simulate(
     initial state, ``m`` the index of time in it; the result is then only {"integrals": ...}
     (effcompare/adjoint.py: the recorded steps again, differentiated in reverse mode).
 
-    ``tol``: the adaptive run's tolerances, step limits and row landing as a traced array, in the
-    order of ``options.TRACED`` (``SolverOptions.traced_values``), in place of ``options``' own:
-    compiled programs take them so (``solver._compiled``), and runs that differ only in them share one.
+    ``tol``: the adaptive run's tolerances, step limits and row and sample landings as a traced
+    array, in the order of ``options.TRACED`` (``SolverOptions.traced_values``), in place of
+    ``options``' own: compiled programs take them so (``solver._compiled``), and runs that differ
+    only in them share one.
 
     The integrator's state is ``z = [x / scale, t, Q]``: the scaled model state (architecture,
     mechanics and, with the governed engine, the engine's speed: ``model_initial_state``), time
@@ -407,24 +408,27 @@ def simulate(
     else:
         factor = float(arch.tolerance_factor)  # declared by the contract (architectures/base.py)
         if tol is None:
-            rtol0, atol0, dt0, dt_min, max_step, max_iters, _ = (getattr(options, k) for k in TRACED)
+            rtol0, atol0, dt0, dt_min, max_step, max_iters, _, _ = (getattr(options, k) for k in TRACED)
             land_rows = options.lands_on_rows(p)
+            land = options.record or options.land_on_samples  # time series: steps land on every sample
         else:
-            rtol0, atol0, dt0, dt_min, max_step, max_iters, land_mode = (tol[i] for i in range(len(TRACED)))
+            rtol0, atol0, dt0, dt_min, max_step, max_iters, land_mode, land_samples = (
+                tol[i] for i in range(len(TRACED)))
             land_rows = options.lands_on_rows(p, land_mode)
+            # time series: steps land on every sample; without, where the traced setting says so
+            land = True if options.record else land_samples > 0.5
         rtol, atol = rtol0 * factor * float(arch.rtol_factor), atol0 * factor
         # this cycle's own samples (a batch of cycles shares the longest one's count n_out; a
         # shorter cycle keeps its own output_interval and holds its end state for the rest)
         n_own = jnp.maximum(1, jnp.ceil(duration / options.output_interval - 1e-9)).astype(jnp.int32)
         interval = duration / n_own
         tgrid = cyc.time
-        land = options.record or options.land_on_samples  # time series: steps land on every sample
         energy_error = _energy_error(rkeys, rtol, atol)
 
         def attempt(c, t_target):
             z, ext, h, alive, st, iters = c
             t = z[m]
-            t_stop = t_target if land else duration
+            t_stop = jnp.where(land, t_target, duration)
             if land_rows is not False:  # the next cycle row after t: the inputs' slopes jump there
                 row = jnp.clip(row_index(cyc, t + _T_EPS), 0, tgrid.shape[0] - 1)
                 t_row = jnp.minimum(t_stop, jnp.where(tgrid[row] > t, tgrid[row], t_stop))
@@ -499,7 +503,8 @@ def simulate(
                 t = c[0][m]
                 reached = t >= t_target - _T_EPS
                 # without landing a step may pass several samples: k follows the time
-                k_new = k + 1 if land else jnp.minimum(jnp.floor((t + _T_EPS) / interval).astype(k.dtype), n_own - 1)
+                k_new = jnp.where(land, k + 1,
+                                  jnp.minimum(jnp.floor((t + _T_EPS) / interval).astype(k.dtype), n_own - 1))
                 return c[:-1] + (jnp.where(reached, 0, c[-1]), jnp.where(reached, k_new, k))
 
             c = jax.lax.while_loop(

@@ -1,9 +1,9 @@
 """Solver settings: the integrator, its tolerances and what a run records.
 
 ``SolverOptions`` is a static argument of the compiled simulation (``solver._compiled``), less
-the adaptive tolerances, step limits and row landing (``TRACED``), which the program takes as an
-argument: two runs whose options differ only in those share a program. The integrator they
-configure: effcompare/integrator.py and docs/solver.md.
+the adaptive tolerances, step limits and row and sample landings (``TRACED``), which the program
+takes as an argument: two runs whose options differ only in those share a program. The
+integrator they configure: effcompare/integrator.py and docs/solver.md.
 """
 
 from __future__ import annotations
@@ -25,10 +25,12 @@ LANES_MIN_BATCH = 128  # linear_solver="auto": the batch-vectorised elimination 
 
 
 # the adaptive settings a compiled program takes as a traced argument, not as a constant
-# (``SolverOptions.program_options``): tolerances, step limits and the row landing change no shape
-# of the program (``land_on_rows`` as a number: -1 automatic, 1 on the rows, 0 across them; the
-# automatic choice is traced anyway where the architecture has a ``control.rate_window``)
-TRACED = ("rtol", "atol", "dt", "dt_min", "max_step", "max_steps_per_sample", "land_on_rows")
+# (``SolverOptions.program_options``): tolerances, step limits and the row and sample landings
+# change no shape of the program (``land_on_rows`` as a number: -1 automatic, 1 on the rows, 0
+# across them; the automatic choice is traced anyway where the architecture has a
+# ``control.rate_window``; ``land_on_samples`` 1 or 0, a run with time series lands on its samples
+# whatever it says)
+TRACED = ("rtol", "atol", "dt", "dt_min", "max_step", "max_steps_per_sample", "land_on_rows", "land_on_samples")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,17 +121,17 @@ class SolverOptions:
 
     def program_options(self) -> SolverOptions:
         """These options as the static key of a compiled program: an adaptive run takes its
-        tolerances, step limits and row landing (``TRACED``) as an argument of the program
-        (``traced_values``), so runs that differ only in them share one program; a fixed-step
-        run's step sets the program's step count and stays static."""
+        tolerances, step limits and row and sample landings (``TRACED``) as an argument of the
+        program (``traced_values``), so runs that differ only in them share one program; a
+        fixed-step run's step sets the program's step count and stays static."""
         if self.method != "adaptive":
             return self
         return dataclasses.replace(self, rtol=1.0, atol=1.0, dt=1.0, dt_min=1.0, max_step=1.0, max_steps_per_sample=1,
-                                   land_on_rows=None)
+                                   land_on_rows=None, land_on_samples=False)
 
     def traced_values(self) -> np.ndarray:
         """The values of ``TRACED`` as the program's argument (float64, in that order;
-        ``land_on_rows``: -1 for None, else 1 or 0)."""
+        ``land_on_rows``: -1 for None, else 1 or 0; ``land_on_samples``: 1 or 0)."""
 
         def value(v):
             return -1.0 if v is None else float(v)

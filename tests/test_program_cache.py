@@ -146,6 +146,9 @@ def test_tolerances_are_arguments_of_the_program(run_case, traces):
     opts = SolverOptions(rtol=1e-5, atol=1e-5, max_step=0.004, dt=1e-5)  # shorter than a sample
     assert opts.program_options() == SolverOptions().program_options()
     assert SolverOptions(method="fixed", dt=1e-3).program_options() == SolverOptions(method="fixed", dt=1e-3)
+    # landing on the output samples too (tests/test_vectorized.py runs both on one program)
+    assert (SolverOptions(record=False, land_on_samples=True).program_options()
+            == SolverOptions(record=False).program_options())
     tight, _, raw_tight = run_case("dc_pump", "lane_change_20kmh", solver=dataclasses.asdict(opts))
     assert traces["n"] == before
     assert tight["status"] == "ok" and tight["solver_steps"] > 1.5 * default["solver_steps"]

@@ -74,7 +74,10 @@ def test_vmap_equals_loop(dc_pump):
     # and both within 0.25 % of a solve at rtol 1e-6), and no step longer than max_step
     sweep = SolverOptions(record=False)
     assert not sweep.land_on_samples
+    misses = solver._program.cache_info().misses
     out_n = run(arch, mech, batch, cyc, sweep, batched=True)
+    # the landing is an argument of the program (options.TRACED): the landing batch's program ran it
+    assert solver._program.cache_info().misses == misses
     assert np.all(out_n["solver"]["steps"] < out_r["solver"]["steps"])
     assert np.all(out_n["solver"]["max_step"] <= sweep.max_step * (1 + 1e-12))
     shaft = out_r["integrals"]["shaft"]
