@@ -144,18 +144,41 @@ def _default_integral_scales(keys, rates0: Mapping[str, float], duration: float)
 
 def _functions(arch, mech, n: int, params, cyc: CycleArrays):
     """(rhs, jac, signals, keys): the jitted right-hand side of the state and its energy
-    integrals, its Jacobian, and the rates and stored energy at a state, as functions of (state,
-    t, params, cycle arrays); one set per (architecture, mechanics, state size) in a process
-    (``_jitted``), so that the solves of one model compile once. ``t`` is passed as a float64
-    scalar every time (scipy hands over Python and numpy floats: two argument types, two
-    compiles)."""
+    integrals and its Jacobian, as functions of (state, t, cycle arrays), and the rates and
+    stored energy at a state, of (state, t, params, cycle arrays).
+
+    The right-hand side and the Jacobian, which the solver calls tens of thousands of times per
+    cycle, hold ``params`` as constants: XLA folds what depends on the parameters alone (areas,
+    line resistances, the loss map's coefficients), about a third less time per call than with
+    the parameters as arguments (the values are the same to rounding). They are compiled once per
+    parameter set and model in a process (``_constant_params``), so that the solves of one design
+    (two tolerances, say) compile once. ``t`` is passed as a float64 scalar every time (scipy
+    hands over Python and numpy floats: two argument types, two compiles)."""
     keys = tuple(jax.eval_shape(lambda y, t: _system(arch, mech, params, cyc)(y, t),
                                 jnp.zeros(n), jnp.asarray(0.0))[1]["rates"])
-    return (*_jitted(arch, mech, n, keys), keys)
+    rhs, jac = _constant_params(arch, mech, n, keys, params)
+    return rhs, jac, _jitted(arch, mech, n, keys)[2], keys
 
 
-@functools.lru_cache(maxsize=8)
-def _jitted(arch, mech, n: int, keys: tuple[str, ...]):
+# id(params) -> (params, model key, rhs, jac); params is kept so that its id stays its own
+_CONSTANT_PARAMS: dict = {}
+
+
+def _constant_params(arch, mech, n: int, keys: tuple[str, ...], params):
+    model = (arch, mech, n, keys)
+    hit = _CONSTANT_PARAMS.get(id(params))
+    if hit is not None and hit[0] is params and hit[1] == model:
+        return hit[2], hit[3]
+    rhs, jac, _ = _model(*model)
+    fns = (jit(lambda z, t, cyc_: rhs(z, t, params, cyc_)), jit(lambda z, t, cyc_: jac(z, t, params, cyc_)))
+    while len(_CONSTANT_PARAMS) >= 4:  # the oldest go
+        _CONSTANT_PARAMS.pop(next(iter(_CONSTANT_PARAMS)))
+    _CONSTANT_PARAMS[id(params)] = (params, model, *fns)
+    return fns
+
+
+def _model(arch, mech, n: int, keys: tuple[str, ...]):
+    """(rhs, jac, signals) of (state, t, params, cycle arrays), not jitted."""
     m = len(keys)
 
     def full(y, t, p, cyc_):
@@ -173,7 +196,13 @@ def _jitted(arch, mech, n: int, keys: tuple[str, ...]):
         _, aux = full(y, t, p, cyc_)
         return aux["rates"], aux["signals"]["stored_energy_J"]
 
-    return jit(rhs), jit(jac), jit(signals)
+    return rhs, jac, signals
+
+
+@functools.lru_cache(maxsize=8)
+def _jitted(arch, mech, n: int, keys: tuple[str, ...]):
+    """``_model``'s functions jitted, with the parameters as an argument."""
+    return tuple(jit(f) for f in _model(arch, mech, n, keys))
 
 
 def reference_solve(
@@ -243,10 +272,10 @@ def reference_solve(
     for j, (ta, tb, k) in enumerate(split):
         if k != seg:
             pc, seg = _piece(cyc, k), k
-        fun = lambda t, zz, pc=pc: np.asarray(rhs_j(zz, np.float64(t), params, pc))  # noqa: E731
+        fun = lambda t, zz, pc=pc: np.asarray(rhs_j(zz, np.float64(t), pc))  # noqa: E731
         kw = {}
         if implicit:
-            kw["jac"] = lambda t, zz, pc=pc: np.asarray(jac_j(zz, np.float64(t), params, pc))
+            kw["jac"] = lambda t, zz, pc=pc: np.asarray(jac_j(zz, np.float64(t), pc))
         if first_step is not None:
             kw["first_step"] = min(first_step, tb - ta)
         idx = np.nonzero(owner == j)[0]
