@@ -102,6 +102,10 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
+    global _out
+    if _out is not None:
+        _out.close()
+        _out = None
     if not os.environ.get("PYTEST_XDIST_WORKER"):
         print(f"\nprofile_tests: the records are in {folder()}; "
               f"the report: python benchmarks/profile_tests.py {folder()}")
@@ -116,7 +120,7 @@ def _short(description: str) -> str:
     if opts:
         for part in opts.group(1).split(", "):
             name, _, value = part.partition("=")
-            if name in ("record", "method", "linear_solver", "scheme", "land_on_samples", "sparse_jacobian"):
+            if name in ("record", "method", "linear_solver", "scheme", "sparse_jacobian"):
                 shown.append(f"{name}={value}")
     tail = description[description.rfind(")") + 1 :].strip(", ")
     model = "Union" if "Union" in mech else "+".join(dict.fromkeys(mech)) or "?"
