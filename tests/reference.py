@@ -148,9 +148,9 @@ def _functions(arch, mech, n: int, params, cyc: CycleArrays):
     stored energy at a state, of (state, t, params, cycle arrays).
 
     The right-hand side and the Jacobian, which the solver calls tens of thousands of times per
-    cycle, hold ``params`` as constants: XLA folds what depends on the parameters alone (areas,
-    line resistances, the loss map's coefficients), about a third less time per call than with
-    the parameters as arguments (the values are the same to rounding). They are compiled once per
+    cycle, hold ``params`` as constants: XLA folds the work that depends on the parameters alone,
+    about a third less time per call than with the parameters as arguments (the values are the
+    same to rounding). They are compiled once per
     parameter set and model in a process (``_constant_params``), so that the solves of one design
     (two tolerances, say) compile once. ``t`` is passed as a float64 scalar every time (scipy
     hands over Python and numpy floats: two argument types, two compiles)."""
