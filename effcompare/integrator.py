@@ -410,7 +410,8 @@ def simulate(
         if tol is None:
             rtol0, atol0, dt0, dt_min, max_step, max_iters, _, _ = (getattr(options, k) for k in TRACED)
             land_rows = options.lands_on_rows(p)
-            land = options.record or options.land_on_samples  # time series: steps land on every sample
+            # time series: steps land on every sample
+            land: bool | jax.Array = options.record or options.land_on_samples
         else:
             rtol0, atol0, dt0, dt_min, max_step, max_iters, land_mode, land_samples = (
                 tol[i] for i in range(len(TRACED)))
